@@ -1,0 +1,1 @@
+"""ecoheat server: the running system (runtime loop, I/O adapters, FastAPI, CLI)."""
