@@ -1,0 +1,20 @@
+from __future__ import annotations
+
+from fastapi import APIRouter
+from pydantic import BaseModel, ConfigDict
+
+from ecoheat_core import __version__
+
+router = APIRouter(prefix="/api", tags=["status"])
+
+
+class Health(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    ok: bool
+    version: str
+
+
+@router.get("/health", response_model=Health)
+def health() -> Health:
+    """Liveness: the HTTP server answers (says nothing about the run; see /api/status)."""
+    return Health(ok=True, version=__version__)

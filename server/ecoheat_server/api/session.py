@@ -1,0 +1,63 @@
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+from fastapi import APIRouter, HTTPException, status
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from ecoheat_server.deps import SessionDep, TokenDep
+from ecoheat_server.session import SessionError
+from ecoheat_server.sources import SourceUnavailable
+
+router = APIRouter(prefix="/api", tags=["session"])
+
+
+class SessionRequest(BaseModel):
+    """Change the session. ``start``/``reset`` take optional new run parameters; ``stop`` none."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    action: Literal["start", "stop", "reset"]
+    scenario: Literal["default"] | None = None
+    ambient_c: float | None = Field(default=None, ge=-40.0, le=40.0)
+    heating: Literal["constant", "eco"] | None = None
+    driving: Literal["baseline", "ead"] | None = None
+    seed: int | None = Field(default=None, ge=0, le=2**31 - 1)
+    speedup: float | None = Field(default=None, gt=0.0, le=100.0)
+
+    @field_validator("ambient_c", "speedup")
+    @classmethod
+    def _finite(cls, v: float | None) -> float | None:
+        if v is not None and not math.isfinite(v):
+            raise ValueError("must be finite")
+        return v
+
+
+class SessionResponse(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    params: dict[str, Any]
+    tick_hz: float
+    run: dict[str, Any]
+
+
+@router.post("/session", response_model=SessionResponse,
+             responses={401: {"description": "missing bearer token"},
+                        403: {"description": "wrong token or session control disabled"},
+                        409: {"description": "run in progress, or the mode cannot run here"},
+                        413: {"description": "body too large"}})
+def post_session(req: SessionRequest, session: SessionDep, _: TokenDep) -> SessionResponse:
+    """Start, stop or reset the run (bearer token required)."""
+    changes = req.model_dump(exclude={"action"}, exclude_none=True)
+    if req.action == "stop" and changes:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
+                            detail="stop takes no run parameters")
+    try:
+        if req.action == "start":
+            s = session.start(**changes)
+        elif req.action == "stop":
+            s = session.stop()
+        else:
+            s = session.reset(**changes)
+    except (SessionError, SourceUnavailable) as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
+    return SessionResponse(**s)

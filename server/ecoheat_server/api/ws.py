@@ -1,0 +1,68 @@
+"""``/ws/advisory``: the tablet stream (read-only). Frames: docs/wire-format.md."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+from fastapi import APIRouter, WebSocket
+
+from ecoheat_server.deps import WsBroadcasterDep, WsSettingsDep
+
+router = APIRouter(tags=["tablet"])
+
+CLOSE_POLICY = 1008  # malformed / unexpected client message
+CLOSE_UNSUPPORTED = 1003  # binary message
+CLOSE_TOO_BIG = 1009
+CLOSE_TRY_LATER = 1013  # server full
+CLOSE_TOO_SLOW = 4000  # the client did not take a frame within the send timeout
+
+
+async def _receive(ws: WebSocket, max_bytes: int) -> tuple[int, str] | None:
+    """Read client messages until something is wrong; ``None`` = the client disconnected.
+    Tablets are read-only: the only accepted message is ``{"type": "ping"}`` (ignored)."""
+    while True:
+        msg = await ws.receive()
+        if msg["type"] == "websocket.disconnect":
+            return None
+        if msg.get("bytes") is not None:
+            return CLOSE_UNSUPPORTED, "binary messages are not accepted (read-only stream)"
+        text = msg.get("text") or ""
+        if len(text.encode()) > max_bytes:
+            return CLOSE_TOO_BIG, f"message larger than {max_bytes} bytes"
+        try:
+            data = json.loads(text)
+        except (json.JSONDecodeError, RecursionError):
+            return CLOSE_POLICY, "malformed message: not JSON (the stream is read-only)"
+        if not (isinstance(data, dict) and data == {"type": "ping"}):
+            return CLOSE_POLICY, 'unexpected message: tablets are read-only (only {"type":"ping"})'
+
+
+@router.websocket("/ws/advisory")
+async def advisory(ws: WebSocket, broadcaster: WsBroadcasterDep, settings: WsSettingsDep) -> None:
+    await ws.accept()
+    if len(broadcaster.clients) >= settings.max_clients:
+        await ws.close(CLOSE_TRY_LATER, "too many clients")
+        return
+    slot = broadcaster.add(ws.send_text)
+    sender = asyncio.create_task(broadcaster.sender(slot))
+    receiver = asyncio.create_task(_receive(ws, settings.ws_max_message_bytes))
+    close: tuple[int, str] | None = None
+    try:
+        done, _ = await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
+        if receiver in done:
+            close = receiver.result()
+        elif sender.result() == "send timeout":
+            close = CLOSE_TOO_SLOW, "too slow: frame not taken within the send timeout"
+        else:
+            close = None  # send failed: the client is gone
+    finally:
+        broadcaster.remove(slot)
+        for task in (sender, receiver):
+            task.cancel()
+        await asyncio.gather(sender, receiver, return_exceptions=True)
+    if close is not None:
+        try:  # a stalled client may not take the close frame either: bounded
+            await asyncio.wait_for(ws.close(*close), settings.send_timeout_s)
+        except Exception:
+            pass

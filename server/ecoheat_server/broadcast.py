@@ -1,0 +1,101 @@
+"""Fan-out of frames to websocket clients: one latest-frame slot per client, one sender task per
+client, a send timeout. A slow tablet skips frames (its slot is overwritten); a stalled one is
+dropped after ``send_timeout_s``; neither delays the others nor the tick loop.
+
+``publish`` may be called from any thread (the tick thread): it serialises the frame once and
+hands it to the event loop with ``call_soon_threadsafe``; it never blocks.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import json
+from collections.abc import Awaitable, Callable
+
+SEND_TIMEOUT_S = 1.0  # a tablet that cannot take one frame in 1 s (10 frame periods) is dropped
+
+
+class ClientSlot:
+    """Latest-frame queue of one client (size 1: a newer frame replaces an unsent one)."""
+
+    def __init__(self, client_id: int, send: Callable[[str], Awaitable[None]]) -> None:
+        self.id = client_id
+        self.send = send
+        self.latest: str | None = None
+        self.event = asyncio.Event()
+        self.sent = 0
+        self.dropped = 0  # frames overwritten before they could be sent
+        self.closed_reason: str | None = None
+
+    def offer(self, payload: str) -> None:
+        if self.latest is not None:
+            self.dropped += 1
+        self.latest = payload
+        self.event.set()
+
+
+class Broadcaster:
+    def __init__(self, *, send_timeout_s: float = SEND_TIMEOUT_S) -> None:
+        self.send_timeout_s = send_timeout_s
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.clients: dict[int, ClientSlot] = {}
+        self._ids = itertools.count(1)
+        self.published = 0
+        self.last_payload: str | None = None  # a new client gets it at once
+        self.timeouts = 0  # clients dropped for a send timeout
+
+    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.loop = loop
+
+    # -- producer side (any thread)
+    def publish(self, frame: dict) -> None:
+        loop = self.loop
+        if loop is None or loop.is_closed():
+            return
+        payload = json.dumps(frame, separators=(",", ":"), allow_nan=False)
+        try:
+            loop.call_soon_threadsafe(self._fanout, payload)
+        except RuntimeError:  # loop closed between the check and the call (shutdown)
+            pass
+
+    def _fanout(self, payload: str) -> None:
+        self.published += 1
+        self.last_payload = payload
+        for slot in list(self.clients.values()):
+            slot.offer(payload)
+
+    # -- consumer side (event loop)
+    def add(self, send: Callable[[str], Awaitable[None]]) -> ClientSlot:
+        slot = ClientSlot(next(self._ids), send)
+        self.clients[slot.id] = slot
+        if self.last_payload is not None:
+            slot.offer(self.last_payload)
+        return slot
+
+    def remove(self, slot: ClientSlot) -> None:
+        self.clients.pop(slot.id, None)
+
+    async def sender(self, slot: ClientSlot) -> str:
+        """Send the latest frame whenever there is one; returns why it stopped."""
+        while True:
+            await slot.event.wait()
+            slot.event.clear()
+            payload, slot.latest = slot.latest, None
+            if payload is None:
+                continue
+            try:
+                await asyncio.wait_for(slot.send(payload), self.send_timeout_s)
+            except asyncio.TimeoutError:
+                self.timeouts += 1
+                slot.closed_reason = "send timeout"
+                return "send timeout"
+            except Exception as exc:  # client went away
+                slot.closed_reason = f"send failed: {type(exc).__name__}"
+                return slot.closed_reason
+            slot.sent += 1
+
+    def stats(self) -> dict:
+        return {"clients": len(self.clients), "frames_published": self.published,
+                "clients_dropped_for_timeout": self.timeouts,
+                "frames_skipped": sum(s.dropped for s in self.clients.values())}

@@ -1,0 +1,53 @@
+"""``ecoheat replay LOG``: a recorded tick log through the same stack, headless, deterministic."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from ecoheat_server.cli import CliError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("replay", help="replay a tick log through the stack (headless)",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("log", help="tick log (JSON lines) written by a previous run")
+    p.add_argument("--out", default=None, help="write the replay's own tick log here")
+    p.add_argument("--tolerance", type=float, default=1e-9,
+                   help="largest allowed |difference| between recorded and replayed outputs")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ecoheat_server.runtime import replay_ticklog
+    from ecoheat_server.sources import SourceUnavailable
+    from ecoheat_server.ticklog import TickLogError, read_ticklog
+
+    try:
+        log = read_ticklog(args.log)
+    except TickLogError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        result = replay_ticklog(log, out_path=args.out)
+    except SourceUnavailable as exc:
+        raise CliError(f"{args.log}: cannot rebuild the recorded stack: {exc}") from None
+    d = result.as_dict()
+    if args.json:
+        print(json.dumps(d, allow_nan=True))
+    else:
+        print(f"replayed {d['ticks']} ticks of {args.log} (mode {log.header.get('mode')}, "
+              f"params {json.dumps(log.header.get('params'))})")
+        same = "identical" if d["max_abs_diff"] == 0 else f"max |diff| {d['max_abs_diff']:.3g} at {d['where']}"
+        print(f"outputs vs recorded: {same}")
+        if d["out_path"]:
+            print(f"replay tick log: {d['out_path']}")
+    if result.runtime.error:
+        raise CliError(f"replay failed after {d['ticks']} ticks: {result.runtime.error}")
+    if log.error:
+        raise CliError(f"{args.log}: {log.error} (the {d['ticks']} ticks before the fault were "
+                       f"replayed)")
+    if not (result.max_diff <= args.tolerance) or math.isnan(result.max_diff):
+        print(f"ecoheat: replay differs from the recording beyond tolerance {args.tolerance}")
+        return 1
+    return 0

@@ -1,0 +1,131 @@
+"""``ecoheat serve``: the advisory server (tick loop + REST + tablet stream + tablet page)."""
+
+from __future__ import annotations
+
+import errno
+import socket
+import sys
+
+from ecoheat_server.cli import CliError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("serve", help="run the advisory server and tablet page",
+                              description=__doc__.splitlines()[0])
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
+    p.add_argument("--mode", choices=("sim", "replay", "live"), default=None,
+                   help="sim (default), replay (needs --replay LOG), live (needs the CAN adapter)")
+    p.add_argument("--speedup", type=float, default=1.0, help="sim/replay time per wall time")
+    p.add_argument("--ambient-c", type=float, default=-5.0, help="ambient temperature, C")
+    p.add_argument("--heating", choices=("constant", "eco"), default="constant")
+    p.add_argument("--driving", choices=("baseline", "ead"), default="baseline")
+    p.add_argument("--seed", type=int, default=0, help="driver model seed")
+    p.add_argument("--replay", metavar="LOG", default=None, help="serve a recorded tick log")
+    p.add_argument("--log", default=None, help="tick log path (default runs/<time>-<mode>.jsonl)")
+    p.add_argument("--runs-dir", default="runs", help="directory of tick logs")
+    p.add_argument("--no-start", action="store_true",
+                   help="do not start the run at launch (start it with POST /api/session)")
+
+
+def _check_port(host: str, port: int) -> None:
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise CliError(f"cannot resolve --host {host!r}: {exc.strerror}") from None
+    fam, _, _, _, addr = infos[0]
+    with socket.socket(fam, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(addr)
+        except OSError as exc:
+            why = "in use" if exc.errno == errno.EADDRINUSE else exc.strerror
+            raise CliError(f"cannot listen on {host}:{port}: {why}") from None
+
+
+def build(args):
+    """Validate the options and build the app (raises ``CliError`` on user errors)."""
+    from pathlib import Path
+
+    from ecoheat_server.app import create_app
+    from ecoheat_server.runtime import make_source, make_stack, params_from_header
+    from ecoheat_server.settings import Settings
+    from ecoheat_server.sources import RunParams, SourceUnavailable
+    from ecoheat_server.ticklog import TickLogError, read_ticklog
+
+    mode = args.mode or ("replay" if args.replay else "sim")
+    if mode == "replay" and not args.replay:
+        raise CliError("--mode replay needs --replay LOG")
+    if args.replay and mode != "replay":
+        raise CliError(f"--replay LOG cannot be used with --mode {mode}")
+    if not (0 < args.port < 65536):
+        raise CliError(f"--port {args.port} out of range")
+    if not (args.speedup > 0 and args.speedup <= 100):
+        raise CliError("--speedup must be in (0, 100]")
+    if not (-40 <= args.ambient_c <= 40):
+        raise CliError("--ambient-c must be within -40..40 C")
+    replay_log = None
+    params = RunParams(mode=mode, ambient_c=args.ambient_c, heating=args.heating,
+                       driving=args.driving, seed=args.seed, speedup=args.speedup)
+    try:
+        if replay_log is None and args.replay:
+            replay_log = read_ticklog(args.replay)
+            if replay_log.error:
+                print(f"ecoheat: warning: {args.replay}: {replay_log.error}; serving the "
+                      f"{len(replay_log.ticks)} ticks read", file=sys.stderr)
+            if not replay_log.ticks:
+                raise CliError(f"{args.replay}: no ticks to replay")
+            make_stack(params_from_header(replay_log.header))
+        else:
+            _, end_s = make_stack(params)
+            make_source(params, end_s=end_s)  # live mode says what it needs here
+        settings = Settings.from_env(host=args.host, port=args.port,
+                                     runs_dir=Path(args.runs_dir))
+    except (TickLogError, SourceUnavailable, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    app = create_app(settings, params=params, replay_log=replay_log,
+                     autostart=not args.no_start, log_path=args.log)
+    return app, settings
+
+
+def run(args) -> int:
+    import uvicorn
+
+    app, settings = build(args)
+    _check_port(args.host, args.port)
+    shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+    print(f"ecoheat: tablet page at http://{shown}:{args.port}/  (API docs /docs, "
+          f"stream /ws/advisory)", flush=True)
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"ecoheat: warning: listening on {args.host}: other machines can reach the "
+              f"(read-only) tablet stream", file=sys.stderr)
+    if settings.token is None:
+        print("ecoheat: session control disabled (set ECOHEAT_TOKEN to enable POST /api/session)",
+              flush=True)
+    config = uvicorn.Config(app, host=args.host, port=args.port, log_level="warning",
+                            ws_max_size=64 * 1024, lifespan="on")
+    uvicorn.Server(config).run()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m ecoheat_server.commands.serve`` (works before the CLI registry lists serve)."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="ecoheat serve")
+    add_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except CliError as exc:
+        print(f"ecoheat: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

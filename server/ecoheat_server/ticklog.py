@@ -1,0 +1,295 @@
+"""Tick log: JSON lines, one header, one record per tick (inputs and outputs), one end record.
+
+    {"kind": "header", "format": "ecoheat-ticklog", "format_version": 1, "ecoheat_version": ...,
+     "mode": "sim", "tick_hz": 10.0, "params": {...}}
+    {"kind": "tick", "k": 0, "input": <TickInput>, "output": <TickOutput>, "extra": {...}}
+    ...
+    {"kind": "end", "ticks": N, "reason": "finished"}
+
+Records are the ``ecoheat_core.types`` dataclasses as plain JSON objects (field names as keys,
+SI units). A log without an end record is *truncated* (the run was killed); a line that does not
+parse or does not match the types is *corrupt*. ``read_ticklog`` keeps every tick read before a
+fault and reports the fault; ``replay`` uses them and then reports the error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+from ecoheat_core import __version__ as CORE_VERSION
+from ecoheat_core.types import TickInput, TickOutput
+
+FORMAT = "ecoheat-ticklog"
+FORMAT_VERSION = 1
+
+
+class TickLogError(ValueError):
+    """The log is missing, truncated or corrupt (message says which and where)."""
+
+
+# ---------------------------------------------------------------- dataclass <-> JSON
+def to_jsonable(obj: Any) -> Any:
+    """Dataclasses -> dicts, tuples -> lists; floats kept (NaN/inf as JSON extensions)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(x) for x in obj]
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
+        return obj.item()
+    return obj
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    if cls not in _HINTS:
+        _HINTS[cls] = get_type_hints(cls)
+    return _HINTS[cls]
+
+
+def _decode(tp: Any, value: Any, where: str) -> Any:
+    origin = get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _decode(a, value, where)
+            except TickLogError as exc:
+                errors.append(str(exc))
+        raise TickLogError(errors[0] if errors else f"{where}: unexpected null")
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise TickLogError(f"{where}: {value!r} not one of {get_args(tp)}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise TickLogError(f"{where}: expected a list")
+        args = get_args(tp)
+        item_tp = args[0] if args else Any
+        return tuple(_decode(item_tp, x, f"{where}[{i}]") for i, x in enumerate(value))
+    if origin is dict or tp is dict:
+        if not isinstance(value, dict):
+            raise TickLogError(f"{where}: expected an object")
+        return value
+    if tp is Any:
+        return value
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        return from_jsonable(tp, value, where)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TickLogError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TickLogError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise TickLogError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise TickLogError(f"{where}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def from_jsonable(cls: type, data: Any, where: str = "") -> Any:
+    """Rebuild dataclass ``cls`` from ``to_jsonable`` output, strictly (unknown/missing keys and
+    wrong types raise ``TickLogError`` naming the field)."""
+    where = where or cls.__name__
+    if not isinstance(data, dict):
+        raise TickLogError(f"{where}: expected an object")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise TickLogError(f"{where}: unknown field {unknown[0]!r}")
+    hints = _hints(cls)
+    kwargs = {}
+    for name, f in fields.items():
+        if name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise TickLogError(f"{where}: missing field {name!r}")
+            continue
+        kwargs[name] = _decode(hints[name], data[name], f"{where}.{name}")
+    return cls(**kwargs)
+
+
+# ---------------------------------------------------------------- writing
+class TickLogWriter:
+    """Appends records; flushes every ``flush_every`` ticks so a killed run loses little."""
+
+    def __init__(self, path: str | Path, *, mode: str, tick_hz: float, params: dict,
+                 flush_every: int = 10) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = self.path.open("w", encoding="utf-8")
+        self.ticks = 0
+        self._flush_every = max(1, flush_every)
+        header = {"kind": "header", "format": FORMAT, "format_version": FORMAT_VERSION,
+                  "ecoheat_version": CORE_VERSION, "mode": mode, "tick_hz": tick_hz,
+                  "params": to_jsonable(params)}
+        self._write(header)
+        self._f.flush()
+
+    def _write(self, rec: dict) -> None:
+        self._f.write(json.dumps(rec, separators=(",", ":")) + "\n")
+
+    def tick(self, k: int, inp: TickInput, out: TickOutput, extra: dict | None = None) -> None:
+        if self._f.closed:
+            return
+        rec = {"kind": "tick", "k": k, "input": to_jsonable(inp), "output": to_jsonable(out)}
+        if extra:
+            rec["extra"] = to_jsonable(extra)
+        self._write(rec)
+        self.ticks += 1
+        if self.ticks % self._flush_every == 0:
+            self._f.flush()
+
+    def close(self, reason: str = "finished") -> None:
+        if self._f.closed:
+            return
+        self._write({"kind": "end", "ticks": self.ticks, "reason": reason})
+        self._f.close()
+
+
+# ---------------------------------------------------------------- reading
+@dataclass
+class TickRecord:
+    k: int
+    input: TickInput
+    output: TickOutput
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class TickLog:
+    path: Path
+    header: dict
+    ticks: list[TickRecord]
+    end: dict | None = None
+    error: str | None = None  # set when the log is truncated or corrupt after the header
+
+    @property
+    def complete(self) -> bool:
+        return self.error is None and self.end is not None
+
+
+def read_ticklog(path: str | Path) -> TickLog:
+    """Read a tick log. Raises ``TickLogError`` when nothing usable can be read (missing file, bad
+    header); otherwise returns the ticks read so far with ``error`` naming a later fault."""
+    path = Path(path)
+    if not path.exists():
+        raise TickLogError(f"{path}: tick log not found")
+    if path.is_dir():
+        raise TickLogError(f"{path}: is a directory, not a tick log")
+    try:
+        fh = path.open("r", encoding="utf-8")
+    except OSError as exc:
+        raise TickLogError(f"{path}: cannot open: {exc.strerror}") from None
+    with fh:
+        try:
+            first = fh.readline()
+        except UnicodeDecodeError:
+            raise TickLogError(f"{path}: not a tick log (binary data)") from None
+        if not first.strip():
+            raise TickLogError(f"{path}: empty file, not a tick log")
+        try:
+            header = json.loads(first)
+        except json.JSONDecodeError:
+            raise TickLogError(f"{path}: line 1 is not JSON: not a tick log") from None
+        if not isinstance(header, dict) or header.get("kind") != "header" \
+                or header.get("format") != FORMAT:
+            raise TickLogError(f"{path}: line 1 is not an {FORMAT} header")
+        if header.get("format_version") != FORMAT_VERSION:
+            raise TickLogError(f"{path}: format_version {header.get('format_version')!r} "
+                               f"not supported (expected {FORMAT_VERSION})")
+        for key in ("mode", "tick_hz", "params"):
+            if key not in header:
+                raise TickLogError(f"{path}: header lacks {key!r}")
+        log = TickLog(path=path, header=header, ticks=[])
+        lineno = 1
+        try:
+            for line in fh:
+                lineno += 1
+                if log.end is not None:
+                    if line.strip():
+                        log.error = f"line {lineno}: data after the end record"
+                        break
+                    continue
+                if not line.endswith("\n"):
+                    log.error = (f"truncated: line {lineno} is incomplete "
+                                 f"(run killed while writing?)")
+                    break
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError as exc:
+                    log.error = f"corrupt: line {lineno} is not JSON ({exc.msg})"
+                    break
+                kind = rec.get("kind") if isinstance(rec, dict) else None
+                if kind == "end":
+                    log.end = rec
+                    continue
+                if kind != "tick":
+                    log.error = f"corrupt: line {lineno} has unknown record kind {kind!r}"
+                    break
+                try:
+                    inp = from_jsonable(TickInput, rec.get("input"), "input")
+                    out = from_jsonable(TickOutput, rec.get("output"), "output")
+                    k = rec.get("k")
+                    if not isinstance(k, int) or isinstance(k, bool):
+                        raise TickLogError("k: expected an integer")
+                except (TickLogError, TypeError) as exc:
+                    log.error = f"corrupt: line {lineno}: {exc}"
+                    break
+                log.ticks.append(TickRecord(k=k, input=inp, output=out,
+                                            extra=rec.get("extra") or {}))
+        except UnicodeDecodeError:
+            log.error = f"corrupt: binary data after line {lineno}"
+        if log.error is None and log.end is None:
+            log.error = f"truncated: no end record after {len(log.ticks)} ticks (run killed?)"
+    return log
+
+
+def max_abs_diff(a: Any, b: Any, path: str = "") -> tuple[float, str]:
+    """Largest numeric difference between two jsonable trees and where; inf if shapes differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if set(a) != set(b):
+            return math.inf, f"{path}: keys differ"
+        worst = (0.0, "")
+        for key in a:
+            d = max_abs_diff(a[key], b[key], f"{path}.{key}" if path else key)
+            if d[0] > worst[0]:
+                worst = d
+        return worst
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return math.inf, f"{path}: lengths {len(a)} != {len(b)}"
+        worst = (0.0, "")
+        for i, (x, y) in enumerate(zip(a, b)):
+            d = max_abs_diff(x, y, f"{path}[{i}]")
+            if d[0] > worst[0]:
+                worst = d
+        return worst
+    if isinstance(a, bool) or isinstance(b, bool) or not isinstance(a, (int, float)) \
+            or not isinstance(b, (int, float)):
+        return (0.0, "") if a == b else (math.inf, f"{path}: {a!r} != {b!r}")
+    if math.isnan(a) and math.isnan(b):
+        return 0.0, ""
+    d = abs(a - b)
+    return (d if not math.isnan(d) else math.inf), path
