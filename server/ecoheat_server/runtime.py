@@ -225,6 +225,8 @@ class Runtime:
         self.step_s: collections.deque[float] = collections.deque(maxlen=JITTER_WINDOW)
         self.last_solve_s: float | None = None  # duration of the last replanning step
         self.last_frame: dict | None = None
+        self.frame_errors = 0
+        self.last_frame_error: str | None = None
 
     # -- control
     def start(self) -> None:
@@ -282,7 +284,11 @@ class Runtime:
                     frame = build_frame(seq=self.seq, mode=self.params.mode, inp=inp, out=out,
                                         extra=extra, tick_unix_s=tick_unix_s)
                     self.last_frame = frame
-                    self.on_frame(frame)
+                    try:
+                        self.on_frame(frame)
+                    except Exception as exc:  # a frame bug must not stop the car's tick
+                        self.frame_errors += 1
+                        self.last_frame_error = f"{type(exc).__name__}: {exc}"
                 k += 1
                 self.jitter_s.append(self.clock.wait_next(self.dt_s, self._stop))
             if self._stop.is_set():
@@ -312,6 +318,7 @@ class Runtime:
             "jitter_ms_p50": ms(pct(jit, 0.5)), "jitter_ms_p99": ms(pct(jit, 0.99)),
             "jitter_ms_max": ms(max(jit) if jit else None),
             "step_ms_p99": ms(pct(steps, 0.99)), "last_solve_ms": ms(self.last_solve_s),
+            "frame_errors": self.frame_errors, "last_frame_error": self.last_frame_error,
             "log_path": str(self.log_path) if self.log_path else None,
         }
 
