@@ -1,0 +1,20 @@
+"""Heating controllers by name (the CLI's ``--heating``)."""
+
+from __future__ import annotations
+
+from ecoheat_core.heating.constant import ConstantHeating
+
+HEATING_MODES = ("constant", "eco", "eco-predictive")
+
+
+def make_heating(name: str):
+    """A fresh controller for ``name``; raises ValueError for an unknown or unavailable mode."""
+    if name == "constant":
+        return ConstantHeating()
+    if name in ("eco", "eco-predictive"):
+        try:
+            from ecoheat_core.heating.mpc import EcoHeatingMPC
+        except ImportError as exc:  # pragma: no cover - until the MPC lands
+            raise ValueError(f"heating mode {name!r} is not available: {exc}") from None
+        return EcoHeatingMPC(mode="paper" if name == "eco" else "predictive")
+    raise ValueError(f"unknown heating mode {name!r} (choose from {', '.join(HEATING_MODES)})")

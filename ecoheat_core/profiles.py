@@ -1,0 +1,118 @@
+"""Target speed profiles: the ``t_s,v_mps`` CSV format, its strict reader, and built-in trips."""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+HEADER = ("t_s", "v_mps")
+MAX_ACCEL_MPS2 = 4.0  # beyond a Prius's traction / a sane advisory
+MAX_DECEL_MPS2 = 9.0
+MAX_SPEED_MPS = 60.0
+
+
+class ProfileError(ValueError):
+    """A malformed profile: the message names the file and line."""
+
+
+@dataclass(frozen=True)
+class Profile:
+    t_s: np.ndarray
+    v_mps: np.ndarray
+    name: str = ""
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1] - self.t_s[0])
+
+    def distance_m(self) -> float:
+        return float(np.trapezoid(self.v_mps, self.t_s))
+
+
+def validate(t_s, v_mps, *, source: str = "profile", first_line: int = 2) -> Profile:
+    t = np.asarray(t_s, float)
+    v = np.asarray(v_mps, float)
+    if t.ndim != 1 or t.shape != v.shape or t.size < 2:
+        raise ProfileError(f"{source}: need at least two samples of t_s and v_mps")
+    for i in range(t.size):
+        line = first_line + i
+        if not (math.isfinite(t[i]) and math.isfinite(v[i])):
+            raise ProfileError(f"{source}:{line}: value is not a finite number")
+        if v[i] < 0:
+            raise ProfileError(f"{source}:{line}: negative speed {v[i]}")
+        if v[i] > MAX_SPEED_MPS:
+            raise ProfileError(f"{source}:{line}: speed {v[i]} m/s above {MAX_SPEED_MPS}")
+        if i and t[i] <= t[i - 1]:
+            raise ProfileError(f"{source}:{line}: time {t[i]} does not increase")
+        if i:
+            a = (v[i] - v[i - 1]) / (t[i] - t[i - 1])
+            if a > MAX_ACCEL_MPS2 or a < -MAX_DECEL_MPS2:
+                raise ProfileError(f"{source}:{line}: impossible acceleration {a:.2f} m/s^2")
+    return Profile(t_s=t - t[0], v_mps=v, name=source)
+
+
+def read_profile(path: str | Path) -> Profile:
+    """Read a ``t_s,v_mps`` CSV strictly."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ProfileError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProfileError(f"{path}: cannot read ({exc})") from None
+    rows = list(csv.reader(text.splitlines()))
+    if not rows or tuple(c.strip() for c in rows[0]) != HEADER:
+        got = ",".join(rows[0]) if rows else "(empty file)"
+        raise ProfileError(f"{path}:1: header must be 't_s,v_mps', got {got!r}")
+    t, v = [], []
+    for n, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != 2:
+            raise ProfileError(f"{path}:{n}: expected 2 columns, got {len(row)}")
+        try:
+            t.append(float(row[0]))
+            v.append(float(row[1]))
+        except ValueError:
+            raise ProfileError(f"{path}:{n}: not a number: {','.join(row)!r}") from None
+    return validate(t, v, source=str(path))
+
+
+def write_profile(path: str | Path, t_s, v_mps) -> None:
+    with Path(path).open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(HEADER)
+        for t, v in zip(t_s, v_mps):
+            w.writerow((f"{t:.3f}", f"{v:.4f}"))
+
+
+def _ramp(v_from: float, v_to: float, rate_mps2: float, dt_s: float) -> list[float]:
+    """A jerk-limited (cosine-shaped) speed change at an average rate."""
+    dur = abs(v_to - v_from) / rate_mps2
+    n = max(int(round(dur / dt_s)), 1)
+    return [v_from + (v_to - v_from) * 0.5 * (1 - math.cos(math.pi * k / n)) for k in range(1, n + 1)]
+
+
+def city_profile(legs: list[tuple[float, float, float]], *, accel_mps2: float = 1.0,
+                 decel_mps2: float = 1.1, dt_s: float = 1.0, start_stop_s: float = 3.0,
+                 name: str = "city") -> Profile:
+    """Legs of (cruise speed m/s, cruise time s, stop time s): start, cruise, brake, wait."""
+    v = [0.0] * int(start_stop_s / dt_s)
+    for v_cruise, cruise_s, stop_s in legs:
+        v += _ramp(v[-1] if v else 0.0, v_cruise, accel_mps2, dt_s)
+        v += [v_cruise] * int(cruise_s / dt_s)
+        v += _ramp(v_cruise, 0.0, decel_mps2, dt_s)
+        v += [0.0] * int(stop_s / dt_s)
+    t = np.arange(len(v)) * dt_s
+    return validate(t, v, source=name)
+
+
+def default_profile() -> Profile:
+    """The built-in ~550 s, 3.5 km city trip with a ~100 s stop (its third) starting near t = 300 s:
+    the paper's calibration drive for the cold-weather coolant behaviour."""
+    legs = [(15.5, 36.0, 45.0), (17.5, 34.0, 55.0), (16.5, 30.0, 100.0), (17.5, 34.0, 35.0), (15.5, 30.0, 5.0)]
+    return city_profile(legs, accel_mps2=1.3, decel_mps2=1.5, name="default-city")

@@ -1,0 +1,87 @@
+"""Component physics of the plant, as pure functions (testable on their own)."""
+
+from __future__ import annotations
+
+import bisect
+import math
+
+from ecoheat_core.units import RPM_TO_RADPS, c_to_k
+from ecoheat_core.vehicle.params import BodyParams, PowertrainParams, ThermalParams
+
+R_AIR_J_PER_KGK = 287.05
+CP_AIR_J_PER_KGK = 1006.0
+
+
+def air_density_kgpm3(ambient_c: float, pressure_pa: float) -> float:
+    return pressure_pa / (R_AIR_J_PER_KGK * c_to_k(ambient_c))
+
+
+def road_load_force_n(v_mps: float, body: BodyParams, rho_kgpm3: float) -> float:
+    """Aerodynamic drag + rolling resistance on a level road, N (zero rolling force at rest)."""
+    aero = 0.5 * rho_kgpm3 * body.drag_coefficient * body.frontal_area_m2 * v_mps * v_mps
+    roll = body.rolling_resistance * body.mass_kg * body.gravity_mps2 if v_mps > 0.0 else 0.0
+    return aero + roll
+
+
+def engine_friction_torque_nm(w_radps: float, coolant_c: float, pt: PowertrainParams) -> float:
+    cold = max(0.0, 90.0 - coolant_c) * pt.engine_cold_friction_per_k
+    return (pt.engine_friction_torque_nm + pt.engine_friction_torque_nm_per_radps * w_radps) * (1.0 + cold)
+
+
+def engine_speed_for_power_radps(p_e_w: float, pt: PowertrainParams) -> float:
+    """Engine speed on the operating line for a brake power: torque at a fixed share of full load,
+    never below idle, never above the speed limit."""
+    w_idle = pt.engine_idle_speed_rpm * RPM_TO_RADPS
+    w_max = pt.engine_max_speed_rpm * RPM_TO_RADPS
+    t_ool = pt.engine_ool_torque_fraction * pt.engine_max_torque_nm
+    return min(max(p_e_w / t_ool, w_idle), w_max)
+
+
+def engine_fuel_power_w(p_e_w: float, w_radps: float, coolant_c: float, pt: PowertrainParams,
+                        indicated_efficiency: float | None = None) -> float:
+    """Willans-line fuel power of the engine at brake power ``p_e_w`` and speed ``w_radps``, W."""
+    eta = pt.engine_indicated_efficiency if indicated_efficiency is None else indicated_efficiency
+    p_fric = engine_friction_torque_nm(w_radps, coolant_c, pt) * w_radps
+    return (p_e_w + p_fric) / eta
+
+
+def bsfc_g_per_kwh(speed_rpm: float, torque_nm: float, pt: PowertrainParams, coolant_c: float = 90.0) -> float:
+    """The BSFC map implied by the Willans model (warm engine), g/kWh."""
+    w = speed_rpm * RPM_TO_RADPS
+    p_e = torque_nm * w
+    if p_e <= 0:
+        return math.inf
+    fuel_gps = engine_fuel_power_w(p_e, w, coolant_c, pt) / pt.fuel_lhv_j_per_kg * 1e3
+    return fuel_gps * 3.6e6 / p_e
+
+
+def interp(x: float, xs: tuple, ys: tuple) -> float:
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[-1]:
+        return ys[-1]
+    i = bisect.bisect_right(xs, x) - 1
+    return ys[i] + (x - xs[i]) / (xs[i + 1] - xs[i]) * (ys[i + 1] - ys[i])
+
+
+def blower_flow_kgps(w_bl_pct: float, v_mps: float, th: ThermalParams) -> float:
+    """True air mass flow of the blower in fresh-air mode (fan curve + intake ram effect)."""
+    return interp(w_bl_pct, th.blower_pwm_pct, th.blower_flow_kgps) * (1.0 + th.blower_ram_gain_per_mps * v_mps)
+
+
+def blend_target(tsp_c: float, th: ThermalParams) -> float:
+    """Share of the air routed through the heater core that the HVAC ECU sets for a setpoint."""
+    x = (tsp_c - 15.0) / (th.blend_full_hot_tsp_c - 15.0)
+    x = min(max(x, 0.0), 1.0)
+    return x ** th.blend_exponent
+
+
+def heater_core_effectiveness(m_air_kgps: float, th: ThermalParams) -> float:
+    """Air-side effectiveness of the heater core (coolant side well mixed): 1 - exp(-NTU)."""
+    if m_air_kgps <= 1e-6:
+        return 1.0
+    return 1.0 - math.exp(-th.heater_core_ua_w_per_k / (m_air_kgps * CP_AIR_J_PER_KGK))
+
+
+def thermostat_opening(coolant_c: float, th: ThermalParams) -> float:
+    return min(max((coolant_c - th.thermostat_open_c) / (th.thermostat_full_c - th.thermostat_open_c), 0.0), 1.0)
