@@ -58,16 +58,19 @@ class ProfilePreview:
         self.v_mps = v_mps
         self.horizon_s = horizon_s
         self.dt_s = dt_s
+        self._target = None  # the sim's interpolator, built once (the profile does not change)
 
     @property
     def end_s(self) -> float:
         return float(self.t_s[-1])
 
     def preview(self, inp: TickInput) -> SpeedPreview:
-        from ecoheat_core.sim import preview_from_profile  # the lead's sim module
+        from ecoheat_core.sim import ProfileTarget, preview_from_profile
 
-        return preview_from_profile(self.t_s, self.v_mps, inp.t_s,
-                                    horizon_s=self.horizon_s, dt_s=self.dt_s)
+        if self._target is None:
+            self._target = ProfileTarget(self.t_s, self.v_mps)
+        return preview_from_profile(self.t_s, self.v_mps, inp.t_s, horizon_s=self.horizon_s,
+                                    dt_s=self.dt_s, target=self._target)
 
 
 class PlannerPreview:

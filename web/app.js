@@ -96,8 +96,9 @@ function renderHvac(f) {
   $("temps").textContent = fmt(f.cabin_c, 1) + " / " + fmt(f.coolant_c, 0) + " °C";
   $("engine").textContent = f.engine_on ? "on" : "off";
   const trip = f.trip || {};
-  const e = trip.e_eq_j ?? trip.fuel_energy_j ?? trip.fuel_j;
-  $("trip").textContent = e == null ? "--" : fmt(e / 1e6, 2) + " MJ";
+  const miles = trip.distance_m == null ? null : trip.distance_m / 1609.344; // 1 mi = 1609.344 m
+  $("trip").textContent = trip.e_eq_j == null ? "--" :
+    fmt(trip.e_eq_j / 1e6, 2) + " MJ · " + fmt(miles, 2) + " mi";
 }
 
 // ------------------------------------------------------------------ chart

@@ -78,6 +78,40 @@ class FreeClock:
         return 0.0
 
 
+# ---------------------------------------------------------------- trip figures
+class TripMeter:
+    """Trip totals from the car's own signals (what CAN gives, so live mode gets them too):
+    fuel energy from MAF and lambda (``energy.fuel_rate_gps`` x LHV, rate held over each tick),
+    the paper's SOC-corrected ``E_eq``, distance. Non-finite samples are skipped and counted."""
+
+    def __init__(self, dt_s: float) -> None:
+        self.dt_s = dt_s
+        self.fuel_j = 0.0
+        self.soc0: float | None = None
+        self.x0_m: float | None = None
+        self.e_eq_j = 0.0
+        self.distance_m = 0.0
+        self.bad_samples = 0
+
+    def update(self, k: int, v) -> dict:
+        from ecoheat_core import energy
+
+        ok = all(isinstance(x, (int, float)) and math.isfinite(x)
+                 for x in (v.maf_gps, v.lambda_ratio, v.soc, v.position_m)) and v.lambda_ratio > 0
+        if not ok or not v.valid:
+            self.bad_samples += 1
+        else:
+            if self.soc0 is None:
+                self.soc0, self.x0_m = v.soc, v.position_m
+            if k > 0:  # the tick-k signals describe the step that just ended
+                rate_gps = float(energy.fuel_rate_gps(v.maf_gps, v.lambda_ratio))
+                self.fuel_j += rate_gps * 1e-3 * energy.LHV_J_PER_KG * self.dt_s
+            self.e_eq_j = energy.e_eq_j(self.fuel_j, self.soc0, v.soc)
+            self.distance_m = v.position_m - self.x0_m
+        return {"fuel_j": self.fuel_j, "e_eq_j": self.e_eq_j, "distance_m": self.distance_m,
+                "bad_samples": self.bad_samples}
+
+
 # ---------------------------------------------------------------- stack factory
 def make_stack(params: RunParams) -> tuple[AdvisoryStack, float | None]:
     """The stack a run's parameters ask for, and the scenario's end time (s) if it has one.
@@ -100,18 +134,12 @@ def make_stack(params: RunParams) -> tuple[AdvisoryStack, float | None]:
                                     "(ecoheat_core.planner.make_planner), not in this build; "
                                     "use --driving baseline") from None
         preview_source = PlannerPreview(make_planner(params.scenario))
-    if params.heating == "constant":
-        from ecoheat_core.heating.constant import ConstantHeating
+    from ecoheat_core.heating.registry import make_heating
 
-        heating = ConstantHeating()
-    else:
-        try:
-            from ecoheat_core.heating.mpc import make_eco_heating  # built by the eco-heating issue
-        except ImportError:
-            raise SourceUnavailable("heating 'eco' needs the eco-heating MPC "
-                                    "(ecoheat_core.heating.mpc.make_eco_heating), not in this "
-                                    "build; use --heating constant") from None
-        heating = make_eco_heating()
+    try:
+        heating = make_heating(params.heating)
+    except ValueError as exc:  # e.g. the eco-heating MPC is not in this build
+        raise SourceUnavailable(f"{exc}; use --heating constant") from None
     return AdvisoryStack(preview_source=preview_source, heating=heating), end_s
 
 
@@ -187,7 +215,7 @@ def build_frame(*, seq: int, mode: str, inp: TickInput, out: TickOutput, extra: 
                  "valid": bool(h.valid), "reason": h.reason},
         "coolant_c": _num(v.coolant_c, 2), "cabin_c": _num(v.cabin_c, 2),
         "ambient_c": _num(v.ambient_c, 2), "soc": _num(v.soc, 4), "engine_on": bool(v.engine_on),
-        "trip": {k: _num(val, 1) for k, val in extra.items()},
+        "trip": {key: _num(val, 1) for key, val in extra.items()},
         "valid": bool(out.valid), "reasons": reasons,
     }
 
@@ -226,6 +254,7 @@ class Runtime:
         self.last_solve_s: float | None = None  # duration of the last replanning step
         self.last_frame: dict | None = None
         self.frame_errors = 0
+        self.trip = TripMeter(self.dt_s)
         self.last_frame_error: str | None = None
 
     # -- control
@@ -272,7 +301,7 @@ class Runtime:
                 self.step_s.append(t1 - t0)
                 if out.diagnostics.get("replanned"):
                     self.last_solve_s = t1 - t0
-                extra = self.source.extra()
+                extra = self.trip.update(k, inp.vehicle)
                 if writer is not None:
                     writer.tick(k, inp, out, extra)
                 if collect:

@@ -2,15 +2,14 @@
 
 A source is asked once per tick: ``read(k, t_s, last) -> TickInput | None`` (``None`` = the run is
 over), where ``last`` is the stack's previous ``TickOutput`` (the advice and HVAC command in force,
-which the simulated car and driver react to). ``extra()`` gives per-tick figures that are not
-inputs of the stack (trip energy so far, plant trace), for frames and the tick log.
+which the simulated car and driver react to).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from ecoheat_core.heating.registry import HEATING_MODES  # one registry of heating modes
 from ecoheat_core.types import TickInput, TickOutput, VehicleState
 
 from ecoheat_server.ticklog import TickLog
@@ -27,16 +26,15 @@ class RunParams:
     mode: str = "sim"  # sim | replay | live
     scenario: str = "default"
     ambient_c: float = -5.0
-    heating: str = "constant"  # constant | eco
+    heating: str = "constant"  # constant | eco | eco-predictive
     driving: str = "baseline"  # baseline (follow the nominal profile) | ead (eco-approach planner)
     seed: int = 0
     speedup: float = 1.0  # wall-clock pacing; ignored by headless replay
-    soc0: float = 0.6
-    cabin0_c: float = 14.0  # the paper's tests started at 13..15 C in the cabin
+    soc0: float | None = None  # None: the plant's calibrated initial state
+    cabin0_c: float | None = None
 
 
 SCENARIOS = ("default",)
-HEATING_MODES = ("constant", "eco")
 DRIVING_MODES = ("baseline", "ead")
 
 
@@ -68,9 +66,7 @@ class SimSource:
         self.end_s = end_s
         self.plant = Prius(ambient_c=params.ambient_c, soc0=params.soc0, cabin0_c=params.cabin0_c)
         self.driver = DriverModel(seed=params.seed)
-        self._row: dict = {}
         self._t_s = 0.0
-        self._distance_m = 0.0
 
     def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
         if self.end_s is not None and t_s > self.end_s + 1e-9:
@@ -79,7 +75,7 @@ class SimSource:
             v_now = self.plant.sensors().speed_mps
             preview = last.preview
             accel = self.driver.accel_cmd(self._t_s, v_now, preview.speed_at)
-            self._row = self.plant.step(self.dt_s, accel, last.hvac)
+            self.plant.step(self.dt_s, accel, last.hvac)
         self._t_s = t_s
         state = self.plant.sensors()
         # the plant keeps its own clock; the tick clock is authoritative for the stack
@@ -87,48 +83,20 @@ class SimSource:
             state = _replace_t(state, t_s)
         return TickInput(t_s=t_s, vehicle=state, v2i=None)
 
-    def extra(self) -> dict:
-        return trip_figures(self._row)
-
-
-def _replace_t(state: VehicleState, t_s: float) -> VehicleState:
-    from dataclasses import replace
-
-    return replace(state, t_s=t_s)
-
-
-# Trip figures a plant trace row may carry, in the order they are looked for.
-_TRIP_KEYS = ("e_eq_j", "fuel_energy_j", "fuel_j", "fuel_kg", "e_dahe_j", "distance_m")
-
-
-def trip_figures(row: dict) -> dict:
-    """Cumulative trip figures from a plant trace row (only the keys present, finite values)."""
-    out = {}
-    for key in _TRIP_KEYS:
-        v = row.get(key) if row else None
-        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
-            out[key] = float(v)
-    return out
-
 
 class ReplaySource:
-    """The recorded inputs of a tick log, tick by tick (recorded ``extra`` passed through)."""
+    """The recorded inputs of a tick log, tick by tick."""
 
     def __init__(self, log: TickLog) -> None:
         self.log = log
         self._i = 0
-        self._extra: dict = {}
 
     def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
         if self._i >= len(self.log.ticks):
             return None
         rec = self.log.ticks[self._i]
         self._i += 1
-        self._extra = rec.extra
         return rec.input
-
-    def extra(self) -> dict:
-        return dict(self._extra)
 
 
 class LiveSource:

@@ -20,7 +20,7 @@ class SessionRequest(BaseModel):
     action: Literal["start", "stop", "reset"]
     scenario: Literal["default"] | None = None
     ambient_c: float | None = Field(default=None, ge=-40.0, le=40.0)
-    heating: Literal["constant", "eco"] | None = None
+    heating: Literal["constant", "eco", "eco-predictive"] | None = None
     driving: Literal["baseline", "ead"] | None = None
     seed: int | None = Field(default=None, ge=0, le=2**31 - 1)
     speedup: float | None = Field(default=None, gt=0.0, le=100.0)

@@ -23,7 +23,7 @@ def add_arguments(p) -> None:
                    help="sim (default), replay (needs --replay LOG), live (needs the CAN adapter)")
     p.add_argument("--speedup", type=float, default=1.0, help="sim/replay time per wall time")
     p.add_argument("--ambient-c", type=float, default=-5.0, help="ambient temperature, C")
-    p.add_argument("--heating", choices=("constant", "eco"), default="constant")
+    p.add_argument("--heating", choices=("constant", "eco", "eco-predictive"), default="constant")
     p.add_argument("--driving", choices=("baseline", "ead"), default="baseline")
     p.add_argument("--seed", type=int, default=0, help="driver model seed")
     p.add_argument("--replay", metavar="LOG", default=None, help="serve a recorded tick log")
