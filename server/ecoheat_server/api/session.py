@@ -49,7 +49,7 @@ def post_session(req: SessionRequest, session: SessionDep, _: TokenDep) -> Sessi
     """Start, stop or reset the run (bearer token required)."""
     changes = req.model_dump(exclude={"action"}, exclude_none=True)
     if req.action == "stop" and changes:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
+        raise HTTPException(422,
                             detail="stop takes no run parameters")
     try:
         if req.action == "start":

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
+
+import anyio
 
 from fastapi import APIRouter, WebSocket
 
@@ -45,24 +46,31 @@ async def advisory(ws: WebSocket, broadcaster: WsBroadcasterDep, settings: WsSet
         await ws.close(CLOSE_TRY_LATER, "too many clients")
         return
     slot = broadcaster.add(ws.send_text)
-    sender = asyncio.create_task(broadcaster.sender(slot))
-    receiver = asyncio.create_task(_receive(ws, settings.ws_max_message_bytes))
-    close: tuple[int, str] | None = None
-    try:
-        done, _ = await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
-        if receiver in done:
-            close = receiver.result()
-        elif sender.result() == "send timeout":
-            close = CLOSE_TOO_SLOW, "too slow: frame not taken within the send timeout"
-        else:
-            close = None  # send failed: the client is gone
+    outcome: dict[str, object] = {}
+
+    async def send_loop() -> None:
+        outcome["send"] = await broadcaster.sender(slot)
+        tg.cancel_scope.cancel()
+
+    async def receive_loop() -> None:
+        outcome["receive"] = await _receive(ws, settings.ws_max_message_bytes)
+        tg.cancel_scope.cancel()
+
+    try:  # anyio task group: cancellation from the server (shutdown) reaches both loops
+        async with anyio.create_task_group() as tg:
+            tg.start_soon(send_loop)
+            tg.start_soon(receive_loop)
     finally:
         broadcaster.remove(slot)
-        for task in (sender, receiver):
-            task.cancel()
-        await asyncio.gather(sender, receiver, return_exceptions=True)
+    if "receive" in outcome:
+        close = outcome["receive"]  # None: the client disconnected
+    elif outcome.get("send") == "send timeout":
+        close = CLOSE_TOO_SLOW, "too slow: frame not taken within the send timeout"
+    else:
+        close = None  # send failed: the client is gone
     if close is not None:
-        try:  # a stalled client may not take the close frame either: bounded
-            await asyncio.wait_for(ws.close(*close), settings.send_timeout_s)
-        except Exception:
-            pass
+        with anyio.move_on_after(settings.send_timeout_s):  # a stalled client may not take it
+            try:
+                await ws.close(*close)
+            except Exception:
+                pass
