@@ -132,6 +132,8 @@ function draw() {
     g.beginPath(); g.moveTo(X(now + s), pad.t); g.lineTo(X(now + s), h - pad.b); g.stroke();
     g.fillText((s > 0 ? "+" : "") + s + " s", X(now + s) - 12, h - 8);
   }
+  g.save(); // keep the traces inside the plot area
+  g.beginPath(); g.rect(pad.l, pad.t - 12, w - pad.l - pad.r, h - pad.t - pad.b + 24); g.clip();
   // past speed (grey)
   g.strokeStyle = col("--dim"); g.lineWidth = 3; g.beginPath();
   trail.forEach((p, i) => (i ? g.lineTo : g.moveTo).call(g, X(p.t_s), Y(mph(p.v_mps))));
@@ -144,6 +146,7 @@ function draw() {
   // current speed (red dot)
   const dx = X(now), dy = Y(mph(frame.speed_mps ?? 0));
   g.fillStyle = col("--red"); g.beginPath(); g.arc(dx, dy, 11, 0, 2 * Math.PI); g.fill();
+  g.restore();
   // test/diagnostic hooks: where the dot and the line are (CSS px)
   c.dataset.dotX = dx.toFixed(1); c.dataset.dotY = dy.toFixed(1);
   c.dataset.linePoints = String(pv.length);
