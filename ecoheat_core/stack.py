@@ -17,7 +17,7 @@ advice).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 from ecoheat_core.heating.constant import BASELINE_TSP_C, BASELINE_W_BL_PCT
@@ -155,7 +155,11 @@ class AdvisoryStack:
 
     def __init__(self, *, preview_source: PreviewSource, heating: HeatingController,
                  plan_period_s: float = PLAN_PERIOD_S, max_input_age_s: float = MAX_INPUT_AGE_S,
-                 horizon_s: float = PREVIEW_HORIZON_S) -> None:
+                 horizon_s: float = PREVIEW_HORIZON_S,
+                 timer: Callable[[], float] | None = None) -> None:
+        """``timer``: optional monotonic clock (s) injected by the runtime to time the planner
+        and the heating controller; the figures go to ``diagnostics["timing_s"]`` and are the
+        only non-deterministic part of an output (replay comparisons ignore them)."""
         if not plan_period_s > 0:
             raise ValueError("plan_period_s must be > 0")
         self.preview_source = preview_source
@@ -163,6 +167,7 @@ class AdvisoryStack:
         self.plan_period_s = plan_period_s
         self.max_input_age_s = max_input_age_s
         self.horizon_s = horizon_s
+        self.timer = timer
         self.reset()
 
     def reset(self) -> None:
@@ -170,6 +175,7 @@ class AdvisoryStack:
         self._preview: SpeedPreview | None = None
         self._hvac: HvacCommand | None = None
         self._plan_reasons: list[str] = []
+        self._timing_s: dict[str, float] = {}
 
     def _due(self, t_s: float) -> bool:
         if self._plan_t_s is None or not _finite(t_s):
@@ -185,6 +191,8 @@ class AdvisoryStack:
             hvac = fallback_hvac(t, input_reason)
             reasons.append(input_reason)
         else:
+            tick = self.timer
+            t0 = tick() if tick else 0.0
             try:
                 preview = self.preview_source.preview(inp)
                 why = check_preview(preview)
@@ -193,6 +201,7 @@ class AdvisoryStack:
             if why:
                 reasons.append(why)
                 preview = fallback_preview(t, inp.vehicle.speed_mps, why, self.horizon_s)
+            t1 = tick() if tick else 0.0
             try:
                 hvac = self.heating.command(inp.vehicle, preview)
                 why = check_hvac(hvac)
@@ -201,6 +210,8 @@ class AdvisoryStack:
             if why:
                 reasons.append(why)
                 hvac = fallback_hvac(t, why)
+            if tick:
+                self._timing_s = {"preview": t1 - t0, "heating": tick() - t1}
         self._plan_t_s, self._preview, self._hvac = t, preview, hvac
         self._plan_reasons = reasons
 
@@ -214,7 +225,8 @@ class AdvisoryStack:
             reasons.append(input_reason)
         assert self._preview is not None and self._hvac is not None
         valid = not reasons and self._preview.valid and self._hvac.valid
-        return TickOutput(
-            t_s=inp.t_s, preview=self._preview, hvac=self._hvac, valid=valid,
-            diagnostics={"replanned": due, "plan_t_s": self._plan_t_s, "reasons": reasons},
-        )
+        diagnostics = {"replanned": due, "plan_t_s": self._plan_t_s, "reasons": reasons}
+        if due and self.timer is not None:
+            diagnostics["timing_s"] = dict(self._timing_s)
+        return TickOutput(t_s=inp.t_s, preview=self._preview, hvac=self._hvac, valid=valid,
+                          diagnostics=diagnostics)

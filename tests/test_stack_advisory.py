@@ -123,3 +123,13 @@ def test_time_going_backwards_restarts_the_schedule():
     stack.step(TickInput(t_s=50.0, vehicle=state(50.0)))
     out = stack.step(TickInput(t_s=0.0, vehicle=state(0.0)))
     assert out.diagnostics["replanned"] and out.preview.t0_s == 0.0
+
+
+def test_injected_timer_reports_solve_times_only_on_replans():
+    ticks = iter(range(1000))
+    stack = AdvisoryStack(preview_source=PlannerPreview(RampPlanner()), heating=ConstantHeating(),
+                          timer=lambda: float(next(ticks)))
+    a = stack.step(TickInput(t_s=0.0, vehicle=state(0.0)))
+    b = stack.step(TickInput(t_s=0.1, vehicle=state(0.1)))
+    assert a.diagnostics["timing_s"] == {"preview": 1.0, "heating": 1.0}
+    assert "timing_s" not in b.diagnostics

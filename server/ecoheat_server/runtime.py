@@ -140,7 +140,8 @@ def make_stack(params: RunParams) -> tuple[AdvisoryStack, float | None]:
         heating = make_heating(params.heating)
     except ValueError as exc:  # e.g. the eco-heating MPC is not in this build
         raise SourceUnavailable(f"{exc}; use --heating constant") from None
-    return AdvisoryStack(preview_source=preview_source, heating=heating), end_s
+    return AdvisoryStack(preview_source=preview_source, heating=heating,
+                         timer=time.perf_counter), end_s
 
 
 def make_source(params: RunParams, *, replay_log: TickLog | None = None, end_s: float | None):
@@ -252,6 +253,7 @@ class Runtime:
         self.jitter_s: collections.deque[float] = collections.deque(maxlen=JITTER_WINDOW)
         self.step_s: collections.deque[float] = collections.deque(maxlen=JITTER_WINDOW)
         self.last_solve_s: float | None = None  # duration of the last replanning step
+        self.last_timing_s: dict[str, float] = {}  # planner / heating share of it
         self.last_frame: dict | None = None
         self.frame_errors = 0
         self.trip = TripMeter(self.dt_s)
@@ -301,6 +303,7 @@ class Runtime:
                 self.step_s.append(t1 - t0)
                 if out.diagnostics.get("replanned"):
                     self.last_solve_s = t1 - t0
+                    self.last_timing_s = out.diagnostics.get("timing_s") or {}
                 extra = self.trip.update(k, inp.vehicle)
                 if writer is not None:
                     writer.tick(k, inp, out, extra)
@@ -347,6 +350,8 @@ class Runtime:
             "jitter_ms_p50": ms(pct(jit, 0.5)), "jitter_ms_p99": ms(pct(jit, 0.99)),
             "jitter_ms_max": ms(max(jit) if jit else None),
             "step_ms_p99": ms(pct(steps, 0.99)), "last_solve_ms": ms(self.last_solve_s),
+            "last_preview_solve_ms": ms(self.last_timing_s.get("preview")),
+            "last_heating_solve_ms": ms(self.last_timing_s.get("heating")),
             "frame_errors": self.frame_errors, "last_frame_error": self.last_frame_error,
             "log_path": str(self.log_path) if self.log_path else None,
         }
@@ -372,10 +377,21 @@ class ReplayResult:
                 "run_state": self.runtime.state, "run_error": self.runtime.error}
 
 
+IGNORED_IN_REPLAY = ("timing_s",)  # diagnostics keys that measure wall time, not behaviour
+
+
+def _comparable(out: TickOutput) -> dict:
+    d = to_jsonable(out)
+    diag = d.get("diagnostics")
+    if isinstance(diag, dict):
+        d["diagnostics"] = {k: v for k, v in diag.items() if k not in IGNORED_IN_REPLAY}
+    return d
+
+
 def replay_ticklog(log: TickLog, *, out_path: str | Path | None = None) -> ReplayResult:
     """Run the recorded inputs of ``log`` through a fresh stack built from its header, as fast as
-    possible, and compare every output with the recorded one (timing fields are not in outputs,
-    so the comparison is exact up to float printing, which round-trips)."""
+    possible, and compare every output with the recorded one: exact (floats round-trip through
+    JSON), except wall-time measurements (``IGNORED_IN_REPLAY``), which are left out."""
     import dataclasses
 
     from ecoheat_server.ticklog import max_abs_diff
@@ -387,7 +403,7 @@ def replay_ticklog(log: TickLog, *, out_path: str | Path | None = None) -> Repla
     rt.run(collect=True)
     worst, where = 0.0, ""
     for rec, out in zip(log.ticks, rt.outputs or []):
-        d, w = max_abs_diff(to_jsonable(rec.output), to_jsonable(out))
+        d, w = max_abs_diff(_comparable(rec.output), _comparable(out))
         if d > worst:
             worst, where = d, f"tick {rec.k}: {w}"
     if rt.outputs is not None and len(rt.outputs) != len(log.ticks):

@@ -33,19 +33,31 @@ def add_arguments(p) -> None:
                    help="do not start the run at launch (start it with POST /api/session)")
 
 
-def _check_port(host: str, port: int) -> None:
+# Kernel send buffer of every accepted connection (inherited from the listening socket on Linux).
+# Loopback/LAN autotuning would let a stalled tablet swallow up to 4 MB (minutes of frames) before
+# a send blocks; 16 KiB (the kernel doubles it) keeps a slow tablet at most a few frames behind
+# and makes the send timeout drop a stalled one within seconds.
+SNDBUF_BYTES = 16 * 1024
+
+
+def listen_socket(host: str, port: int, sndbuf_bytes: int = SNDBUF_BYTES) -> socket.socket:
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
     except socket.gaierror as exc:
         raise CliError(f"cannot resolve --host {host!r}: {exc.strerror}") from None
     fam, _, _, _, addr = infos[0]
-    with socket.socket(fam, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind(addr)
-        except OSError as exc:
-            why = "in use" if exc.errno == errno.EADDRINUSE else exc.strerror
-            raise CliError(f"cannot listen on {host}:{port}: {why}") from None
+    s = socket.socket(fam, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, sndbuf_bytes)
+    try:
+        s.bind(addr)
+    except OSError as exc:
+        s.close()
+        why = "in use" if exc.errno == errno.EADDRINUSE else exc.strerror
+        raise CliError(f"cannot listen on {host}:{port}: {why}") from None
+    s.listen(128)
+    s.set_inheritable(True)
+    return s
 
 
 def build(args):
@@ -97,7 +109,7 @@ def run(args) -> int:
     import uvicorn
 
     app, settings = build(args)
-    _check_port(args.host, args.port)
+    sock = listen_socket(args.host, args.port)
     shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
     print(f"ecoheat: tablet page at http://{shown}:{args.port}/  (API docs /docs, "
           f"stream /ws/advisory)", flush=True)
@@ -109,7 +121,10 @@ def run(args) -> int:
               flush=True)
     config = uvicorn.Config(app, host=args.host, port=args.port, log_level="warning",
                             ws_max_size=64 * 1024, lifespan="on")
-    uvicorn.Server(config).run()
+    try:
+        uvicorn.Server(config).run(sockets=[sock])
+    finally:
+        sock.close()
     return 0
 
 
