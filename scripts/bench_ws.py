@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import multiprocessing as mp
 import os
 import socket
 import subprocess
@@ -86,6 +87,29 @@ async def run_client(url: str, c: Client, measuring: asyncio.Event, stop: asynci
         c.error = f"{type(exc).__name__}: {exc}"
 
 
+def client_worker(url: str, n: int, warmup_s: float, seconds: float, q) -> None:
+    """A process of ``n`` clients (so that client-side parsing of 50 streams in one Python thread
+    does not dominate the measured latency). Puts (latencies, frames, gaps, errors) on ``q``."""
+
+    async def main():
+        clients = [Client() for _ in range(n)]
+        measuring, stop = asyncio.Event(), asyncio.Event()
+        tasks = [asyncio.create_task(run_client(url, c, measuring, stop)) for c in clients]
+        await asyncio.sleep(warmup_s)
+        measuring.set()
+        t0 = time.process_time()
+        await asyncio.sleep(seconds)
+        cpu = time.process_time() - t0
+        measuring.clear()
+        stop.set()
+        await asyncio.wait(tasks, timeout=5)
+        return clients, cpu
+
+    clients, cpu = asyncio.run(main())
+    q.put(([x for c in clients for x in c.latency_s], [c.frames for c in clients],
+           sum(c.gaps for c in clients), [c.error for c in clients if c.error], cpu))
+
+
 def stalled_client(host: str, port: int) -> socket.socket:
     """Handshake, then never read: a tablet whose TCP window closes (tiny receive buffer)."""
     s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -123,20 +147,26 @@ async def bench(args) -> dict:
                     raise RuntimeError(f"server exited: {proc.stderr.read()}")
                 await asyncio.sleep(0.1)
         url = f"ws://127.0.0.1:{port}/ws/advisory"
-        clients = [Client() for _ in range(args.clients)]
-        measuring, stop = asyncio.Event(), asyncio.Event()
-        tasks = [asyncio.create_task(run_client(url, c, measuring, stop)) for c in clients]
+        ctx = mp.get_context("spawn")
+        q = ctx.Queue()
+        sizes = [args.clients // args.procs + (i < args.clients % args.procs)
+                 for i in range(args.procs)]
+        workers = [ctx.Process(target=client_worker, args=(url, n, args.warmup, args.seconds, q),
+                               daemon=True) for n in sizes if n]
+        for w in workers:
+            w.start()
         stalled = stalled_client("127.0.0.1", port) if not args.no_stall else None
-        await asyncio.sleep(args.warmup)
-        measuring.set()
-        t0, srv0, me0 = time.perf_counter(), cpu_s(proc.pid), sum(os.times()[:2])
-        await asyncio.sleep(args.seconds)
+        await asyncio.sleep(args.warmup + 1.0)  # workers spawn (~1 s) then warm up themselves
+        t0, srv0 = time.perf_counter(), cpu_s(proc.pid)
+        await asyncio.sleep(args.seconds / 2)
+        mid = await asyncio.to_thread(get_json, base + "/api/status")
+        await asyncio.sleep(args.seconds - (time.perf_counter() - t0))
         wall = time.perf_counter() - t0
-        srv_cpu, me_cpu = cpu_s(proc.pid) - srv0, sum(os.times()[:2]) - me0
-        measuring.clear()
+        srv_cpu = cpu_s(proc.pid) - srv0
         status = get_json(base + "/api/status")
-        stop.set()
-        await asyncio.wait(tasks, timeout=5)
+        results = [await asyncio.to_thread(q.get, True, args.seconds + 30) for _ in workers]
+        for w in workers:
+            w.join(5)
         if stalled is not None:
             stalled.close()
     finally:
@@ -145,8 +175,9 @@ async def bench(args) -> dict:
             proc.wait(10)
         except subprocess.TimeoutExpired:
             proc.kill()
-    lat = [x for c in clients for x in c.latency_s]
-    frames = [c.frames for c in clients]
+    lat = [x for r in results for x in r[0]]
+    frames = [f for r in results for f in r[1]]
+    me_cpu = sum(r[4] for r in results)
     run = status["run"]
     ms = lambda x: None if x is None else round(1e3 * x, 2)  # noqa: E731
     return {
@@ -159,10 +190,11 @@ async def bench(args) -> dict:
                        "max": ms(max(lat) if lat else None), "samples": len(lat)},
         "frames_per_client": {"min": min(frames), "max": max(frames),
                               "expected": round(wall * 10)},
-        "frames_lost_by_healthy_clients": sum(c.gaps for c in clients),
-        "client_errors": [c.error for c in clients if c.error][:3],
+        "frames_lost_by_healthy_clients": sum(r[2] for r in results),
+        "client_errors": [e for r in results for e in r[3]][:3],
+        "client_processes": len(workers),
         "stalled_dropped": status["broadcast"]["clients_dropped_for_timeout"] >= 1,
-        "clients_at_end": status["clients"],
+        "clients_mid_run": mid["clients"],
         "cpu_pct_of_one_core": {"server": round(100 * srv_cpu / wall, 1),
                                 "bench_clients": round(100 * me_cpu / wall, 1)},
         "targets": {"jitter_p99_ms": JITTER_TARGET_MS, "latency_p99_ms": LATENCY_TARGET_MS},
@@ -174,11 +206,12 @@ def main(argv=None) -> int:
     ap.add_argument("--clients", type=int, default=50)
     ap.add_argument("--seconds", type=float, default=20.0, help="measured duration")
     ap.add_argument("--warmup", type=float, default=3.0)
+    ap.add_argument("--procs", type=int, default=2, help="client processes (spread the clients)")
     ap.add_argument("--no-stall", action="store_true", help="leave out the stalled client")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    if not (1 <= args.clients <= 500 and 0 < args.seconds <= 300):
-        ap.error("--clients 1..500, --seconds (0, 300]")
+    if not (1 <= args.clients <= 500 and 0 < args.seconds <= 300 and 1 <= args.procs <= 16):
+        ap.error("--clients 1..500, --seconds (0, 300], --procs 1..16")
     try:
         res = asyncio.run(asyncio.wait_for(bench(args), args.seconds + args.warmup + 30))
     except asyncio.TimeoutError:
@@ -188,8 +221,9 @@ def main(argv=None) -> int:
         print(json.dumps(res))
         return 0
     j, lt = res["tick_jitter_ms"], res["latency_ms"]
-    print(f"{res['clients']} clients + {'1 stalled' if res['stalled_client'] else 'no stalled'}"
-          f" client, {res['seconds']} s measured")
+    print(f"{res['clients']} clients in {res['client_processes']} processes + "
+          f"{'1 stalled' if res['stalled_client'] else 'no stalled'} client, "
+          f"{res['seconds']} s measured")
     print(f"tick jitter  p50 {j['p50']} ms  p99 {j['p99']} ms  max {j['max']} ms  "
           f"(target p99 < {JITTER_TARGET_MS} ms, overruns {j['overruns']})")
     print(f"latency      p50 {lt['p50']} ms  p99 {lt['p99']} ms  max {lt['max']} ms  "
@@ -198,7 +232,7 @@ def main(argv=None) -> int:
     print(f"frames/client min {fr['min']} max {fr['max']} (expected ~{fr['expected']}), "
           f"lost by healthy clients {res['frames_lost_by_healthy_clients']}")
     print(f"stalled client dropped by send timeout: {res['stalled_dropped']}; "
-          f"clients at end {res['clients_at_end']}")
+          f"clients connected mid-run {res['clients_mid_run']}")
     cpu = res["cpu_pct_of_one_core"]
     print(f"CPU  server {cpu['server']} %  bench clients {cpu['bench_clients']} % (of one core)")
     if res["client_errors"]:

@@ -241,7 +241,12 @@ class Runtime:
         self.log_path = Path(log_path) if log_path else None
         self.on_frame = on_frame
         self.max_ticks = max_ticks
-        self._frame_period_s = 1.0 / frame_hz if frame_hz > 0 else 0.0
+        # frames on tick counts, not on measured wall time (jitter must not drop frames):
+        # every n-th tick so that frames stay <= frame_hz at this clock's speedup
+        speedup = getattr(clock, "speedup", 1.0)
+        ticks_per_frame = tick_hz * speedup / frame_hz if frame_hz > 0 else 1.0
+        self._frame_every = max(1, math.ceil(ticks_per_frame - 1e-9)) \
+            if math.isfinite(ticks_per_frame) else 1
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.state = "idle"
@@ -286,7 +291,6 @@ class Runtime:
                                    params=to_jsonable(self.params))
         reason = "finished"
         last: TickOutput | None = None
-        last_frame_wall = -math.inf
         self.clock.start()
         k = 0
         try:
@@ -310,8 +314,7 @@ class Runtime:
                 if collect:
                     self.outputs.append(out)
                 self.ticks, self.t_s, last = k + 1, inp.t_s, out
-                if self.on_frame is not None and t1 - last_frame_wall >= self._frame_period_s - 2e-3:
-                    last_frame_wall = t1
+                if self.on_frame is not None and k % self._frame_every == 0:
                     self.seq += 1
                     frame = build_frame(seq=self.seq, mode=self.params.mode, inp=inp, out=out,
                                         extra=extra, tick_unix_s=tick_unix_s)

@@ -121,10 +121,16 @@ def run(args) -> int:
               flush=True)
     config = uvicorn.Config(app, host=args.host, port=args.port, log_level="warning",
                             ws_max_size=64 * 1024, lifespan="on")
+    server = uvicorn.Server(config)
     try:
-        uvicorn.Server(config).run(sockets=[sock])
+        server.run(sockets=[sock])
+    except KeyboardInterrupt:  # uvicorn re-raises Ctrl-C after its graceful shutdown
+        pass
     finally:
         sock.close()
+    rt = app.state.session.runtime
+    if rt is not None and rt.log_path is not None:
+        print(f"ecoheat: stopped; tick log {rt.log_path} ({rt.ticks} ticks)", flush=True)
     return 0
 
 
