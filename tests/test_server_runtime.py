@@ -156,3 +156,17 @@ def serve_args(*argv):
 def test_serve_refuses_bad_options_with_a_clear_error(argv, word):
     with pytest.raises(CliError, match=word):
         serve_cmd.build(serve_args(*argv))
+
+
+def test_listen_socket_caps_the_send_buffer_and_reports_a_busy_port():
+    import socket
+
+    s = serve_cmd.listen_socket("127.0.0.1", 0)
+    try:
+        port = s.getsockname()[1]
+        # Linux doubles the requested size; autotuning (up to MBs) is off for accepted sockets
+        assert s.getsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF) <= 4 * serve_cmd.SNDBUF_BYTES
+        with pytest.raises(CliError, match="in use"):
+            serve_cmd.listen_socket("127.0.0.1", port)
+    finally:
+        s.close()
