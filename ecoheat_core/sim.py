@@ -99,7 +99,7 @@ def summarize(trace: dict[str, np.ndarray], *, ambient_c: float, params: Vehicle
         "engine_on_s": float(np.sum(engine_on) * dt_s),
         "heat_forced_engine_on_s": float(np.sum(engine_on & heat_forced) * dt_s),
         "distance_m": distance,
-        "duration_s": float(trace["t_s"][-1]),
+        "duration_s": round(float(trace["t_s"][-1]), 6),
         "l_per_100km": fuel_g * 1e-3 / pt.fuel_density_kg_per_l / (distance / 1e5) if distance > 0 else math.nan,
         "speed_error_mean_abs_mph": float(np.mean(np.abs(err_mph))),
         "speed_error_std_mph": float(np.std(err_mph)),

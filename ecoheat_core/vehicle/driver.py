@@ -26,7 +26,7 @@ class DriverParams:
     pedal_time_constant_s: float = bounded(0.6, lo=0.05, hi=3.0)
     accel_max_mps2: float = bounded(2.0, lo=0.5, hi=4.0)
     decel_max_mps2: float = bounded(3.5, lo=0.5, hi=8.0)
-    wander_std_mps: float = bounded(0.75, lo=0.0, hi=5.0, doc="std of the personal speed offset")
+    wander_std_mps: float = bounded(1.4, lo=0.0, hi=5.0, doc="std of the personal speed offset")
     wander_time_constant_s: float = bounded(10.0, lo=0.5, hi=120.0)
     wander_full_speed_mps: float = bounded(6.0, lo=0.1, hi=30.0, doc="offset scales up to full here")
 

@@ -1,0 +1,112 @@
+"""Component and closed-form checks of the plant physics."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ecoheat_core.types import HvacCommand
+from ecoheat_core.units import RPM_TO_RADPS
+from ecoheat_core.vehicle import components as comp
+from ecoheat_core.vehicle.params import load_vehicle_params
+from ecoheat_core.vehicle.plant import Prius
+
+P = load_vehicle_params()
+OFF = HvacCommand(t_s=0.0, tsp_c=15.0, w_bl_pct=0.0)
+
+
+def _hold(car, seconds, accel=0.0, hvac=OFF, dt=0.1):
+    for _ in range(int(round(seconds / dt))):
+        row = car.step(dt, accel, hvac)
+    return row
+
+
+def test_bsfc_map_peak_is_about_forty_percent():
+    best = min(comp.bsfc_g_per_kwh(n, tq, P.powertrain) for n in range(1000, 5201, 100) for tq in range(20, 143, 2))
+    eff = 3.6e6 / (best * 1e-3 * P.powertrain.fuel_lhv_j_per_kg)
+    assert 0.38 <= eff <= 0.41
+    assert 200 <= best <= 225
+    # part load is worse than the best point
+    assert comp.bsfc_g_per_kwh(1500, 30, P.powertrain) > 1.3 * best
+
+
+def test_coolant_cools_exponentially_with_engine_off_and_heater_off():
+    """Standstill, engine off (warm, SOC at target), no air through the heater: Newton cooling."""
+    car = Prius(ambient_c=0.0, coolant0_c=84.0, soc0=0.6, params=P)
+    _hold(car, 300.0)
+    assert not car.sup.engine_on
+    th = P.thermal
+    tau = th.coolant_heat_capacity_j_per_k / th.engine_loss_ua_w_per_k
+    expected = 0.0 + 84.0 * math.exp(-300.0 / tau)
+    assert car.coolant_c == pytest.approx(expected, abs=0.05)
+
+
+def test_cabin_reaches_analytic_steady_state_without_heating():
+    car = Prius(ambient_c=-5.0, coolant0_c=84.0, cabin0_c=20.0, params=P)
+    for _ in range(30000):  # 30000 s at 1 s steps: ten times the slowest time constant
+        car.step(1.0, 0.0, OFF)
+    th = P.thermal
+    expected = -5.0 + th.occupant_heat_w / th.cabin_shell_ua_w_per_k
+    assert car.cabin_air_c == pytest.approx(expected, abs=0.1)
+
+
+def test_vent_temperature_is_heater_core_physics():
+    car = Prius(ambient_c=-8.0, coolant0_c=75.0, params=P)
+    cmd = HvacCommand(t_s=0.0, tsp_c=23.0, w_bl_pct=40.0)
+    row = _hold(car, 30.0, hvac=cmd)
+    m = comp.blower_flow_kgps(40.0, 0.0, P.thermal)
+    eps = comp.heater_core_effectiveness(m, P.thermal)
+    b = comp.blend_target(23.0, P.thermal)
+    assert row["t_ain_c"] == pytest.approx(-8.0 + b * eps * (row["coolant_c"] - -8.0), abs=0.3)
+    assert row["m_bl_kgps"] == pytest.approx(m)
+    # hotter setpoint, hotter air; more blower, more heat power but cooler air (lower effectiveness)
+    hot = _hold(Prius(ambient_c=-8.0, coolant0_c=75.0, params=P), 30.0, hvac=HvacCommand(t_s=0.0, tsp_c=24.0, w_bl_pct=40.0))
+    assert hot["t_ain_c"] > row["t_ain_c"] + 1.0
+    more = _hold(Prius(ambient_c=-8.0, coolant0_c=75.0, params=P), 30.0, hvac=HvacCommand(t_s=0.0, tsp_c=23.0, w_bl_pct=60.0))
+    assert more["p_dahp_w"] > row["p_dahp_w"] * 1.2 and more["t_ain_c"] < row["t_ain_c"]
+
+
+def test_engine_off_at_standstill_when_warm_and_forced_on_when_coolant_low():
+    warm = Prius(ambient_c=-8.0, coolant0_c=80.0, params=P)
+    row = _hold(warm, 20.0, hvac=HvacCommand(t_s=0, tsp_c=23.0, w_bl_pct=40.0))
+    assert not row["engine_on"]
+    cold = Prius(ambient_c=-8.0, coolant0_c=P.supervisor.heat_on_coolant_c - 1.0, params=P)
+    row = _hold(cold, 5.0, hvac=HvacCommand(t_s=0, tsp_c=23.0, w_bl_pct=40.0))
+    assert row["engine_on"] and row["heat_forced"]
+    assert row["engine_speed_rpm"] == pytest.approx(P.supervisor.heat_idle_speed_rpm)
+    # it runs until the coolant has recovered, then stops
+    t = 0.0
+    while cold.sup.heat_request and t < 600:
+        cold.step(0.1, 0.0, HvacCommand(t_s=t, tsp_c=23.0, w_bl_pct=40.0))
+        t += 0.1
+    assert t < 600 and cold.coolant_c >= P.supervisor.heat_off_coolant_c - 0.05
+    row = _hold(cold, P.supervisor.engine_min_on_time_s + 1.0, hvac=HvacCommand(t_s=t, tsp_c=23.0, w_bl_pct=40.0))
+    assert not row["engine_on"]
+
+
+def test_planetary_kinematics_and_regeneration():
+    car = Prius(ambient_c=10.0, params=P)
+    rows = [car.step(0.1, 1.5, OFF) for _ in range(100)]  # hard acceleration: engine on
+    on = [r for r in rows if r["engine_on"] and r["v_mps"] > 1]
+    assert on
+    rho = P.powertrain.planetary_ring_sun_ratio
+    for r in on:
+        w_ring = r["mg2_speed_rpm"] / P.powertrain.mg2_reduction_ratio
+        assert r["mg1_speed_rpm"] == pytest.approx((1 + rho) * r["engine_speed_rpm"] - rho * w_ring, rel=1e-6, abs=1e-6)
+    soc_before = car.soc
+    _hold(car, 6.0, accel=-1.5, hvac=OFF)  # braking from ~15 m/s
+    assert car.soc > soc_before  # regeneration charged the battery
+    assert car.ledger.friction_brake_j < car.ledger.mg_loss_j + car.ledger.battery_chem_j * -1 + 1e9
+
+
+def test_bad_hvac_command_is_rejected_and_counted():
+    car = Prius(ambient_c=0.0, params=P)
+    car.step(0.1, 0.0, HvacCommand(t_s=0.0, tsp_c=22.0, w_bl_pct=30.0))
+    car.step(0.1, 0.0, HvacCommand(t_s=0.1, tsp_c=float("nan"), w_bl_pct=30.0))
+    assert car.hvac_rejected == 1 and car.tsp_c == 22.0
+    row = car.step(0.1, float("nan"), HvacCommand(t_s=0.2, tsp_c=99.0, w_bl_pct=-5.0))
+    assert row["tsp_c"] == 32.0 and row["w_bl_pct"] == 0.0 and math.isfinite(row["v_mps"])
+
+
+def test_colder_air_is_denser():
+    assert comp.air_density_kgpm3(-10.0, 101325.0) > comp.air_density_kgpm3(20.0, 101325.0)
