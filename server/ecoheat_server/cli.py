@@ -10,8 +10,7 @@ import sys
 COMMANDS = ("simulate", "sysid", "bench")
 
 
-class CliError(Exception):
-    """A user error: printed as one line, exit code 2, no traceback."""
+from ecoheat_server.errors import CliError  # noqa: F401 - re-exported for the commands
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # output piped into `head` and closed
+        return 0
 
 
 if __name__ == "__main__":

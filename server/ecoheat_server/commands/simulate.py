@@ -14,7 +14,7 @@ from ecoheat_core.heating.registry import HEATING_MODES
 from ecoheat_core.params import ParamError
 from ecoheat_core.profiles import ProfileError, default_profile, read_profile, write_profile
 from ecoheat_core.sim import TRACE_COLUMNS, SimResult, simulate_profile
-from ecoheat_server.cli import CliError
+from ecoheat_server.errors import CliError
 
 SUMMARY_ORDER = ("fuel_g", "fuel_mj", "e_eq_mj", "soc_start", "soc_end", "e_dahe_mj", "engine_on_s",
                  "heat_forced_engine_on_s", "heat_forced_periods", "distance_m", "duration_s", "l_per_100km",

@@ -1,0 +1,50 @@
+"""Driver model and the paper's energy accounting."""
+
+import numpy as np
+import pytest
+
+from ecoheat_core import energy
+from ecoheat_core.sim import simulate_profile
+
+
+def test_driver_tracking_errors_like_the_papers_table(default_trip):
+    t, v = default_trip
+    stats = [simulate_profile(t, v, ambient_c=0.0, seed=s).summary for s in range(4)]
+    mean_abs = np.mean([s["speed_error_mean_abs_mph"] for s in stats])
+    std = np.mean([s["speed_error_std_mph"] for s in stats])
+    assert 1.0 <= mean_abs <= 2.0  # paper: 1.1-1.9 mph
+    assert 1.7 <= std <= 3.4  # paper: 1.9-3.3 mph
+    # seeded: same seed, same trip; another seed, another trip
+    a = simulate_profile(t, v, ambient_c=0.0, seed=1).trace["v_mps"]
+    b = simulate_profile(t, v, ambient_c=0.0, seed=1).trace["v_mps"]
+    c = simulate_profile(t, v, ambient_c=0.0, seed=2).trace["v_mps"]
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_driver_really_stops_and_never_reverses(constant_runs, default_trip):
+    tr = constant_runs[0.0].trace
+    assert tr["v_mps"].min() >= 0.0
+    assert constant_runs[0.0].summary["stops"] == 5  # the five stops of the built-in trip
+    assert abs(tr["position_m"][-1] - np.trapezoid(default_trip[1], default_trip[0])) < 0.05 * tr["position_m"][-1]
+
+
+def test_fuel_from_maf_and_lambda():
+    maf = np.array([14.7, 29.4, 0.0])
+    lam = np.array([1.0, 0.8, 1.0])
+    assert energy.fuel_rate_gps(maf, lam) == pytest.approx([1.0, 2.5, 0.0])
+
+
+def test_e_eq_charges_a_depleted_battery_and_credits_a_charged_one():
+    assert energy.e_eq_j(10e6, 0.6, 0.5) == pytest.approx(10e6 + energy.E_BATT_J * 0.1 / energy.ETA_SYS)
+    assert energy.e_eq_j(10e6, 0.6, 0.7) < 10e6
+    assert energy.e_eq_j(10e6, 0.6, 0.6) == 10e6
+
+
+def test_summary_fuel_equals_plant_fuel(constant_runs):
+    r = constant_runs[-8.0]
+    assert r.summary["fuel_mj"] == pytest.approx(r.ledger["fuel_j"] * 1e-6, rel=1e-9)
+
+
+def test_dahp_and_integral():
+    assert energy.p_dahp_w(np.array([40.0]), -10.0, np.array([0.1]))[0] == pytest.approx(1006.0 * 50 * 0.1)
+    assert energy.integrate([0.0, 1.0, 2.0], [0.0, 2.0, 2.0]) == pytest.approx(3.0)

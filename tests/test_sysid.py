@@ -1,0 +1,59 @@
+"""Identification of the paper's T_ain regression and the blower map."""
+
+import numpy as np
+import pytest
+
+from ecoheat_core.heating.models import BlowerMap, TainModel, load_hvac_models, save_hvac_models
+from ecoheat_core.params import ParamError
+from ecoheat_core.sysid import fit_tain, identify
+
+
+def test_least_squares_recovers_a_known_regression():
+    rng = np.random.default_rng(3)
+    truth = TainModel(a1=0.7, a2=0.085, a3=-0.02, a4=-3.0)
+    tsp = rng.uniform(18, 24, 400)
+    tcl = rng.uniform(55, 85, 400)
+    y = np.array([truth.t_ain_c(a, b) for a, b in zip(tsp, tcl)])
+    a, rmse = fit_tain([{"tsp_c": tsp, "coolant_c": tcl, "t_ain_c": y}])
+    assert a == pytest.approx([0.7, 0.085, -0.02, -3.0], abs=1e-8)
+    assert rmse < 1e-8
+
+
+@pytest.fixture(scope="module")
+def identified():
+    return identify()
+
+
+def test_identified_model_generalises_to_held_out_excitation(identified):
+    models, report = identified
+    assert report["rmse_holdout_c"] < 6.0
+    assert report["rmse_holdout_c"] < 1.3 * report["rmse_fit_c"]
+    t = models.tain
+    # physically sensible over the MPC's operating range: hotter with setpoint and with coolant
+    for tsp in (18.0, 21.0, 24.0):
+        assert t.t_ain_c(tsp, 80.0) > t.t_ain_c(tsp, 60.0)
+    for tcl in (60.0, 80.0):
+        assert t.t_ain_c(24.0, tcl) > t.t_ain_c(18.0, tcl)
+
+
+def test_blower_map_is_monotonic_and_invertible(identified):
+    bm = identified[0].blower
+    assert bm.flow_kgps(10.0) == pytest.approx(0.030, abs=0.003) and bm.flow_kgps(70.0) > 0.1
+    for w in (12.0, 33.3, 55.0, 69.0):
+        assert bm.pwm_pct(bm.flow_kgps(w)) == pytest.approx(w)
+
+
+def test_stored_model_round_trip_and_corrupt_file(identified, tmp_path):
+    f = tmp_path / "m.json"
+    save_hvac_models(identified[0], f)
+    assert load_hvac_models(f).tain == identified[0].tain
+    f.write_text("{not json")
+    with pytest.raises(ParamError, match="malformed"):
+        load_hvac_models(f)
+    with pytest.raises(ParamError, match="strictly increasing"):
+        BlowerMap(w_bl_pct=(10.0, 5.0), m_bl_kgps=(0.03, 0.05))
+
+
+def test_shipped_model_file_is_loadable():
+    m = load_hvac_models()
+    assert np.isfinite(m.tain.rmse_holdout_c)
