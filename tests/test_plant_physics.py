@@ -110,3 +110,17 @@ def test_bad_hvac_command_is_rejected_and_counted():
 
 def test_colder_air_is_denser():
     assert comp.air_density_kgpm3(-10.0, 101325.0) > comp.air_density_kgpm3(20.0, 101325.0)
+
+
+def test_quasistatic_model_is_physical():
+    from ecoheat_core.vehicle.quasistatic import fuel_power_w
+
+    v = np.array([5.0, 10.0, 15.0, 17.9])
+    cruise = fuel_power_w(v, np.zeros(4), P)
+    assert np.all(np.diff(cruise) > 0)  # faster costs more
+    assert np.all(fuel_power_w(v, np.full(4, 1.0), P) > cruise)  # accelerating costs more
+    # a speed-up and slow-down cycle never pays for itself (regeneration is lossy)
+    up = fuel_power_w(np.array([15.0]), np.array([1.0]), P)[0]
+    down = fuel_power_w(np.array([15.0]), np.array([-1.0]), P)[0]
+    aux = fuel_power_w(np.array([0.0]), np.array([0.0]), P)[0]
+    assert (up - aux) + (down - aux) > 0
