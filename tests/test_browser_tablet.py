@@ -1,6 +1,6 @@
 """The tablet page in headless Debian Chromium (Playwright's Python API, no `playwright install`):
 it connects, draws the red dot and the blue preview line and moves them, counts signals down,
-and shows the stale indicator when the server stops sending. Screenshots: artifacts/browser/."""
+shows the stale indicator when the server stops sending, and reconnects by itself. Screenshots: artifacts/browser/."""
 
 from __future__ import annotations
 
@@ -176,6 +176,14 @@ def test_tablet_page_in_chromium(server):
             post(server, {"action": "start"})
             page.wait_for_selector('body[data-stale="0"]', timeout=5000)
             assert not page.locator("#stale").is_visible()
+
+            # the connection drops: the page reconnects by itself
+            seq_before = int(page.get_attribute("body", "data-seq"))
+            page.evaluate("ws.close()")
+            page.wait_for_selector('body[data-connected="0"]', timeout=5000)
+            page.wait_for_selector('body[data-connected="1"]', timeout=10000)
+            page.wait_for_function(f"Number(document.body.dataset.seq) > {seq_before}",
+                                   timeout=5000)
         finally:
             browser.close()
     assert errors == []

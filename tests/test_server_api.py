@@ -95,6 +95,18 @@ def test_oversized_body_is_413_and_server_keeps_serving(client):
     assert client.get("/api/health").status_code == 200
 
 
+def test_oversized_streamed_body_without_length_is_413(client):
+    def chunks():
+        yield b'{"action":"stop","x":"'
+        for _ in range(40):
+            yield b"a" * 1000
+        yield b'"}'
+
+    r = client.post("/api/session", content=chunks(),
+                    headers={**AUTH, "content-type": "application/json"})
+    assert r.status_code == 413
+
+
 def test_start_stop_reset_cycle(client):
     assert client.post("/api/session", json={"action": "start"}, headers=AUTH).status_code == 409
     r = client.post("/api/session", json={"action": "stop"}, headers=AUTH)
