@@ -170,3 +170,14 @@ def test_listen_socket_caps_the_send_buffer_and_reports_a_busy_port():
             serve_cmd.listen_socket("127.0.0.1", port)
     finally:
         s.close()
+
+
+def test_unwritable_log_fails_the_run_with_a_reason(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    params = RunParams()
+    stack, end_s = make_stack(params)
+    rt = Runtime(params=params, stack=stack, source=make_source(params, end_s=end_s),
+                 clock=FreeClock(), log_path=blocker / "sub" / "log.jsonl", max_ticks=3)
+    rt.run()
+    assert rt.state == "failed" and rt.error and rt.ticks == 0

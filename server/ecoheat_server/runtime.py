@@ -286,14 +286,14 @@ class Runtime:
         if collect:
             self.outputs = []
         writer = None
-        if self.log_path is not None:
-            writer = TickLogWriter(self.log_path, mode=self.params.mode, tick_hz=self.tick_hz,
-                                   params=to_jsonable(self.params))
         reason = "finished"
         last: TickOutput | None = None
-        self.clock.start()
         k = 0
         try:
+            if self.log_path is not None:  # inside the try: an unwritable log fails the run
+                writer = TickLogWriter(self.log_path, mode=self.params.mode,
+                                       tick_hz=self.tick_hz, params=to_jsonable(self.params))
+            self.clock.start()
             while not self._stop.is_set():
                 if self.max_ticks is not None and k >= self.max_ticks:
                     break
@@ -316,10 +316,10 @@ class Runtime:
                 self.ticks, self.t_s, last = k + 1, inp.t_s, out
                 if self.on_frame is not None and k % self._frame_every == 0:
                     self.seq += 1
-                    frame = build_frame(seq=self.seq, mode=self.params.mode, inp=inp, out=out,
-                                        extra=extra, tick_unix_s=tick_unix_s)
-                    self.last_frame = frame
                     try:
+                        frame = build_frame(seq=self.seq, mode=self.params.mode, inp=inp,
+                                            out=out, extra=extra, tick_unix_s=tick_unix_s)
+                        self.last_frame = frame
                         self.on_frame(frame)
                     except Exception as exc:  # a frame bug must not stop the car's tick
                         self.frame_errors += 1
