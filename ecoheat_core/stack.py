@@ -30,6 +30,9 @@ _T_EPS_S = 1e-6  # float slack on the planning schedule (t_s is k * 0.1 in float
 
 
 class PreviewSource(Protocol):
+    """``preview`` runs at the planning rate; an optional ``observe(inp)`` runs every tick
+    (e.g. to feed V2I detector events to a queue estimator)."""
+
     name: str
 
     def preview(self, inp: TickInput) -> SpeedPreview:
@@ -74,12 +77,18 @@ class ProfilePreview:
 
 
 class PlannerPreview:
-    """Adapter for the EAD planner: ``planner.plan(t_s, position_m, speed_mps, v2i)``."""
+    """Adapter for the EAD planner: ``planner.plan(t_s, position_m, speed_mps, v2i)``; a planner
+    with ``observe(v2i)`` (its queue estimator) is fed every tick's V2I frame."""
 
     name = "ead"
 
     def __init__(self, planner) -> None:
         self.planner = planner
+
+    def observe(self, inp: TickInput) -> None:
+        observe = getattr(self.planner, "observe", None)
+        if observe is not None and inp.v2i is not None:
+            observe(inp.v2i)
 
     def preview(self, inp: TickInput) -> SpeedPreview:
         v = inp.vehicle
@@ -217,10 +226,19 @@ class AdvisoryStack:
 
     def step(self, inp: TickInput) -> TickOutput:
         input_reason = check_vehicle(inp, self.max_input_age_s)
+        observe_reason = ""
+        observe = getattr(self.preview_source, "observe", None)
+        if observe is not None:
+            try:
+                observe(inp)
+            except Exception as exc:  # a bad V2I frame must not stop the tick
+                observe_reason = f"V2I observe error: {type(exc).__name__}: {exc}"
         due = self._due(inp.t_s)
         if due:
             self._plan(inp, input_reason)
         reasons = list(self._plan_reasons)
+        if observe_reason:
+            reasons.append(observe_reason)
         if input_reason and input_reason not in reasons:
             reasons.append(input_reason)
         assert self._preview is not None and self._hvac is not None

@@ -134,8 +134,8 @@ def test_paced_run_in_its_thread_stops_on_request(tmp_path):
 def test_unavailable_modes_say_what_they_need():
     with pytest.raises(SourceUnavailable, match="CAN adapter"):
         make_source(RunParams(mode="live"), end_s=None)
-    with pytest.raises(SourceUnavailable, match="planner"):
-        make_stack(RunParams(driving="ead"))
+    with pytest.raises(SourceUnavailable, match="V2I feed"):
+        make_source(RunParams(driving="ead"), end_s=None)
     with pytest.raises(SourceUnavailable, match="unknown scenario"):
         make_stack(RunParams(scenario="nowhere"))
 

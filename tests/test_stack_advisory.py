@@ -133,3 +133,25 @@ def test_injected_timer_reports_solve_times_only_on_replans():
     b = stack.step(TickInput(t_s=0.1, vehicle=state(0.1)))
     assert a.diagnostics["timing_s"] == {"preview": 1.0, "heating": 1.0}
     assert "timing_s" not in b.diagnostics
+
+
+def test_planner_observe_is_fed_every_tick_and_its_faults_are_flagged():
+    class Observing(RampPlanner):
+        def __init__(self):
+            super().__init__()
+            self.seen = []
+
+        def observe(self, v2i):
+            if v2i.t_s < 0:
+                raise ValueError("bad frame")
+            self.seen.append(v2i.t_s)
+
+    planner = Observing()
+    stack, _ = make(planner=planner)
+    for k in range(5):
+        t = k * 0.1
+        out = stack.step(TickInput(t_s=t, vehicle=state(t), v2i=V2IFrame(t_s=t)))
+    assert planner.seen == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4]) and len(planner.calls) == 1
+    assert out.valid
+    out = stack.step(TickInput(t_s=0.5, vehicle=state(0.5), v2i=V2IFrame(t_s=-1.0)))
+    assert not out.valid and "bad frame" in out.diagnostics["reasons"][0]

@@ -127,13 +127,14 @@ def make_stack(params: RunParams) -> tuple[AdvisoryStack, float | None]:
     if params.driving == "baseline":
         preview_source = ProfilePreview(t_prof, v_prof)
     else:
-        try:
-            from ecoheat_core.planner import make_planner  # built by the eco-driving issue
+        try:  # built by the eco-driving issue
+            from ecoheat_core.planner.ead import EadPlanner
+            from ecoheat_core.traffic.corridor import load_corridor
         except ImportError:
             raise SourceUnavailable("driving 'ead' needs the eco-approach planner "
-                                    "(ecoheat_core.planner.make_planner), not in this build; "
+                                    "(ecoheat_core.planner.ead), not in this build; "
                                     "use --driving baseline") from None
-        preview_source = PlannerPreview(make_planner(params.scenario))
+        preview_source = PlannerPreview(EadPlanner.for_corridor(load_corridor()))
     from ecoheat_core.heating.registry import make_heating
 
     try:
@@ -146,6 +147,10 @@ def make_stack(params: RunParams) -> tuple[AdvisoryStack, float | None]:
 
 def make_source(params: RunParams, *, replay_log: TickLog | None = None, end_s: float | None):
     if params.mode == "sim":
+        if params.driving == "ead":  # the planner needs SPaT/BSMs: no V2I feed in SimSource yet
+            raise SourceUnavailable("sim with driving 'ead' needs the SUMO corridor V2I feed, "
+                                    "which is not wired into the sim source yet; use "
+                                    "--driving baseline (or replay a log with V2I)")
         return SimSource(params, dt_s=1.0 / TICK_HZ, end_s=end_s)
     if params.mode == "replay":
         if replay_log is None:
