@@ -262,6 +262,7 @@ class Runtime:
         self.outputs: list[TickOutput] | None = None  # kept when collect=True (replay, tests)
         self.jitter_s: collections.deque[float] = collections.deque(maxlen=JITTER_WINDOW)
         self.step_s: collections.deque[float] = collections.deque(maxlen=JITTER_WINDOW)
+        self.tick_wall_s: collections.deque[float] = collections.deque(maxlen=JITTER_WINDOW)
         self.last_solve_s: float | None = None  # duration of the last replanning step
         self.last_timing_s: dict[str, float] = {}  # planner / heating share of it
         self.last_frame: dict | None = None
@@ -304,6 +305,7 @@ class Runtime:
                     break
                 tick_unix_s = time.time()
                 t0 = time.perf_counter()
+                self.tick_wall_s.append(t0)
                 inp = self.source.read(k, k * self.dt_s, last)
                 if inp is None:
                     break
@@ -351,10 +353,14 @@ class Runtime:
 
         jit = list(self.jitter_s)
         steps = list(self.step_s)
+        walls = list(self.tick_wall_s)
+        rate = (len(walls) - 1) / (walls[-1] - walls[0]) if len(walls) > 2 and walls[-1] > walls[0] \
+            else None
         ms = lambda x: None if x is None else round(x * 1e3, 3)  # noqa: E731
         return {
             "state": self.state, "error": self.error, "ticks": self.ticks, "t_s": self.t_s,
             "seq": self.seq, "overruns": self.clock.overruns,
+            "measured_tick_hz": None if rate is None else round(rate, 2),
             "jitter_ms_p50": ms(pct(jit, 0.5)), "jitter_ms_p99": ms(pct(jit, 0.99)),
             "jitter_ms_max": ms(max(jit) if jit else None),
             "step_ms_p99": ms(pct(steps, 0.99)), "last_solve_ms": ms(self.last_solve_s),
