@@ -74,7 +74,9 @@ def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("browser")
     drive = recorded_drive(tmp)
     port = free_port()
-    env = {**os.environ, "ECOHEAT_TOKEN": TOKEN}
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "ECOHEAT_TOKEN": TOKEN, "PYTHONPATH": os.pathsep.join(
+        [str(root), str(root / "server"), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.Popen([sys.executable, "-m", "ecoheat_server.commands.serve", "--port",
                              str(port), "--replay", str(drive), "--runs-dir", str(tmp / "runs")],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
