@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from ecoheat_server.cli import CliError
+from ecoheat_server.errors import CliError
 from ecoheat_server.commands import replay as replay_cmd, serve as serve_cmd
 from ecoheat_server.runtime import (FreeClock, PacedClock, Runtime, build_frame, make_source,
                                     make_stack, replay_ticklog)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 
-from ecoheat_server.cli import CliError
+from ecoheat_server.errors import CliError
 
 
 def register(subparsers) -> None:

@@ -6,7 +6,7 @@ import errno
 import socket
 import sys
 
-from ecoheat_server.cli import CliError
+from ecoheat_server.errors import CliError
 
 
 def register(subparsers) -> None:
