@@ -138,6 +138,15 @@ def test_malformed_ws_messages_close_with_a_reason(client, send, code, word):
     assert client.get("/api/health").status_code == 200
 
 
+def test_cross_origin_pages_cannot_read_the_stream(client):
+    with client.websocket_connect("/ws/advisory", headers={"origin": "http://evil.example"}) as ws:
+        with pytest.raises(WebSocketDisconnect) as exc:
+            ws.receive_json()
+    assert exc.value.code == 1008 and "cross-origin" in exc.value.reason
+    with client.websocket_connect("/ws/advisory", headers={"origin": "http://testserver"}) as ws:
+        assert ws.receive_json()["type"] == "advisory"
+
+
 def test_ping_is_accepted_and_the_stream_continues(client):
     with client.websocket_connect("/ws/advisory") as ws:
         a = ws.receive_json()["seq"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from urllib.parse import urlsplit
 
 import anyio
 
@@ -39,9 +40,22 @@ async def _receive(ws: WebSocket, max_bytes: int) -> tuple[int, str] | None:
             return CLOSE_POLICY, 'unexpected message: tablets are read-only (only {"type":"ping"})'
 
 
+def cross_origin(ws: WebSocket) -> bool:
+    """A browser page from another site (its Origin differs from our Host) must not read the
+    stream; non-browser clients send no Origin."""
+    origin = ws.headers.get("origin")
+    if not origin:
+        return False
+    host = ws.headers.get("host", "")
+    return urlsplit(origin).netloc.lower() != host.lower()
+
+
 @router.websocket("/ws/advisory")
 async def advisory(ws: WebSocket, broadcaster: WsBroadcasterDep, settings: WsSettingsDep) -> None:
     await ws.accept()
+    if cross_origin(ws):
+        await ws.close(CLOSE_POLICY, "cross-origin page: open the tablet page from this server")
+        return
     if len(broadcaster.clients) >= settings.max_clients:
         await ws.close(CLOSE_TRY_LATER, "too many clients")
         return
