@@ -358,7 +358,7 @@ class Runtime:
             else None
         ms = lambda x: None if x is None else round(x * 1e3, 3)  # noqa: E731
         return {
-            "state": self.state, "error": self.error, "ticks": self.ticks, "t_s": self.t_s,
+            "state": self.state, "error": self.error, "ticks": self.ticks, "t_s": round(self.t_s, 3),
             "seq": self.seq, "overruns": self.clock.overruns,
             "measured_tick_hz": None if rate is None else round(rate, 2),
             "jitter_ms_p50": ms(pct(jit, 0.5)), "jitter_ms_p99": ms(pct(jit, 0.99)),
