@@ -9,6 +9,8 @@ from rerun.chunk import RrdReader
 from ecoheat_core.types import SpeedPreview
 from ecoheat_server.rerun_log import (
     ENTITIES,
+    PREVIEW_AHEAD_PATH,
+    PREVIEW_AHEAD_S,
     PREVIEW_PATH,
     RerunError,
     RerunRecorder,
@@ -59,6 +61,7 @@ def test_rows_round_trip(tmp_path):
             rec.log_row(t, row)
             if k % 10 == 0:
                 rec.log_preview(t, SpeedPreview(t0_s=t, dt_s=1.0, v_mps=(10.0, 11.0, 12.0 + k), strategy="slow_down"))
+        assert rec.previews == 26
     assert rec.ignored_keys == {"not_a_column": n}
     got = read_rrd(path)
     v = got[ENTITIES["v_mps"].path]
@@ -72,8 +75,11 @@ def test_rows_round_trip(tmp_path):
     assert len(beta["v"]) == 26 and np.allclose(np.ravel(beta["v"]), [0.2 + 0.001 * k for k in range(0, n, 10)])
     fb = np.ravel(got[ENTITIES["fallback"].path]["v"])
     assert fb.sum() == 1.0
-    prev = got[PREVIEW_PATH]
-    assert len(prev["v"]) == 26 and prev["v"][-1][0]["buffer"] == [10.0, 11.0, 12.0 + 250]
+    prev = got[PREVIEW_PATH]  # full-shape bar chart of every 10th preview
+    assert prev["t"] == pytest.approx([0.0, 10.0, 20.0])
+    assert prev["v"][-1][0]["buffer"] == [10.0, 11.0, 12.0 + 200]
+    ahead = got[PREVIEW_AHEAD_PATH]  # every preview, at the fixed look-aheads (held past its end)
+    assert len(ahead["v"]) == 26 and ahead["v"][-1] == [12.0 + 250] * len(PREVIEW_AHEAD_S)
     strat = got[ENTITIES["strategy"].path]
     assert strat["v"] == [["slow_down"]] * 26
     assert np.ravel(got[ENTITIES["strategy_code"].path]["v"]).tolist() == [3.0] * 26
@@ -137,3 +143,13 @@ def test_in_memory_recorder_and_closed_is_noop():
     rec.log_row(0.1, {"v_mps": 2.0})  # after close: ignored, never raises
     rec.close()
     assert rec.rows == 1
+
+
+def test_preview_ahead_interpolates(tmp_path):
+    path = tmp_path / "p.rrd"
+    with RerunRecorder(path, preview_bar_every=1) as rec:
+        rec.log_preview(3.0, SpeedPreview(t0_s=3.0, dt_s=2.0, v_mps=tuple(float(i) for i in range(40))))
+    got = read_rrd(path)
+    # speed i at t0 + 2 i s: the planned speed a seconds ahead is a / 2
+    assert got[PREVIEW_AHEAD_PATH]["v"][0] == pytest.approx([a / 2 for a in PREVIEW_AHEAD_S])
+    assert len(got[PREVIEW_PATH]["v"]) == 1

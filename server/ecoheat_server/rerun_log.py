@@ -26,6 +26,10 @@ import rerun.blueprint as rrb
 from ecoheat_core.types import SpeedPreview
 
 TIMELINE = "sim_time"
+# Rows per send_columns batch. Each flush costs ~0.1 ms per entity whatever its length, so a
+# file gets large batches; a live viewer gets small ones so the view lags < 2 s at 10 Hz.
+FLUSH_EVERY_FILE = 500
+FLUSH_EVERY_LIVE = 20
 STRATEGY_CODES = {"none": 0, "cruise": 1, "speed_up": 2, "slow_down": 3, "stop": 4}
 
 
@@ -67,7 +71,10 @@ ENTITIES: dict[str, Entity] = {
     "strategy": Entity("/planner/strategy", "EAD strategy", kind="text"),
     "strategy_code": Entity("/planner/strategy_code", "strategy (0 none,1 cruise,2 up,3 down,4 stop)"),
 }
-PREVIEW_PATH = "/planner/preview"  # BarChart: planned speed [m/s] per preview step
+PREVIEW_PATH = "/planner/preview"  # BarChart: planned speed [m/s] per preview step (snapshots)
+PREVIEW_AHEAD_PATH = "/speed/preview_ahead"  # Scalars: planned speed [m/s] at fixed look-aheads
+PREVIEW_AHEAD_S = (5.0, 10.0, 20.0, 30.0)  # look-aheads plotted next to v (every preview)
+PREVIEW_BAR_EVERY = 10  # a bar chart costs ~0.2-0.6 ms: one full-shape snapshot every 10 previews
 TRACE_TIME_KEY = "t_s"
 
 
@@ -82,7 +89,7 @@ def blueprint() -> rrb.Blueprint:
         rrb.Tabs(
             rrb.Vertical(
                 rrb.Horizontal(
-                    ts(name="Speed", origin="/speed"),
+                    ts(name="Speed and planned speed ahead [m/s]", origin="/speed"),
                     rrb.BarChartView(name="Speed preview [m/s per step]", origin=PREVIEW_PATH),
                     column_shares=[3, 2],
                 ),
@@ -117,6 +124,8 @@ def _series_styles(rec: rr.RecordingStream) -> None:
     for e in ENTITIES.values():
         if e.kind == "scalar":
             rec.log(e.path, rr.SeriesLines(names=e.label), static=True)
+    rec.log(PREVIEW_AHEAD_PATH, rr.SeriesLines(names=[f"planned v +{a:g} s [m/s]" for a in PREVIEW_AHEAD_S]),
+            static=True)
 
 
 def check_rrd_path(path: str | Path) -> Path:
@@ -156,14 +165,22 @@ class RerunRecorder:
 
     ``save_path``: write an .rrd (checked now); ``connect_addr``: stream to a viewer
     (``host:port`` or ``rerun+http://...``); both may be given; neither -> an in-memory
-    recording (useful for tests/benchmarks). The blueprint is sent with each sink."""
+    recording (useful for tests/benchmarks). The blueprint is sent with each sink.
+    ``flush_every``: rows per batch (default FLUSH_EVERY_FILE, or FLUSH_EVERY_LIVE with a
+    viewer); ``preview_bar_every``: a full-shape bar chart of every n-th preview (the fixed
+    look-aheads PREVIEW_AHEAD_S are batched and logged for every preview)."""
 
     def __init__(self, save_path: str | Path | None = None, connect_addr: str | None = None,
-                 app_id: str = "ecoheat", *, flush_every: int = 100, recording_id: str | None = None):
-        if flush_every < 1:
-            raise ValueError("flush_every must be >= 1")
+                 app_id: str = "ecoheat", *, flush_every: int | None = None,
+                 preview_bar_every: int = PREVIEW_BAR_EVERY, recording_id: str | None = None):
+        if flush_every is None:
+            flush_every = FLUSH_EVERY_LIVE if connect_addr is not None else FLUSH_EVERY_FILE
+        if flush_every < 1 or preview_bar_every < 1:
+            raise ValueError("flush_every and preview_bar_every must be >= 1")
         self.save_path = check_rrd_path(save_path) if save_path is not None else None
         self.flush_every = int(flush_every)
+        self.preview_bar_every = int(preview_bar_every)
+        self._preview_calls = 0
         self.rec = rr.RecordingStream(app_id, recording_id=recording_id or str(uuid.uuid4()))
         self.rec.set_log_time_enabled(False)  # the record depends on the data only
         bp = blueprint()
@@ -183,6 +200,9 @@ class RerunRecorder:
         _series_styles(self.rec)
         self._t: dict[str, list[float]] = {k: [] for k in ENTITIES}
         self._v: dict[str, list] = {k: [] for k in ENTITIES}
+        self._row_t: list[float] = []
+        self._ahead_t: list[float] = []
+        self._ahead_v: list[float] = []
         self._pending = 0
         self.rows = 0
         self.previews = 0
@@ -219,35 +239,57 @@ class RerunRecorder:
             if x is not None:
                 self._t[key].append(t)
                 self._v[key].append(x)
+        self._row_t.append(t)
         self.rows += 1
         self._pending += 1
         if self._pending >= self.flush_every:
             self.flush()
 
     def log_preview(self, t_s: float, preview: SpeedPreview) -> None:
-        """The planner's speed preview at ``t_s`` as a bar chart (one bar per ``dt_s`` step)
-        plus its strategy. Sent at once (1 Hz, small)."""
-        if self.closed or not preview.v_mps:
+        """The planner's speed preview at ``t_s``: planned speed at PREVIEW_AHEAD_S (batched),
+        its strategy, and every ``preview_bar_every``-th preview as a bar chart (one bar per
+        ``dt_s`` step, m/s; sent at once). Don't also put "strategy" in the rows."""
+        t = _as_float(t_s)
+        if self.closed or not preview.v_mps or t is None:
             return
-        self.rec.set_time(TIMELINE, duration=float(t_s))
-        self.rec.log(PREVIEW_PATH, rr.BarChart(np.asarray(preview.v_mps, dtype=np.float64)))
-        self.log_row(t_s, {"strategy": preview.strategy})
-        self.rows -= 1  # a preview is not a trace row
+        if self._preview_calls % self.preview_bar_every == 0:
+            self.rec.set_time(TIMELINE, duration=t)
+            self.rec.log(PREVIEW_PATH, rr.BarChart(np.asarray(preview.v_mps, dtype=np.float64)))
+        self._preview_calls += 1
+        self._ahead_t.append(t)
+        self._ahead_v.extend(preview.speed_at(preview.t0_s + a) for a in PREVIEW_AHEAD_S)
+        s = str(preview.strategy)
+        self._t["strategy"].append(t)
+        self._v["strategy"].append(s)
+        self._t["strategy_code"].append(t)
+        self._v["strategy_code"].append(float(STRATEGY_CODES.get(s, -1)))
         self.previews += 1
 
     def flush(self) -> None:
-        """Send the buffered columns (one send_columns per entity)."""
+        """Send the buffered columns (one send_columns per entity; the time column is built
+        once for the columns present in every row)."""
+        row_t = self._row_t
+        shared = [rr.TimeColumn(TIMELINE, duration=np.asarray(row_t, dtype=np.float64))] if row_t else None
         for key, ts in self._t.items():
             if not ts:
                 continue
             e = ENTITIES[key]
-            idx = [rr.TimeColumn(TIMELINE, duration=np.asarray(ts, dtype=np.float64))]
+            idx = shared if ts == row_t else [rr.TimeColumn(TIMELINE, duration=np.asarray(ts, dtype=np.float64))]
             vals = self._v[key]
             cols = rr.TextLog.columns(text=vals) if e.kind == "text" else \
                 rr.Scalars.columns(scalars=np.asarray(vals, dtype=np.float64))
             self.rec.send_columns(e.path, indexes=idx, columns=cols)
             self._t[key] = []
             self._v[key] = []
+        if self._ahead_t:
+            n = len(PREVIEW_AHEAD_S)
+            cols = rr.Scalars.columns(scalars=np.asarray(self._ahead_v, dtype=np.float64)).partition(
+                [n] * len(self._ahead_t))
+            self.rec.send_columns(PREVIEW_AHEAD_PATH, indexes=[rr.TimeColumn(
+                TIMELINE, duration=np.asarray(self._ahead_t, dtype=np.float64))], columns=cols)
+            self._ahead_t = []
+            self._ahead_v = []
+        self._row_t = []
         self._pending = 0
 
     def close(self) -> None:
