@@ -1,0 +1,31 @@
+# ecoheat server. From the repository root:
+#   ECOHEAT_TOKEN=$(openssl rand -hex 24) docker compose -f docker/compose.yaml up -d --build
+name: ecoheat
+
+services:
+  server:
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+    image: ecoheat:latest
+    environment:
+      # Bearer token for everything that changes the session or the car; refuse to start without.
+      ECOHEAT_TOKEN: ${ECOHEAT_TOKEN:?set ECOHEAT_TOKEN to a secret bearer token}
+    ports:
+      # Host loopback only by default. To let tablets on the LAN reach it, use "8000:8000"
+      # (tablets are read-only; control still needs the token).
+      - "127.0.0.1:8000:8000"
+    volumes:
+      - ecoheat-data:/data
+    read_only: true
+    tmpfs:
+      - /tmp
+    cap_drop: [ALL]
+    security_opt:
+      - no-new-privileges:true
+    restart: unless-stopped
+    # On the car, SocketCAN interfaces (can0) live in the host's network namespace:
+    # network_mode: host   # (then drop "ports:"; see docs/docker.md)
+
+volumes:
+  ecoheat-data:
