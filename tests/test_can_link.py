@@ -195,3 +195,22 @@ def test_log_timestamps_absolute(tmp_path, suffix, t0):
     # both formats store the start as a calendar time in ms; offsets from it are exact to 1 us
     assert got == pytest.approx([t0 + 0.1 * k for k in range(5)], abs=2e-6 if t0 < 1e6 else 1e-3)
     assert [b - a for a, b in zip(got, got[1:])] == pytest.approx([0.1] * 4, abs=2e-6)
+
+
+def test_sim_bridge_closed_loop(tmp_path):
+    from ecoheat_server.can.bus import CanSimBridge
+
+    with CanSimBridge(log=tmp_path / "sim.blf") as br, CanSimBridge() as other:
+        assert br.channel != other.channel  # private channels: no cross-talk between runs
+        tsp = OWN_TSP_C
+        for k in range(30):
+            t = 0.1 * k
+            ov = br.car_override(t)
+            tsp = ov.command.tsp_c if ov.active else OWN_TSP_C
+            snap = br.exchange(_state(t, tsp))
+            br.send_command(HvacCommand(t_s=t, tsp_c=18.5, w_bl_pct=20.0), t)
+        assert snap.state.valid and tsp == pytest.approx(18.5)
+        s = br.summary()
+        assert s["watchdog_trips"] == 0 and s["state_frames"]["accepted_by_frame"]["EH_Powertrain"] == 30
+        assert other.stack.decoder.stats.fed == 0
+    assert read_can_log(tmp_path / "sim.blf").complete

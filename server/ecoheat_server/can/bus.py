@@ -15,6 +15,7 @@ from the caller (no wall clock): frames are stamped with it on reception and in 
 from __future__ import annotations
 
 import math
+import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -275,3 +276,55 @@ class CanVehicleLink(_Link):
                 self._last_pub[name] = t
                 sent += 1
         return sent
+
+
+class CanSimBridge:
+    """Both ends of the sim CAN path on one private virtual channel, so ``sim`` exercises the
+    same encode/decode/watchdog path as ``live``. Per plant tick (time ``t_s``)::
+
+        ov = bridge.car_override(t_s)          # what the car's HVAC applies this tick
+        ... plant step with ov.command if ov.active else the car's own setting -> true_state
+        snap = bridge.exchange(true_state)     # car publishes, stack receives at true_state.t_s
+        ... controllers use snap.state (valid=False if stale) -> cmd
+        bridge.send_command(cmd, t_s)          # every tick, the latest command
+
+    ``log`` (.asc/.blf) records the stack side (Rx vehicle frames, Tx commands)."""
+
+    def __init__(self, *, channel: str | None = None, log: CanLogWriter | str | Path | None = None,
+                 watchdog_s: float = DEFAULT_WATCHDOG_S):
+        self.channel = channel or f"ecoheat-sim-{uuid.uuid4().hex[:8]}"
+        self.car = CanVehicleLink.open("virtual", self.channel, watchdog_s=watchdog_s)
+        self.stack = CanStackLink.open("virtual", self.channel, log=log)
+
+    def car_override(self, t_s: float) -> HvacOverride:
+        return self.car.poll(t_s)
+
+    def exchange(self, state: VehicleState) -> DecodedState:
+        self.car.publish(state)
+        return self.stack.poll(state.t_s)
+
+    def send_command(self, cmd: HvacCommand, t_s: float | None = None) -> bool:
+        return self.stack.send_command(cmd, t_s)
+
+    def summary(self) -> dict:
+        """Counts for a run summary / tick log (all deterministic for a given run)."""
+        return {
+            "channel": self.channel,
+            "state_frames": self.stack.decoder.stats.as_dict(),
+            "command_frames": self.car.commands.stats.as_dict(),
+            "watchdog_trips": self.car.watchdog.trips,
+            "watchdog_tripped_s": round(self.car.watchdog.tripped_s, 6),
+            "stack_encode_errors": self.stack.link_stats.encode_errors,
+            "car_encode_errors": self.car.link_stats.encode_errors,
+            "log_path": str(self.stack.log.path) if self.stack.log is not None else None,
+        }
+
+    def close(self) -> None:
+        self.car.close()
+        self.stack.close()
+
+    def __enter__(self) -> CanSimBridge:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
