@@ -207,6 +207,8 @@ class RerunRecorder:
         self.rows = 0
         self.previews = 0
         self.ignored_keys: dict[str, int] = {}
+        self.sink_error = ""
+        self._flush_timeout_s = 2.0 if connect_addr is not None else 1e38
         self.closed = False
 
     # -- logging ---------------------------------------------------------------------------
@@ -293,13 +295,19 @@ class RerunRecorder:
         self._pending = 0
 
     def close(self) -> None:
-        """Flush and close the sinks (the .rrd is complete after this). Idempotent."""
+        """Flush and close the sinks (the .rrd is complete after this). Idempotent; never
+        raises: an unreachable viewer is reported in ``sink_error`` (and costs a few seconds
+        of rerun's reconnect attempts) while the file is still completed."""
         if self.closed:
             return
-        self.flush()
-        self.rec.flush()
-        self.rec.disconnect()
         self.closed = True
+        try:
+            self.flush()
+            self.rec.flush(timeout_sec=self._flush_timeout_s)
+        except Exception as exc:  # rerun raises RuntimeError from its gRPC client
+            self.sink_error = str(exc)
+        finally:
+            self.rec.disconnect()
 
     def __enter__(self) -> RerunRecorder:
         return self
