@@ -43,9 +43,10 @@ def bench_recorder(ticks: int, flush_every: int | None, out: Path, preview_bar_e
     kw = {} if preview_bar_every is None else {"preview_bar_every": preview_bar_every}
     rec = RerunRecorder(out, flush_every=flush_every, **kw)
     t_open = time.perf_counter() - t_all
+    rows = [_row(k) for k in range(ticks)]  # built outside the timed loop
+    cpu0 = time.process_time()
     t_loop = time.perf_counter()
-    for k in range(ticks):
-        row = _row(k)
+    for k, row in enumerate(rows):
         t1 = time.perf_counter()
         rec.log_row(row["t_s"], row)
         if k % 10 == 0:
@@ -55,6 +56,7 @@ def bench_recorder(ticks: int, flush_every: int | None, out: Path, preview_bar_e
     t_close = time.perf_counter()
     rec.close()
     close_s = time.perf_counter() - t_close
+    cpu_s = time.process_time() - cpu0  # all threads of this process, incl. rerun's encoder
     per_call.sort()
     mean_us = (loop_s + close_s) / ticks * 1e6  # amortised: includes every flush and the close
     return {
@@ -63,6 +65,7 @@ def bench_recorder(ticks: int, flush_every: int | None, out: Path, preview_bar_e
         "preview_bar_every": rec.preview_bar_every,
         "open_ms": round(t_open * 1e3, 2),
         "mean_us_per_tick": round(mean_us, 2),
+        "cpu_us_per_tick": round(cpu_s / ticks * 1e6, 2),
         "median_us_log_call": round(per_call[len(per_call) // 2], 2),
         "p99_us_log_call": round(per_call[int(0.99 * len(per_call))], 2),
         "max_us_log_call": round(per_call[-1], 1),
@@ -116,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         fr = r["fraction_of_tick"]
         print(f"  = {100 * fr['100us']:.1f} % of a 100 us tick, {100 * fr['1000us']:.2f} % of a 1 ms tick "
               f"(target < {100 * TARGET_FRACTION:.0f} %)")
+        print(f"  process CPU (all threads, incl. rerun's background encoding): {r['cpu_us_per_tick']} us/tick")
         print(f"  close {r['close_ms']} ms, .rrd {r['rrd_bytes'] / 1e6:.2f} MB; "
               f"unbatched rr.log: {r['unbatched_rr_log_us_per_tick']} us/tick")
     return 0

@@ -222,25 +222,27 @@ class RerunRecorder:
         t = _as_float(t_s)
         if t is None:
             return
+        times, values, isfinite = self._t, self._v, math.isfinite
         for key, val in row.items():
-            if key == TRACE_TIME_KEY:
-                continue
-            if key not in ENTITIES:
-                self.ignored_keys[key] = self.ignored_keys.get(key, 0) + 1
+            t_list = times.get(key)
+            if t_list is None:
+                if key != TRACE_TIME_KEY:
+                    self.ignored_keys[key] = self.ignored_keys.get(key, 0) + 1
                 continue
             if key == "strategy":
-                if val is None:
-                    continue
-                s = str(val)
-                self._t["strategy"].append(t)
-                self._v["strategy"].append(s)
-                self._t["strategy_code"].append(t)
-                self._v["strategy_code"].append(float(STRATEGY_CODES.get(s, -1)))
+                if val is not None:
+                    self._add_strategy(t, str(val))
                 continue
-            x = _as_float(val)
-            if x is not None:
-                self._t[key].append(t)
-                self._v[key].append(x)
+            if val.__class__ is float:  # the common case, without the generic conversion
+                if not isfinite(val):
+                    continue
+                x = val
+            else:
+                x = _as_float(val)
+                if x is None:
+                    continue
+            t_list.append(t)
+            values[key].append(x)
         self._row_t.append(t)
         self.rows += 1
         self._pending += 1
@@ -260,23 +262,35 @@ class RerunRecorder:
         self._preview_calls += 1
         self._ahead_t.append(t)
         self._ahead_v.extend(preview.speed_at(preview.t0_s + a) for a in PREVIEW_AHEAD_S)
-        s = str(preview.strategy)
+        self._add_strategy(t, str(preview.strategy))
+        self.previews += 1
+
+    def _add_strategy(self, t: float, s: str) -> None:
         self._t["strategy"].append(t)
         self._v["strategy"].append(s)
         self._t["strategy_code"].append(t)
         self._v["strategy_code"].append(float(STRATEGY_CODES.get(s, -1)))
-        self.previews += 1
 
     def flush(self) -> None:
         """Send the buffered columns (one send_columns per entity; the time column is built
         once for the columns present in every row)."""
-        row_t = self._row_t
-        shared = [rr.TimeColumn(TIMELINE, duration=np.asarray(row_t, dtype=np.float64))] if row_t else None
+        built: list[tuple[list[float], list]] = []  # columns on the same times share one index
+
+        def index(ts: list[float]) -> list:
+            for t_list, idx in built:
+                if t_list == ts:
+                    return idx
+            idx = [rr.TimeColumn(TIMELINE, duration=np.asarray(ts, dtype=np.float64))]
+            built.append((ts, idx))
+            return idx
+
+        if self._row_t:
+            index(self._row_t)
         for key, ts in self._t.items():
             if not ts:
                 continue
             e = ENTITIES[key]
-            idx = shared if ts == row_t else [rr.TimeColumn(TIMELINE, duration=np.asarray(ts, dtype=np.float64))]
+            idx = index(ts)
             vals = self._v[key]
             cols = rr.TextLog.columns(text=vals) if e.kind == "text" else \
                 rr.Scalars.columns(scalars=np.asarray(vals, dtype=np.float64))
@@ -287,8 +301,7 @@ class RerunRecorder:
             n = len(PREVIEW_AHEAD_S)
             cols = rr.Scalars.columns(scalars=np.asarray(self._ahead_v, dtype=np.float64)).partition(
                 [n] * len(self._ahead_t))
-            self.rec.send_columns(PREVIEW_AHEAD_PATH, indexes=[rr.TimeColumn(
-                TIMELINE, duration=np.asarray(self._ahead_t, dtype=np.float64))], columns=cols)
+            self.rec.send_columns(PREVIEW_AHEAD_PATH, indexes=index(self._ahead_t), columns=cols)
             self._ahead_t = []
             self._ahead_v = []
         self._row_t = []
