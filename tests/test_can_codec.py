@@ -195,6 +195,12 @@ def test_dbc_mismatch_is_refused(tmp_path: Path):
     broken.write_text(text.replace("SG_ CoolantTemp", "SG_ CoolantTmp"))
     with pytest.raises(DbcMismatchError, match="EH_Thermal.CoolantTemp"):
         load_dbc(broken)
+    moved = tmp_path / "moved.dbc"  # counter moved off bits 52..55 of the thermal frame
+    moved.write_text(text.replace(" SG_ Counter : 52|4@1+ (1,0) [0|15] \"\" STACK\n SG_ Checksum : 56|8@1+ (1,0) [0|255] \"\" STACK\n\nBO_ 708",
+                                  " SG_ Counter : 48|4@1+ (1,0) [0|15] \"\" STACK\n SG_ Checksum : 56|8@1+ (1,0) [0|255] \"\" STACK\n\nBO_ 708"))
+    assert moved.read_text() != text
+    with pytest.raises(DbcMismatchError, match="EH_Thermal Counter/Checksum"):
+        load_dbc(moved)
     with pytest.raises(FileNotFoundError):
         load_dbc(tmp_path / "missing.dbc")
     junk = tmp_path / "junk.dbc"

@@ -166,7 +166,7 @@ class _FrameChecker:
         if frame_checksum(fid, data) != data[CHECKSUM_BYTE]:
             st.dropped["checksum"] += 1
             return "checksum", name, None
-        counter = (data[6] >> 4) & 0x0F  # Counter: bits 52..55
+        counter = (data[6] >> 4) & 0x0F  # Counter: bits 52..55 (COUNTER_START_BIT, checked by load_dbc)
         last = self._last_counter.get(fid)
         last_t = self._last_good_t.get(fid)
         self._last_counter[fid] = counter

@@ -16,6 +16,7 @@ import cantools
 
 DBC_RESOURCE = "ecoheat.dbc"
 CHECKSUM_BYTE = 7  # byte index of the CRC; bytes 0..6 are covered
+COUNTER_START_BIT = 52  # 4-bit rolling counter = high nibble of byte 6
 COUNTER_MODULO = 16
 
 # Messages and signals the stack depends on; a DBC lacking any of them is refused.
@@ -104,7 +105,8 @@ def load_dbc(path: str | Path | None = None) -> cantools.database.can.Database:
             raise DbcMismatchError(f"{path}: {msg_name} must be a standard-ID frame with DLC 8")
         chk = msg.get_signal_by_name("Checksum")
         cnt = msg.get_signal_by_name("Counter")
-        if chk.start != 8 * CHECKSUM_BYTE or chk.length != 8 or cnt.length != 4:
+        if (chk.start != 8 * CHECKSUM_BYTE or chk.length != 8 or cnt.start != COUNTER_START_BIT
+                or cnt.length != 4 or chk.byte_order != "little_endian" or cnt.byte_order != "little_endian"):
             raise DbcMismatchError(f"{path}: {msg_name} Counter/Checksum layout differs from the spec")
     return db
 
