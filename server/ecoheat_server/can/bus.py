@@ -41,6 +41,7 @@ DEFAULT_CHANNEL = "ecoheat"
 DEFAULT_WATCHDOG_S = 0.5  # > 4 missed 100 ms command frames: the stack has stalled
 MAX_FRAMES_PER_POLL = 10_000  # bound the drain so a flooded bus cannot hang a tick
 _CYCLE_EPS_S = 1e-6
+_TIME_EPS_S = 1e-9  # float slack on tick times (0.1 k is not exact in binary)
 
 
 class CanBusError(RuntimeError):
@@ -242,7 +243,7 @@ class CanVehicleLink(_Link):
             return HvacOverride(t_s=t_s, active=False, command=None, watchdog_tripped=False, age_s=math.inf,
                                 reason="no command yet")
         age = t_s - latest.command.t_s
-        if age > self.watchdog_s:
+        if age > self.watchdog_s + _TIME_EPS_S:
             if not prev_tripped:
                 wd.trips += 1
             return HvacOverride(t_s=t_s, active=False, command=None, watchdog_tripped=True, age_s=age,

@@ -35,6 +35,7 @@ DROP_REASONS = ("not_data", "dlc", "checksum", "counter", "range")
 OK = "ok"
 UNKNOWN_ID = "unknown_id"
 
+_TIME_EPS_S = 1e-9  # float slack on tick times (0.1 k is not exact in binary)
 _PCT_PER_FRACTION = 100.0  # SOC is a percentage on the bus and a 0..1 fraction in the core
 
 
@@ -262,7 +263,7 @@ class VehicleStateDecoder:
         out = []
         for key, m in STATE_SIGNALS.items():
             ft = self._frame_t.get(m.message)
-            if ft is None or t_s - ft > self.timeouts_s[m.message]:
+            if ft is None or t_s - ft > self.timeouts_s[m.message] + _TIME_EPS_S:
                 out.append(key)
         return tuple(out)
 
