@@ -153,3 +153,30 @@ def test_preview_ahead_interpolates(tmp_path):
     # speed i at t0 + 2 i s: the planned speed a seconds ahead is a / 2
     assert got[PREVIEW_AHEAD_PATH]["v"][0] == pytest.approx([a / 2 for a in PREVIEW_AHEAD_S])
     assert len(got[PREVIEW_PATH]["v"]) == 1
+
+
+def test_can_log_replay_into_rerun(tmp_path):
+    """A decoded CAN drive log reviewed in Rerun: speed and the stale flag come through."""
+    from ecoheat_core.types import VehicleState
+    from ecoheat_server.can import CanSimBridge, replay_can_log
+    from ecoheat_server.rerun_log import vehicle_state_row
+
+    with CanSimBridge(log=tmp_path / "d.blf") as br:
+        for k in range(20):
+            t = 0.1 * k
+            st = VehicleState(t_s=t, speed_mps=float(k), engine_speed_rpm=0.0, engine_on=False, maf_gps=0.0,
+                              lambda_ratio=1.0, coolant_c=60.0, cabin_c=15.0, t_ain_c=30.0, ambient_c=0.0, soc=0.5,
+                              tsp_c=23.0, w_bl_pct=40.0, position_m=0.0)
+            if k < 10:  # the car goes silent after 0.9 s; the stack keeps ticking
+                br.exchange(st)
+            else:
+                br.stack.poll(t)
+    rep = replay_can_log(tmp_path / "d.blf", t_end_s=1.9)
+    assert len(rep.states) == 20
+    with RerunRecorder(tmp_path / "d.rrd") as rec:
+        for s in rep.states:
+            rec.log_row(s.state.t_s, vehicle_state_row(s.state))
+    got = read_rrd(tmp_path / "d.rrd")
+    assert np.ravel(got[ENTITIES["v_mps"].path]["v"])[:10] == pytest.approx(range(10), abs=0.01)
+    valid = np.ravel(got[ENTITIES["vehicle_valid"].path]["v"])
+    assert valid[0] == 1.0 and valid[-1] == 0.0  # stale at the end -> invalid

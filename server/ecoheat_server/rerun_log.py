@@ -23,7 +23,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ecoheat_core.types import SpeedPreview
+from ecoheat_core.types import SpeedPreview, VehicleState
 
 TIMELINE = "sim_time"
 # Rows per send_columns batch. Each flush costs ~0.1 ms per entity whatever its length, so a
@@ -67,6 +67,7 @@ ENTITIES: dict[str, Entity] = {
     "beta": Entity("/solver/beta/beta", "beta [-]"),
     "solve_ms": Entity("/solver/timing/solve_ms", "MPC solve [ms]"),
     "fallback": Entity("/solver/status/fallback", "fallback [0/1]"),
+    "vehicle_valid": Entity("/solver/status/vehicle_valid", "vehicle state valid (CAN fresh) [0/1]"),
     # planner
     "strategy": Entity("/planner/strategy", "EAD strategy", kind="text"),
     "strategy_code": Entity("/planner/strategy_code", "strategy (0 none,1 cruise,2 up,3 down,4 stop)"),
@@ -76,6 +77,17 @@ PREVIEW_AHEAD_PATH = "/speed/preview_ahead"  # Scalars: planned speed [m/s] at f
 PREVIEW_AHEAD_S = (5.0, 10.0, 20.0, 30.0)  # look-aheads plotted next to v (every preview)
 PREVIEW_BAR_EVERY = 10  # a bar chart costs ~0.2-0.6 ms: one full-shape snapshot every 10 previews
 TRACE_TIME_KEY = "t_s"
+
+
+# VehicleState field -> trace column (what a CAN log or the stack's input can show)
+_STATE_COLUMNS = {"speed_mps": "v_mps", "engine_speed_rpm": "engine_speed_rpm", "engine_on": "engine_on",
+                  "soc": "soc", "coolant_c": "coolant_c", "cabin_c": "cabin_c", "t_ain_c": "t_ain_c",
+                  "tsp_c": "tsp_c", "w_bl_pct": "w_bl_pct", "ambient_c": "ambient_c", "valid": "vehicle_valid"}
+
+
+def vehicle_state_row(state: VehicleState) -> dict[str, float | bool]:
+    """The trace columns a VehicleState provides (e.g. a decoded CAN snapshot), for log_row."""
+    return {col: getattr(state, f) for f, col in _STATE_COLUMNS.items()}
 
 
 class RerunError(RuntimeError):

@@ -164,10 +164,12 @@ class LogReplay:
 
 
 def iter_ticks(messages: Iterable[can.Message], tick_s: float, decoder: VehicleStateDecoder,
-               t0_s: float | None = None) -> Iterator[tuple[float, DecodedState, list[can.Message]]]:
+               t0_s: float | None = None, t_end_s: float | None = None,
+               ) -> Iterator[tuple[float, DecodedState, list[can.Message]]]:
     """Feed received frames into ``decoder`` in time order and yield ``(t_s, snapshot, tx)`` at
-    every tick ``t0_s + k * tick_s`` up to the last frame; ``tx`` are the frames the stack sent
-    (``is_rx=False``) in that tick."""
+    every tick ``t0_s + k * tick_s`` (default t0: the first frame) up to the last frame, or on
+    to ``t_end_s`` (a car that went silent shows up as stale); ``tx`` are the frames the stack
+    sent (``is_rx=False``) in that tick."""
     if not (tick_s > 0 and math.isfinite(tick_s)):
         raise ValueError(f"tick_s must be > 0, got {tick_s!r}")
     it = iter(messages)
@@ -176,7 +178,7 @@ def iter_ticks(messages: Iterable[can.Message], tick_s: float, decoder: VehicleS
         return
     t0 = pending.timestamp if t0_s is None else t0_s
     k = 0
-    while pending is not None:
+    while pending is not None or (t_end_s is not None and t0 + k * tick_s <= t_end_s + 1e-9):
         t = t0 + k * tick_s
         tx = []
         while pending is not None and pending.timestamp <= t + 1e-9:
@@ -190,7 +192,8 @@ def iter_ticks(messages: Iterable[can.Message], tick_s: float, decoder: VehicleS
 
 
 def replay_can_log(path: str | Path, tick_s: float = 0.1, *, strict: bool = False,
-                   decoder: VehicleStateDecoder | None = None) -> LogReplay:
+                   decoder: VehicleStateDecoder | None = None, t0_s: float | None = None,
+                   t_end_s: float | None = None) -> LogReplay:
     """Replay a drive log: received frames -> VehicleState snapshots every ``tick_s``; sent
     frames -> the commands. With ``strict=False`` a damaged log replays up to the fault and the
     result's ``error`` says what went wrong."""
@@ -198,7 +201,7 @@ def replay_can_log(path: str | Path, tick_s: float = 0.1, *, strict: bool = Fals
     dec = decoder or VehicleStateDecoder()
     cmd_dec = HvacCommandDecoder()
     out = LogReplay(error=log.error)
-    for _, snap, tx in iter_ticks(log.messages, tick_s, dec):
+    for _, snap, tx in iter_ticks(log.messages, tick_s, dec, t0_s, t_end_s):
         out.states.append(snap)
         for m in tx:
             if cmd_dec.feed(m) == OK:
