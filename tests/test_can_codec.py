@@ -196,8 +196,9 @@ def test_dbc_mismatch_is_refused(tmp_path: Path):
     with pytest.raises(DbcMismatchError, match="EH_Thermal.CoolantTemp"):
         load_dbc(broken)
     moved = tmp_path / "moved.dbc"  # counter moved off bits 52..55 of the thermal frame
-    moved.write_text(text.replace(" SG_ Counter : 52|4@1+ (1,0) [0|15] \"\" STACK\n SG_ Checksum : 56|8@1+ (1,0) [0|255] \"\" STACK\n\nBO_ 708",
-                                  " SG_ Counter : 48|4@1+ (1,0) [0|15] \"\" STACK\n SG_ Checksum : 56|8@1+ (1,0) [0|255] \"\" STACK\n\nBO_ 708"))
+    head, thermal = text.split("BO_ 704 EH_Thermal", 1)
+    thermal, tail = thermal.split("BO_ 708", 1)
+    moved.write_text(head + "BO_ 704 EH_Thermal" + thermal.replace("Counter : 52|4", "Counter : 48|4") + "BO_ 708" + tail)
     assert moved.read_text() != text
     with pytest.raises(DbcMismatchError, match="EH_Thermal Counter/Checksum"):
         load_dbc(moved)
