@@ -214,3 +214,14 @@ def test_sim_bridge_closed_loop(tmp_path):
         assert s["watchdog_trips"] == 0 and s["state_frames"]["accepted_by_frame"]["EH_Powertrain"] == 30
         assert other.stack.decoder.stats.fed == 0
     assert read_can_log(tmp_path / "sim.blf").complete
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_log_survives_any_channel_name(tmp_path, suffix):
+    """A virtual channel name ending in many digits once overflowed the BLF channel field."""
+    path = tmp_path / f"c{suffix}"
+    with CanLogWriter(path) as w:
+        for ch in ("ecoheat-sim-12345678", 7, None, "vcan0"):
+            w.log(can.Message(arbitration_id=0x1A0, data=bytes(8), is_extended_id=False, channel=ch), 0.0)
+    assert w.errors == 0 and w.count == 4
+    assert len(read_can_log(path).messages) == 4

@@ -318,6 +318,8 @@ class CanSimBridge:
             "stack_encode_errors": self.stack.link_stats.encode_errors,
             "car_encode_errors": self.car.link_stats.encode_errors,
             "log_path": str(self.stack.log.path) if self.stack.log is not None else None,
+            "log_frames": self.stack.log.count if self.stack.log is not None else 0,
+            "log_errors": self.stack.log.errors if self.stack.log is not None else 0,
         }
 
     def close(self) -> None:

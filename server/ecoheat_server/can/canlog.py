@@ -59,19 +59,29 @@ class CanLogWriter:
         self._writer = open_log_writer(self.path)
         self._is_blf = self.path.suffix.lower() == ".blf"
         self.count = 0
+        self.errors = 0
+        self.last_error = ""
         self.closed = False
 
     def log(self, msg: can.Message, t_s: float | None = None, is_rx: bool = True) -> None:
+        """Write a copy of ``msg`` stamped ``t_s`` (default: its own timestamp). Never raises: a
+        write failure is counted in ``errors`` / ``last_error`` (the drive goes on)."""
         if self.closed:
             return
-        if t_s is not None or msg.is_rx != is_rx:
-            msg = can.Message(timestamp=msg.timestamp if t_s is None else float(t_s),
-                              arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
-                              is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
-                              dlc=msg.dlc, data=msg.data, is_rx=is_rx, channel=msg.channel)
-        if self._is_blf and self.count == 0 and msg.timestamp < _BLF_MIN_EPOCH_S:
+        # channel=None: the writers log channel 1; a bus' channel *name* (e.g. a virtual channel
+        # "ecoheat-sim-1234567") would otherwise be parsed into a BLF channel number and overflow.
+        copy = can.Message(timestamp=msg.timestamp if t_s is None else float(t_s),
+                           arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                           is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
+                           dlc=msg.dlc, data=msg.data, is_rx=is_rx, channel=None)
+        if self._is_blf and self.count == 0 and copy.timestamp < _BLF_MIN_EPOCH_S:
             self._writer.start_timestamp = 0.0  # keep simulation times absolute (see above)
-        self._writer.on_message_received(msg)
+        try:
+            self._writer.on_message_received(copy)
+        except Exception as exc:  # struct.error / OSError (disk full) from the writer
+            self.errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            return
         self.count += 1
 
     def close(self) -> None:
