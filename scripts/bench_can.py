@@ -11,10 +11,13 @@ import json
 import math
 import platform
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
 from ecoheat_core.types import HvacCommand, VehicleState
-from ecoheat_server.can.bus import CanStackLink, CanVehicleLink
+from ecoheat_server.can.bus import CanSimBridge, CanStackLink, CanVehicleLink
+from ecoheat_server.can.canlog import replay_can_log
 from ecoheat_server.can.codec import VehicleStateDecoder, VehicleStateEncoder
 
 DECODE_TARGET_FPS = 10_000
@@ -64,6 +67,7 @@ def bench(ticks: int, repeats: int = 3) -> dict:
         stack.close()
     tick_us.sort()
     best = max(decode_fps)
+    replay = bench_replay(600.0)
     return {
         "frames": len(frames),
         "decode_frames_per_s": round(best),
@@ -75,8 +79,31 @@ def bench(ticks: int, repeats: int = 3) -> dict:
         "snapshot_us": round(snap_us, 2),
         "sim_tick_over_virtual_bus_us_median": round(tick_us[len(tick_us) // 2], 1),
         "sim_tick_over_virtual_bus_us_p99": round(tick_us[int(0.99 * len(tick_us))], 1),
+        **replay,
         "python": platform.python_version(),
     }
+
+
+def bench_replay(drive_s: float) -> dict:
+    """Record a drive over the sim bridge to BLF, then time replay_can_log (10 Hz ticks)."""
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "drive.blf"
+        n = int(round(drive_s / 0.1))
+        t0 = time.perf_counter()
+        with CanSimBridge(log=path) as br:
+            for k in range(n):
+                t = 0.1 * k
+                br.car_override(t)
+                br.exchange(_state(t))
+                br.send_command(HvacCommand(t_s=t, tsp_c=21.0, w_bl_pct=50.0), t)
+        record_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rep = replay_can_log(path, tick_s=0.1)
+        replay_s = time.perf_counter() - t0
+        assert rep.error is None and len(rep.states) == n
+        return {"replay_drive_s": drive_s, "replay_log_frames": rep.state_stats["fed"] + rep.command_stats["fed"],
+                "replay_log_bytes": path.stat().st_size, "record_drive_s_wall": round(record_s, 3),
+                "replay_s_wall": round(replay_s, 3)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"encode: {r['encode_frames_per_s']:,} frames/s; snapshot: {r['snapshot_us']} us")
         print(f"sim tick over the virtual bus (car poll+publish, stack poll+command): "
               f"median {r['sim_tick_over_virtual_bus_us_median']} us, p99 {r['sim_tick_over_virtual_bus_us_p99']} us")
+        print(f"CAN log replay of a {r['replay_drive_s']:.0f} s drive ({r['replay_log_frames']:,} frames, "
+              f"{r['replay_log_bytes'] / 1e3:.0f} kB BLF): {r['replay_s_wall']} s (recording it: {r['record_drive_s_wall']} s)")
     return 0
 
 
