@@ -11,6 +11,7 @@ services:
     environment:
       # Bearer token for everything that changes the session or the car; refuse to start without.
       ECOHEAT_TOKEN: ${ECOHEAT_TOKEN:?set ECOHEAT_TOKEN to a secret bearer token}
+      HOME: /tmp  # the root filesystem is read-only; caches go to the tmpfs
     ports:
       # Host loopback only by default. To let tablets on the LAN reach it, use "8000:8000"
       # (tablets are read-only; control still needs the token).
