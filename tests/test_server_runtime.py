@@ -132,8 +132,8 @@ def test_paced_run_in_its_thread_stops_on_request(tmp_path):
 
 
 def test_unavailable_modes_say_what_they_need():
-    with pytest.raises(SourceUnavailable, match="CAN adapter"):
-        make_source(RunParams(mode="live"), end_s=None)
+    with pytest.raises(SourceUnavailable, match="live mode: cannot open CAN bus"):
+        make_source(RunParams(mode="live", can_channel="nocan-ecoheat-test"), end_s=None)
     with pytest.raises(SourceUnavailable, match="V2I feed"):
         make_source(RunParams(driving="ead"), end_s=None)
     with pytest.raises(SourceUnavailable, match="unknown scenario"):
@@ -147,7 +147,8 @@ def serve_args(*argv):
 
 
 @pytest.mark.parametrize("argv, word", [
-    (("--mode", "live"), "CAN adapter"),
+    (("--mode", "live", "--can-channel", "nocan-ecoheat-test"), "cannot open CAN bus"),
+    (("--mode", "live", "--speedup", "2"), "real time"),
     (("--mode", "replay"), "needs --replay"),
     (("--replay", "/nonexistent.jsonl"), "not found"),
     (("--speedup", "0"), "speedup"),

@@ -295,6 +295,7 @@ class Runtime:
         reason = "finished"
         last: TickOutput | None = None
         k = 0
+        apply = getattr(self.source, "apply", None)
         try:
             if self.log_path is not None:  # inside the try: an unwritable log fails the run
                 writer = TickLogWriter(self.log_path, mode=self.params.mode,
@@ -310,6 +311,8 @@ class Runtime:
                 if inp is None:
                     break
                 out = self.stack.step(inp)
+                if apply is not None:
+                    apply(out, inp.t_s)
                 t1 = time.perf_counter()
                 self.step_s.append(t1 - t0)
                 if out.diagnostics.get("replanned"):
@@ -340,6 +343,12 @@ class Runtime:
             self.error = f"{type(exc).__name__}: {exc}"
             self.state = reason = "failed"
         finally:
+            close = getattr(self.source, "close", None)
+            if close is not None:
+                try:
+                    close(self.t_s)
+                except Exception as exc:  # report, the run is over anyway
+                    self.error = self.error or f"closing the source: {type(exc).__name__}: {exc}"
             if writer is not None:
                 writer.close(reason if self.error is None else f"failed: {self.error}")
 

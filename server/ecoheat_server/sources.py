@@ -2,7 +2,8 @@
 
 A source is asked once per tick: ``read(k, t_s, last) -> TickInput | None`` (``None`` = the run is
 over), where ``last`` is the stack's previous ``TickOutput`` (the advice and HVAC command in force,
-which the simulated car and driver react to).
+which the simulated car and driver react to). Optional hooks: ``apply(out, t_s)`` right after the
+stack's step (live: send the HVAC command over CAN), ``close(t_s)`` at the end of the run.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ class RunParams:
     speedup: float = 1.0  # wall-clock pacing; ignored by headless replay
     soc0: float | None = None  # None: the plant's calibrated initial state
     cabin0_c: float | None = None
+    can_interface: str = "socketcan"  # live mode: python-can interface ("virtual" for tests)
+    can_channel: str = "can0"
 
 
 SCENARIOS = ("default",)
@@ -100,14 +103,38 @@ class ReplaySource:
 
 
 class LiveSource:
-    """Vehicle signals from CAN and V2I from a feed: needs the CAN adapter (the CAN issue)."""
+    """The car: vehicle signals from CAN (``ecoheat_server.can.CanStackLink``), HVAC commands back
+    over CAN after every step. A stale or never-received signal gives ``valid=False`` (the stack
+    then falls back); an invalid HVAC command releases the override, so the car's own HVAC
+    setting is in force. No V2I feed yet (``v2i=None``)."""
 
-    def __init__(self, params: RunParams, **_: object) -> None:
+    def __init__(self, params: RunParams, *, link=None) -> None:
         try:
-            import ecoheat_server.can  # noqa: F401  (built by the CAN issue)
+            from ecoheat_server.can import CanBusError, CanStackLink
         except ImportError:
             raise SourceUnavailable(
                 "live mode needs the CAN adapter (ecoheat_server.can, the CAN issue), which is "
                 "not installed in this build; use --mode sim or --replay LOG") from None
-        raise SourceUnavailable("live mode: the CAN adapter is present but not wired into the "
-                                "runtime yet")
+        if link is None:
+            try:
+                link = CanStackLink.open(params.can_interface, params.can_channel)
+            except CanBusError as exc:
+                raise SourceUnavailable(f"live mode: {exc}") from None
+        self.link = link
+        self.commands_sent = 0
+        self.send_failures = 0
+
+    def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
+        snap = self.link.poll(t_s)
+        return TickInput(t_s=t_s, vehicle=snap.state, v2i=None)
+
+    def apply(self, out: TickOutput, t_s: float) -> None:
+        ok = self.link.send_command(out.hvac, t_s, override=out.hvac.valid)
+        self.commands_sent += ok
+        self.send_failures += not ok
+
+    def close(self, t_s: float) -> None:
+        try:
+            self.link.release(t_s)  # hand the HVAC back to the car
+        finally:
+            self.link.close()

@@ -27,6 +27,9 @@ def add_arguments(p) -> None:
     p.add_argument("--driving", choices=("baseline", "ead"), default="baseline")
     p.add_argument("--seed", type=int, default=0, help="driver model seed")
     p.add_argument("--replay", metavar="LOG", default=None, help="serve a recorded tick log")
+    p.add_argument("--can-interface", default="socketcan",
+                   help="live mode: python-can interface (default socketcan)")
+    p.add_argument("--can-channel", default="can0", help="live mode: CAN channel (default can0)")
     p.add_argument("--log", default=None, help="tick log path (default runs/<time>-<mode>.jsonl)")
     p.add_argument("--runs-dir", default="runs", help="directory of tick logs")
     p.add_argument("--no-start", action="store_true",
@@ -82,8 +85,11 @@ def build(args):
     if not (-40 <= args.ambient_c <= 40):
         raise CliError("--ambient-c must be within -40..40 C")
     replay_log = None
+    if mode == "live" and args.speedup != 1.0:
+        raise CliError("--speedup applies to sim and replay only (live runs in real time)")
     params = RunParams(mode=mode, ambient_c=args.ambient_c, heating=args.heating,
-                       driving=args.driving, seed=args.seed, speedup=args.speedup)
+                       driving=args.driving, seed=args.seed, speedup=args.speedup,
+                       can_interface=args.can_interface, can_channel=args.can_channel)
     try:
         if replay_log is None and args.replay:
             replay_log = read_ticklog(args.replay)
@@ -95,7 +101,10 @@ def build(args):
             make_stack(params_from_header(replay_log.header))
         else:
             _, end_s = make_stack(params)
-            make_source(params, end_s=end_s)  # live mode says what it needs here
+            probe = make_source(params, end_s=end_s)  # live mode says what it needs here
+            close = getattr(probe, "close", None)
+            if close is not None:  # live: the bus opens; release it until the run starts
+                close(0.0)
         settings = Settings.from_env(host=args.host, port=args.port,
                                      runs_dir=Path(args.runs_dir))
     except (TickLogError, SourceUnavailable, ValueError) as exc:

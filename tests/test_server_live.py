@@ -1,0 +1,123 @@
+"""Live mode over CAN (python-can virtual bus): the simulated Prius plays the car behind a
+``CanVehicleLink``; the runtime's ``LiveSource`` reads it and sends the stack's HVAC commands back."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import uuid
+
+import pytest
+
+from ecoheat_core.heating.constant import ConstantHeating
+from ecoheat_core.types import HvacCommand
+from ecoheat_core.vehicle.plant import Prius
+from ecoheat_server.can import CanVehicleLink
+from ecoheat_server.runtime import make_stack
+from ecoheat_server.sources import LiveSource, RunParams, SourceUnavailable
+
+
+class TwoDegreesWarmer(ConstantHeating):
+    """A controller whose command differs from the car's own setting, to see it arrive."""
+
+    def command(self, state, preview=None):
+        return HvacCommand(t_s=state.t_s, tsp_c=25.0, w_bl_pct=55.0, mode="eco")
+
+
+def drive(n_ticks: int, *, stack_alive=lambda k: True, heating=None):
+    channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
+    params = RunParams(mode="live", can_interface="virtual", can_channel=channel)
+    car = CanVehicleLink.open("virtual", channel)
+    plant = Prius(ambient_c=-5.0)
+    src = LiveSource(params)
+    stack, _ = make_stack(params)
+    if heating is not None:
+        stack.heating = heating
+    own = HvacCommand(t_s=0.0, tsp_c=23.0, w_bl_pct=40.0)  # the car's own HVAC setting
+    outs, overrides, last = [], [], None
+    try:
+        for k in range(n_ticks):
+            t = round(k * 0.1, 10)
+            ov = car.poll(t)
+            overrides.append(ov)
+            if k > 0:
+                plant.step(0.1, 0.5, ov.command if ov.active else own)
+            car.publish(dataclasses.replace(plant.sensors(), t_s=t))
+            if stack_alive(k):
+                inp = src.read(k, t, last)
+                last = stack.step(inp)
+                src.apply(last, t)
+                outs.append((inp, last))
+    finally:
+        src.close(n_ticks * 0.1)
+        car.close()
+    return outs, overrides, plant
+
+
+def test_live_source_reads_the_car_and_its_commands_reach_the_car():
+    outs, overrides, plant = drive(30, heating=TwoDegreesWarmer())
+    inp, out = outs[-1]
+    assert inp.vehicle.valid and out.valid
+    assert inp.vehicle.speed_mps == pytest.approx(plant.sensors().speed_mps, abs=0.1)
+    assert inp.vehicle.coolant_c == pytest.approx(plant.sensors().coolant_c, abs=1.0)
+    assert overrides[-1].active and overrides[-1].command.tsp_c == pytest.approx(25.0, abs=0.1)
+    assert plant.sensors().tsp_c == pytest.approx(25.0, abs=0.1)  # the car applied it
+
+
+def test_without_car_frames_the_stack_falls_back_and_releases_the_override():
+    channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
+    params = RunParams(mode="live", can_interface="virtual", can_channel=channel)
+    car = CanVehicleLink.open("virtual", channel)  # listens, never publishes
+    src = LiveSource(params)
+    stack, _ = make_stack(params)
+    try:
+        for k in range(3):
+            inp = src.read(k, k * 0.1, None)
+            out = stack.step(inp)
+            src.apply(out, k * 0.1)
+        assert not inp.vehicle.valid and math.isnan(inp.vehicle.speed_mps)
+        assert not out.valid and out.hvac.mode == "fallback"
+        ov = car.poll(0.25)
+        assert not ov.active and ov.reason == "released by the stack"
+    finally:
+        src.close(0.3)
+        car.close()
+
+
+def test_a_stalled_stack_lets_the_car_watchdog_release_the_override():
+    outs, overrides, plant = drive(40, stack_alive=lambda k: k < 20, heating=TwoDegreesWarmer())
+    assert overrides[19].active
+    assert not overrides[-1].active and overrides[-1].watchdog_tripped
+    assert plant.sensors().tsp_c == pytest.approx(23.0, abs=0.1)  # back to the car's own
+
+
+def test_live_without_a_can_bus_is_a_clear_error():
+    with pytest.raises(SourceUnavailable, match="cannot open CAN bus"):
+        LiveSource(RunParams(mode="live", can_interface="socketcan",
+                             can_channel=f"nocan{uuid.uuid4().hex[:6]}"))
+
+
+def test_runtime_in_live_mode_sends_after_each_step_and_releases_at_the_end(tmp_path):
+    from ecoheat_server.runtime import FreeClock, Runtime
+    from ecoheat_server.ticklog import read_ticklog
+
+    channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
+    params = RunParams(mode="live", can_interface="virtual", can_channel=channel)
+    car = CanVehicleLink.open("virtual", channel)
+    try:
+        stack, _ = make_stack(params)
+        src = LiveSource(params)
+        car.publish(Prius(ambient_c=-5.0).sensors())  # one set of frames at t = 0, then silence
+        rt = Runtime(params=params, stack=stack, source=src, clock=FreeClock(),
+                     log_path=tmp_path / "live.jsonl", max_ticks=20)
+        rt.run()
+        assert rt.state == "finished" and rt.error is None
+        assert src.commands_sent == 20
+        ticks = read_ticklog(tmp_path / "live.jsonl").ticks
+        assert ticks[0].input.vehicle.valid and ticks[0].output.valid
+        assert not ticks[-1].input.vehicle.valid  # frames went stale: the stack fell back
+        assert ticks[-1].output.hvac.mode == "fallback"
+        ov = car.poll(2.0)
+        assert not ov.active and ov.reason == "released by the stack"
+    finally:
+        car.close()
