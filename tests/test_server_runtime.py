@@ -182,3 +182,33 @@ def test_unwritable_log_fails_the_run_with_a_reason(tmp_path):
                  clock=FreeClock(), log_path=blocker / "sub" / "log.jsonl", max_ticks=3)
     rt.run()
     assert rt.state == "failed" and rt.error and rt.ticks == 0
+
+
+def test_replay_can_write_a_rerun_recording(recorded, tmp_path):
+    path, _, _ = recorded
+    rrd = tmp_path / "replay.rrd"
+    args = argparse.Namespace(log=str(path), out=None, tolerance=1e-9, json=False, rerun=str(rrd))
+    assert replay_cmd.run(args) == 0
+    assert rrd.stat().st_size > 1000
+    bad = argparse.Namespace(log=str(path), out=None, tolerance=1e-9, json=False,
+                             rerun=str(tmp_path / "nodir" / "x.rrd"))
+    with pytest.raises(CliError, match="--rerun"):
+        replay_cmd.run(bad)
+
+
+def test_session_writes_rerun_next_to_the_tick_log(tmp_path):
+    import time
+
+    from ecoheat_server.broadcast import Broadcaster
+    from ecoheat_server.session import Session
+
+    sess = Session(params=RunParams(speedup=50.0), broadcaster=Broadcaster(), runs_dir=tmp_path,
+                   rerun=True)
+    sess.start()
+    while sess.runtime.ticks < 20:
+        time.sleep(0.01)
+    sess.stop()
+    log_path = sess.runtime.log_path
+    assert read_ticklog(log_path).complete
+    assert log_path.with_suffix(".rrd").stat().st_size > 1000
+    assert sess.runtime.stats()["sink_errors"] == {}

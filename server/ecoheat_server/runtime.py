@@ -236,7 +236,7 @@ class Runtime:
     def __init__(self, *, params: RunParams, stack: AdvisoryStack, source, clock,
                  log_path: str | Path | None, on_frame: Callable[[dict], None] | None = None,
                  tick_hz: float = TICK_HZ, max_ticks: int | None = None,
-                 frame_hz: float = FRAME_HZ) -> None:
+                 frame_hz: float = FRAME_HZ, sinks: tuple = ()) -> None:
         self.params = params
         self.stack = stack
         self.source = source
@@ -245,6 +245,7 @@ class Runtime:
         self.tick_hz = tick_hz
         self.log_path = Path(log_path) if log_path else None
         self.on_frame = on_frame
+        self.sinks = tuple(sinks)  # e.g. RerunSink: tick(k, inp, out, extra), close(reason)
         self.max_ticks = max_ticks
         # frames on tick counts, not on measured wall time (jitter must not drop frames):
         # every n-th tick so that frames stay <= frame_hz at this clock's speedup
@@ -321,6 +322,8 @@ class Runtime:
                 extra = self.trip.update(k, inp.vehicle)
                 if writer is not None:
                     writer.tick(k, inp, out, extra)
+                for sink in self.sinks:
+                    sink.tick(k, inp, out, extra)
                 if collect:
                     self.outputs.append(out)
                 self.ticks, self.t_s, last = k + 1, inp.t_s, out
@@ -349,6 +352,11 @@ class Runtime:
                     close(self.t_s)
                 except Exception as exc:  # report, the run is over anyway
                     self.error = self.error or f"closing the source: {type(exc).__name__}: {exc}"
+            for sink in self.sinks:
+                try:
+                    sink.close(reason)
+                except Exception as exc:
+                    self.error = self.error or f"closing a sink: {type(exc).__name__}: {exc}"
             if writer is not None:
                 writer.close(reason if self.error is None else f"failed: {self.error}")
 
@@ -376,6 +384,7 @@ class Runtime:
             "last_preview_solve_ms": ms(self.last_timing_s.get("preview")),
             "last_heating_solve_ms": ms(self.last_timing_s.get("heating")),
             "frame_errors": self.frame_errors, "last_frame_error": self.last_frame_error,
+            "sink_errors": {type(x).__name__: x.error for x in self.sinks if getattr(x, "error", None)},
             "log_path": str(self.log_path) if self.log_path else None,
         }
 
@@ -411,7 +420,8 @@ def _comparable(out: TickOutput) -> dict:
     return d
 
 
-def replay_ticklog(log: TickLog, *, out_path: str | Path | None = None) -> ReplayResult:
+def replay_ticklog(log: TickLog, *, out_path: str | Path | None = None,
+                   sinks: tuple = ()) -> ReplayResult:
     """Run the recorded inputs of ``log`` through a fresh stack built from its header, as fast as
     possible, and compare every output with the recorded one: exact (floats round-trip through
     JSON), except wall-time measurements (``IGNORED_IN_REPLAY``), which are left out."""
@@ -422,7 +432,8 @@ def replay_ticklog(log: TickLog, *, out_path: str | Path | None = None) -> Repla
     params = params_from_header(log.header)
     stack, _ = make_stack(params)
     rt = Runtime(params=dataclasses.replace(params, mode="replay"), stack=stack,
-                 source=ReplaySource(log), clock=FreeClock(), log_path=out_path, on_frame=None)
+                 source=ReplaySource(log), clock=FreeClock(), log_path=out_path, on_frame=None,
+                 sinks=sinks)
     rt.run(collect=True)
     worst, where = 0.0, ""
     for rec, out in zip(log.ticks, rt.outputs or []):

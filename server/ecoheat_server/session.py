@@ -10,6 +10,7 @@ from pathlib import Path
 from ecoheat_server.broadcast import Broadcaster
 from ecoheat_server.runtime import (TICK_HZ, PacedClock, Runtime, make_source, make_stack,
                                     params_from_header)
+from ecoheat_server.sinks import RerunSink, SinkUnavailable
 from ecoheat_server.sources import RunParams, SourceUnavailable
 from ecoheat_server.ticklog import TickLog
 
@@ -25,12 +26,17 @@ def default_log_path(runs_dir: Path, mode: str) -> Path:
 
 class Session:
     def __init__(self, *, params: RunParams, broadcaster: Broadcaster, runs_dir: Path,
-                 replay_log: TickLog | None = None, log_path: Path | None = None) -> None:
+                 replay_log: TickLog | None = None, log_path: Path | None = None,
+                 rerun: bool = False, rerun_connect: str | None = None) -> None:
+        """``rerun``: write an .rrd next to each run's tick log; ``rerun_connect``: stream to a
+        Rerun viewer at ``host:port``."""
         self.params = params
         self.broadcaster = broadcaster
         self.runs_dir = Path(runs_dir)
         self.replay_log = replay_log
         self._first_log_path = log_path
+        self.rerun = rerun
+        self.rerun_connect = rerun_connect
         self.runtime: Runtime | None = None
         self._lock = threading.Lock()
 
@@ -46,11 +52,21 @@ class Session:
             run_params = params
         source = make_source(run_params, replay_log=self.replay_log,
                              end_s=None if params.mode != "sim" else end_s)
-        log_path = self._first_log_path or default_log_path(self.runs_dir, params.mode)
+        log_path = Path(self._first_log_path or default_log_path(self.runs_dir, params.mode))
+        sinks = []
+        if self.rerun or self.rerun_connect:
+            try:
+                sinks.append(RerunSink(log_path.with_suffix(".rrd") if self.rerun else None,
+                                       self.rerun_connect))
+            except SinkUnavailable as exc:
+                close = getattr(source, "close", None)
+                if close is not None:
+                    close(0.0)
+                raise SourceUnavailable(f"Rerun: {exc}") from None
         self._first_log_path = None
         return Runtime(params=run_params, stack=stack, source=source,
                        clock=PacedClock(params.speedup), log_path=log_path,
-                       on_frame=self.broadcaster.publish, tick_hz=TICK_HZ)
+                       on_frame=self.broadcaster.publish, tick_hz=TICK_HZ, sinks=tuple(sinks))
 
     def start(self, **changes) -> dict:
         with self._lock:

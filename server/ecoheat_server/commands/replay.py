@@ -16,6 +16,8 @@ def register(subparsers) -> None:
     p.add_argument("--tolerance", type=float, default=1e-9,
                    help="largest allowed |difference| between recorded and replayed outputs")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--rerun", metavar="PATH.rrd", default=None,
+                   help="write a Rerun recording of the replay")
     p.set_defaults(func=run)
 
 
@@ -28,8 +30,16 @@ def run(args) -> int:
         log = read_ticklog(args.log)
     except TickLogError as exc:
         raise CliError(str(exc)) from None
+    sinks = ()
+    if getattr(args, "rerun", None):
+        from ecoheat_server.sinks import RerunSink, SinkUnavailable
+
+        try:
+            sinks = (RerunSink(args.rerun),)
+        except SinkUnavailable as exc:
+            raise CliError(f"--rerun: {exc}") from None
     try:
-        result = replay_ticklog(log, out_path=args.out)
+        result = replay_ticklog(log, out_path=args.out, sinks=sinks)
     except SourceUnavailable as exc:
         raise CliError(f"{args.log}: cannot rebuild the recorded stack: {exc}") from None
     d = result.as_dict()
@@ -42,6 +52,9 @@ def run(args) -> int:
         print(f"outputs vs recorded: {same}")
         if d["out_path"]:
             print(f"replay tick log: {d['out_path']}")
+        for sink in sinks:
+            print(f"Rerun recording: {args.rerun} ({sink.recorder.rows} rows)"
+                  + (f"; error: {sink.error}" if sink.error else ""))
     if result.runtime.error:
         raise CliError(f"replay failed after {d['ticks']} ticks: {result.runtime.error}")
     if log.error:

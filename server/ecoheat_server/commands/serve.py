@@ -32,6 +32,10 @@ def add_arguments(p) -> None:
     p.add_argument("--can-channel", default="can0", help="live mode: CAN channel (default can0)")
     p.add_argument("--log", default=None, help="tick log path (default runs/<time>-<mode>.jsonl)")
     p.add_argument("--runs-dir", default="runs", help="directory of tick logs")
+    p.add_argument("--rerun", action="store_true",
+                   help="also write a Rerun recording (.rrd) next to each tick log")
+    p.add_argument("--rerun-connect", metavar="HOST:PORT", default=None,
+                   help="stream the Rerun recording to a viewer")
     p.add_argument("--no-start", action="store_true",
                    help="do not start the run at launch (start it with POST /api/session)")
 
@@ -109,8 +113,18 @@ def build(args):
                                      runs_dir=Path(args.runs_dir))
     except (TickLogError, SourceUnavailable, ValueError) as exc:
         raise CliError(str(exc)) from None
+    if args.rerun:
+        from ecoheat_server.rerun_log import RerunError, check_rrd_path
+
+        try:  # the first run's .rrd goes next to its tick log: refuse an unusable place now
+            Path(args.runs_dir).mkdir(parents=True, exist_ok=True)
+            check_rrd_path(Path(args.log).with_suffix(".rrd") if args.log
+                           else Path(args.runs_dir) / "check.rrd")
+        except (RerunError, OSError) as exc:
+            raise CliError(f"--rerun: {exc}") from None
     app = create_app(settings, params=params, replay_log=replay_log,
-                     autostart=not args.no_start, log_path=args.log)
+                     autostart=not args.no_start, log_path=args.log, rerun=args.rerun,
+                     rerun_connect=args.rerun_connect)
     return app, settings
 
 
