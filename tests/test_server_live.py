@@ -121,3 +121,22 @@ def test_runtime_in_live_mode_sends_after_each_step_and_releases_at_the_end(tmp_
         assert not ov.active and ov.reason == "released by the stack"
     finally:
         car.close()
+
+
+def test_sim_through_the_can_codec_runs_closed_loop(tmp_path):
+    from ecoheat_server.runtime import FreeClock, Runtime, make_source
+    from ecoheat_server.ticklog import read_ticklog
+
+    params = RunParams(can_sim=True, seed=2)
+    stack, end_s = make_stack(params)
+    src = make_source(params, end_s=end_s)
+    stack.heating = TwoDegreesWarmer()
+    rt = Runtime(params=params, stack=stack, source=src, clock=FreeClock(),
+                 log_path=tmp_path / "cansim.jsonl", max_ticks=120)
+    rt.run()
+    assert rt.state == "finished", rt.error
+    ticks = read_ticklog(tmp_path / "cansim.jsonl").ticks
+    assert all(t.input.vehicle.valid for t in ticks)
+    assert max(t.input.vehicle.speed_mps for t in ticks) > 3.0  # the driver followed the advice
+    assert ticks[-1].input.vehicle.tsp_c == pytest.approx(25.0, abs=0.1)  # command reached the car
+    assert src.plant.sensors().tsp_c == pytest.approx(25.0, abs=0.1)

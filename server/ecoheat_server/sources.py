@@ -33,6 +33,7 @@ class RunParams:
     speedup: float = 1.0  # wall-clock pacing; ignored by headless replay
     soc0: float | None = None  # None: the plant's calibrated initial state
     cabin0_c: float | None = None
+    can_sim: bool = False  # sim: the stack sees the car through the CAN codec (CanSimBridge)
     can_interface: str = "socketcan"  # live mode: python-can interface ("virtual" for tests)
     can_channel: str = "can0"
 
@@ -70,21 +71,46 @@ class SimSource:
         self.plant = Prius(ambient_c=params.ambient_c, soc0=params.soc0, cabin0_c=params.cabin0_c)
         self.driver = DriverModel(seed=params.seed)
         self._t_s = 0.0
+        self.bridge = None
+        if params.can_sim:
+            try:
+                from ecoheat_server.can import CanSimBridge
+            except ImportError:
+                raise SourceUnavailable("--can-sim needs the CAN adapter (ecoheat_server.can)") \
+                    from None
+            from ecoheat_core.heating.constant import ConstantHeating
+
+            self.bridge = CanSimBridge()
+            self._own_hvac = ConstantHeating()  # the car's own HVAC setting, without override
 
     def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
         if self.end_s is not None and t_s > self.end_s + 1e-9:
             return None
         if k > 0 and last is not None:
             v_now = self.plant.sensors().speed_mps
-            preview = last.preview
-            accel = self.driver.accel_cmd(self._t_s, v_now, preview.speed_at)
-            self.plant.step(self.dt_s, accel, last.hvac)
+            accel = self.driver.accel_cmd(self._t_s, v_now, last.preview.speed_at)
+            if self.bridge is None:
+                hvac = last.hvac
+            else:  # what the car applies: the command received over CAN, or its own setting
+                ov = self.bridge.car_override(t_s)
+                hvac = ov.command if ov.active else self._own_hvac.command(self.plant.sensors())
+            self.plant.step(self.dt_s, accel, hvac)
         self._t_s = t_s
         state = self.plant.sensors()
         # the plant keeps its own clock; the tick clock is authoritative for the stack
         if abs(state.t_s - t_s) > 1e-6:
             state = _replace_t(state, t_s)
+        if self.bridge is not None:
+            state = self.bridge.exchange(state).state  # encoded, sent, decoded (valid if fresh)
         return TickInput(t_s=t_s, vehicle=state, v2i=None)
+
+    def apply(self, out: TickOutput, t_s: float) -> None:
+        if self.bridge is not None:
+            self.bridge.stack.send_command(out.hvac, t_s, override=out.hvac.valid)
+
+    def close(self, t_s: float) -> None:
+        if self.bridge is not None:
+            self.bridge.close()
 
 
 class ReplaySource:

@@ -27,6 +27,8 @@ def add_arguments(p) -> None:
     p.add_argument("--driving", choices=("baseline", "ead"), default="baseline")
     p.add_argument("--seed", type=int, default=0, help="driver model seed")
     p.add_argument("--replay", metavar="LOG", default=None, help="serve a recorded tick log")
+    p.add_argument("--can-sim", action="store_true",
+                   help="sim: pass the car's signals and the HVAC commands through the CAN codec")
     p.add_argument("--can-interface", default="socketcan",
                    help="live mode: python-can interface (default socketcan)")
     p.add_argument("--can-channel", default="can0", help="live mode: CAN channel (default can0)")
@@ -93,7 +95,8 @@ def build(args):
         raise CliError("--speedup applies to sim and replay only (live runs in real time)")
     params = RunParams(mode=mode, ambient_c=args.ambient_c, heating=args.heating,
                        driving=args.driving, seed=args.seed, speedup=args.speedup,
-                       can_interface=args.can_interface, can_channel=args.can_channel)
+                       can_interface=args.can_interface, can_channel=args.can_channel,
+                       can_sim=args.can_sim)
     try:
         if replay_log is None and args.replay:
             replay_log = read_ticklog(args.replay)
