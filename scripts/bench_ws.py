@@ -186,6 +186,8 @@ async def bench(args) -> dict:
                            "max": run["jitter_ms_max"], "overruns": run["overruns"],
                            "window_ticks": min(run["ticks"], 600)},
         "stack_step_ms_p99": run["step_ms_p99"],
+        "server_send_delay_ms": {"p50": status["broadcast"]["send_delay_ms_p50"],
+                                 "p99": status["broadcast"]["send_delay_ms_p99"]},
         "latency_ms": {"p50": ms(pct(lat, 0.50)), "p99": ms(pct(lat, 0.99)),
                        "max": ms(max(lat) if lat else None), "samples": len(lat)},
         "frames_per_client": {"min": min(frames), "max": max(frames),
@@ -228,6 +230,9 @@ def main(argv=None) -> int:
           f"(target p99 < {JITTER_TARGET_MS} ms, overruns {j['overruns']})")
     print(f"latency      p50 {lt['p50']} ms  p99 {lt['p99']} ms  max {lt['max']} ms  "
           f"(target p99 < {LATENCY_TARGET_MS} ms, {lt['samples']} frames)")
+    sd = res["server_send_delay_ms"]
+    print(f"server side  fan-out -> send done p50 {sd['p50']} ms  p99 {sd['p99']} ms "
+          f"(event loop share of the latency)")
     fr = res["frames_per_client"]
     print(f"frames/client min {fr['min']} max {fr['max']} (expected ~{fr['expected']}), "
           f"lost by healthy clients {res['frames_lost_by_healthy_clients']}")

@@ -9,8 +9,10 @@ hands it to the event loop with ``call_soon_threadsafe``; it never blocks.
 from __future__ import annotations
 
 import asyncio
+import collections
 import itertools
 import json
+import time
 from collections.abc import Awaitable, Callable
 
 SEND_TIMEOUT_S = 1.0  # a tablet that cannot take one frame in 1 s (10 frame periods) is dropped
@@ -23,15 +25,16 @@ class ClientSlot:
         self.id = client_id
         self.send = send
         self.latest: str | None = None
+        self.latest_t: float = 0.0  # perf_counter when the latest frame reached the event loop
         self.event = asyncio.Event()
         self.sent = 0
         self.dropped = 0  # frames overwritten before they could be sent
         self.closed_reason: str | None = None
 
-    def offer(self, payload: str) -> None:
+    def offer(self, payload: str, t: float = 0.0) -> None:
         if self.latest is not None:
             self.dropped += 1
-        self.latest = payload
+        self.latest, self.latest_t = payload, t
         self.event.set()
 
 
@@ -44,6 +47,8 @@ class Broadcaster:
         self.published = 0
         self.last_payload: str | None = None  # a new client gets it at once
         self.timeouts = 0  # clients dropped for a send timeout
+        # event-loop side delay of each delivered frame: fan-out -> send() returned, s
+        self.send_delay_s: collections.deque[float] = collections.deque(maxlen=5000)
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
         self.loop = loop
@@ -62,8 +67,9 @@ class Broadcaster:
     def _fanout(self, payload: str) -> None:
         self.published += 1
         self.last_payload = payload
+        t = time.perf_counter()
         for slot in list(self.clients.values()):
-            slot.offer(payload)
+            slot.offer(payload, t)
 
     # -- consumer side (event loop)
     def add(self, send: Callable[[str], Awaitable[None]]) -> ClientSlot:
@@ -81,12 +87,13 @@ class Broadcaster:
         while True:
             await slot.event.wait()
             slot.event.clear()
-            payload, slot.latest = slot.latest, None
+            payload, t_offer, slot.latest = slot.latest, slot.latest_t, None
             if payload is None:
                 continue
             try:
-                await asyncio.wait_for(slot.send(payload), self.send_timeout_s)
-            except asyncio.TimeoutError:
+                async with asyncio.timeout(self.send_timeout_s):  # no extra task per frame
+                    await slot.send(payload)
+            except TimeoutError:
                 self.timeouts += 1
                 slot.closed_reason = "send timeout"
                 return "send timeout"
@@ -94,8 +101,13 @@ class Broadcaster:
                 slot.closed_reason = f"send failed: {type(exc).__name__}"
                 return slot.closed_reason
             slot.sent += 1
+            if t_offer:
+                self.send_delay_s.append(time.perf_counter() - t_offer)
 
     def stats(self) -> dict:
+        d = sorted(self.send_delay_s)
+        q = (lambda p: round(1e3 * d[min(len(d) - 1, int(p * len(d)))], 3)) if d else (lambda p: None)
         return {"clients": len(self.clients), "frames_published": self.published,
+                "send_delay_ms_p50": q(0.5), "send_delay_ms_p99": q(0.99),
                 "clients_dropped_for_timeout": self.timeouts,
                 "frames_skipped": sum(s.dropped for s in self.clients.values())}
