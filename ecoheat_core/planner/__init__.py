@@ -1,0 +1,1 @@
+"""Queue-aware eco-arrival/eco-departure planner, green windows and the DP benchmark."""

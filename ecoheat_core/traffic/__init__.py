@@ -1,0 +1,1 @@
+"""SUMO corridor (Plymouth Rd-like), V2I extraction and queue estimation."""
