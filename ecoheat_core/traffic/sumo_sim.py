@@ -21,10 +21,10 @@ from ecoheat_core.traffic.corridor import (Corridor, NetworkFiles, build_network
                                            write_routes)
 from ecoheat_core.types import Bsm, DetectorEvent, SignalPlan, Spat, V2IFrame
 
-# Queue definition for ground truth: a vehicle slower than this, within a gap of the one ahead,
-# counts as queued (5 km/h and 20 m are common queue-measurement thresholds).
+# Ground-truth queue: the rear of the farthest car slower than 5 km/h in a chain of cars less
+# than 25 m apart from the stop line back (common queue-measurement thresholds).
 QUEUE_SPEED_MPS = 1.4
-QUEUE_GAP_M = 20.0
+QUEUE_GAP_M = 25.0
 EGO_ID = "ego"
 
 
@@ -84,6 +84,7 @@ class CorridorSim:
         self.truth = TruthLog()
         self.probes = RawProbeLog()
         self._det_acc: dict[str, list] = {}
+        self._det_prev: dict[str, tuple] = {}
         self._u: dict[str, float] = {}
         self._len: dict[str, float] = {}
         self._started = False
@@ -160,8 +161,13 @@ class CorridorSim:
         tr.simulationStep()
         for did, *_ in self.files.detectors:
             acc = self._det_acc.setdefault(did, [0, False])
-            acc[0] += tr.inductionloop.getLastStepVehicleNumber(did)
-            acc[1] = acc[1] or tr.inductionloop.getLastStepOccupancy(did) > 0.0
+            ids = tr.inductionloop.getLastStepVehicleIDs(did)
+            if ids:
+                # Count entries (a slow car stays on the loop for several steps).
+                prev = self._det_prev.get(did, ())
+                acc[0] += sum(1 for v in ids if v not in prev)
+                acc[1] = True
+            self._det_prev[did] = ids
         if self.ego is not None and self.ego_arrived_s is None:
             if EGO_ID in tr.vehicle.getIDList():
                 if self.ego_departed_s is None:
@@ -240,10 +246,13 @@ class CorridorSim:
                 front = xs
                 qlen = 0.0
                 for x, v, L in vs:
-                    if v > QUEUE_SPEED_MPS or front - x > QUEUE_GAP_M:
+                    # Walk back through the chain of close cars; the queue ends at its last
+                    # stopped car (cars already discharging at the front do not end it).
+                    if front - x > QUEUE_GAP_M:
                         break
                     front = x - L
-                    qlen = xs - front
+                    if v <= QUEUE_SPEED_MPS:
+                        qlen = xs - front
                 best = max(best, qlen)
             q.append(best)
         self.truth.t_s.append(now)

@@ -1,0 +1,388 @@
+"""Shockwave-profile (SPM-family) queue estimation per intersection from V2I data only.
+
+Per eastbound approach and signal cycle (red start t_r, green start t_g):
+
+* queuing wave: the queue tail ``(N0 + A(t)) * spacing`` from the advance-loop arrivals A (per
+  lane, measured so far this cycle, a cyclic arrival profile beyond: platoons from the upstream
+  signal are in it); for uniform arrivals this is the classic ``w1 = q_a / (k_j - k_a)``;
+* discharge wave ``w2 = q_m / (k_j - q_m / v_f)`` from the triangular fundamental diagram;
+* maximum queue where the two meet (``L_max = |w1||w2| R / (|w2| - |w1|)`` for uniform arrivals);
+* probe correction: the farthest stopped connected car (BSM) plus on average (1 - p)/p
+  unconnected cars behind it, blended with the model by the estimated penetration p (connected
+  cars crossing the advance loop / loop counts); no stopped probe where the model sees a queue
+  of N cars lowers it by (1 - p)^N;
+* lower bounds from observation: the farthest stopped probe, and an advance loop that stays
+  occupied during red (the queue has reached it, Liu et al. 2009 breakpoint idea);
+* discharge end ``t_g + L_max k_j / q_m + lost time`` (the last queued car passes the stop bar);
+  what cannot discharge before green end carries over as the next cycle's initial queue.
+
+Parameters are per-lane traffic constants (*estimates*: SUMO's vehicles in this corridor show a
+saturation headway of ~2.1 s, i.e. ~1700 veh/h/lane, and 7.3 m jam spacing).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ecoheat_core.params import bounded
+from ecoheat_core.types import QueueEstimate, SignalPlan, V2IFrame
+
+STOPPED_MPS = 1.4  # a probe slower than this has joined the queue (same threshold as truth)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class QueueParams:
+    jam_spacing_m: float = bounded(7.3, lo=4.0, hi=15.0, doc="car length + standstill gap")
+    sat_flow_vphpl: float = bounded(1700.0, lo=800.0, hi=2600.0, doc="saturation flow per lane")
+    free_speed_mps: float = bounded(17.88, lo=5.0, hi=40.0)
+    lost_time_s: float = bounded(2.0, lo=0.0, hi=6.0, doc="start-up lost time")
+    lanes: float = bounded(2, lo=1, hi=4)
+    arrival_tau_s: float = bounded(120.0, lo=10.0, hi=900.0, doc="EMA time constant of q_a")
+    approach_m: float = bounded(400.0, lo=50.0, hi=2000.0, doc="probe range upstream of stop bar")
+    profile_gain: float = bounded(0.3, lo=0.01, hi=1.0, doc="per-cycle EMA gain of the profile")
+    advance_occupied_s: float = bounded(6.0, lo=1.0, hi=30.0)
+
+    @property
+    def k_jam(self) -> float:
+        return 1.0 / self.jam_spacing_m
+
+    @property
+    def q_sat_vps(self) -> float:
+        return self.sat_flow_vphpl / 3600.0
+
+    @property
+    def w2_mps(self) -> float:
+        kc = self.q_sat_vps / self.free_speed_mps
+        return self.q_sat_vps / (self.k_jam - kc)
+
+    def w1_from_arrivals(self, q_lane_vps: float) -> float:
+        ka = q_lane_vps / self.free_speed_mps
+        return q_lane_vps / max(self.k_jam - ka, 1e-3)
+
+
+def cycle_times(plan: SignalPlan, n: int) -> tuple[float, float, float]:
+    """(red start, green start, green end) of cycle n; red starts when the previous yellow ends."""
+    t_g = plan.offset_s + n * plan.cycle_s
+    t_r = t_g - (plan.cycle_s - plan.green_s - plan.yellow_s)
+    return t_r, t_g, t_g + plan.green_s
+
+
+def cycle_index(plan: SignalPlan, t_s: float) -> int:
+    """Index of the cycle whose red started most recently at or before ``t_s``."""
+    red_s = plan.cycle_s - plan.green_s - plan.yellow_s
+    return math.floor((t_s - plan.offset_s + red_s) / plan.cycle_s)
+
+
+@dataclass
+class _Approach:
+    iid: str
+    stop_m: float
+    plan: SignalPlan | None = None
+    q_lane_vps: float | None = None  # EMA arrival rate per lane
+    profile: np.ndarray | None = None  # cyclic arrival profile, veh/s per lane per 1 s bin
+    arr_since_red: float = 0.0
+    cur_obs_m: float = 0.0
+    n0_corr: float = 0.0  # probe correction of the initial queue, veh per lane
+    cv_cross: float = 0.0
+    det_cross: float = 0.0
+    last_x: dict = field(default_factory=dict)
+    cycle: int | None = None
+    q0_m: float = 0.0  # initial (carried-over) queue of the current cycle
+    max_obs_m: float = 0.0
+    adv_runs: dict = field(default_factory=dict)
+    adv_bound_m: float = 0.0
+    last_t: float | None = None
+    adv_x: float | None = None
+
+
+class ShockwaveQueueEstimator:
+    """Feed it every V2I frame (1 Hz); ask ``estimate(iid, t_s)`` or ``predict(iid, n)``."""
+
+    def __init__(self, intersections, params: QueueParams | None = None):
+        """``intersections``: items with ``id`` and ``position_m`` (stop line x, m)."""
+        self.p = params or QueueParams()
+        self._a = {it.id: _Approach(iid=it.id, stop_m=float(it.position_m)) for it in intersections}
+        self._order = [it.id for it in intersections]
+        self._prev_stop = {}
+        prev = -1e9
+        for it in intersections:
+            self._prev_stop[it.id] = prev
+            prev = float(it.position_m)
+
+    # -- update ------------------------------------------------------------------------------
+    def update(self, frame: V2IFrame) -> None:
+        p = self.p
+        t = frame.t_s
+        for sp in frame.spat:
+            a = self._a.get(sp.intersection_id)
+            if a is not None and sp.plan is not None:
+                a.plan = sp.plan
+        counts: dict[str, int] = {}
+        adv_occ: dict[str, list] = {}
+        for ev in frame.detectors:
+            if ev.kind == "advance" and ev.intersection_id in self._a:
+                counts[ev.intersection_id] = counts.get(ev.intersection_id, 0) + max(ev.count, 0)
+                adv_occ.setdefault(ev.intersection_id, []).append((ev.detector_id, ev.occupied))
+                self._a[ev.intersection_id].adv_x = ev.position_m
+        for iid, a in self._a.items():
+            if a.plan is None:
+                continue
+            dt = 1.0 if a.last_t is None else max(t - a.last_t, 1e-3)
+            a.last_t = t
+            n = cycle_index(a.plan, t)
+            if a.cycle is None:
+                a.cycle = n
+            elif n != a.cycle:
+                self._roll(a, n)
+            if iid in counts:
+                q = counts[iid] / dt / p.lanes
+                C = int(round(a.plan.cycle_s))
+                if a.q_lane_vps is None:
+                    a.q_lane_vps = q
+                    a.profile = np.full(C, 0.0)
+                else:
+                    g = min(dt / p.arrival_tau_s, 1.0)
+                    a.q_lane_vps += g * (q - a.q_lane_vps)
+                b = int((t - a.plan.offset_s) % a.plan.cycle_s) % C
+                a.profile[b] += p.profile_gain * (q - a.profile[b])
+                a.arr_since_red += q * dt
+                a.det_cross += counts[iid]
+            t_r, t_g, _ = cycle_times(a.plan, a.cycle)
+            in_red = t_r <= t < t_g
+            # A loop occupied second after second during red means a car stands on it: the
+            # queue has reached the advance detector (per lane: dense moving traffic on two
+            # lanes would otherwise look like a standing car).
+            for did, occ in adv_occ.get(iid, ()):
+                run = a.adv_runs.get(did, 0.0) + dt if (in_red and occ) else 0.0
+                a.adv_runs[did] = run
+                if run >= p.advance_occupied_s and a.adv_x is not None:
+                    a.adv_bound_m = max(a.adv_bound_m, a.stop_m - a.adv_x)
+        # Probes: the farthest stopped connected car per approach (now and over the cycle),
+        # and connected cars crossing the advance loop (to estimate the penetration rate).
+        lo_of = {iid: max(self._prev_stop[iid] + 10.0, self._a[iid].stop_m - p.approach_m)
+                 for iid in self._a}
+        for a in self._a.values():
+            a.cur_obs_m = 0.0
+        for b in frame.bsms:
+            for iid in self._order:
+                a = self._a[iid]
+                if lo_of[iid] <= b.position_m <= a.stop_m + 1.0:
+                    break
+            else:
+                continue
+            if a.plan is None or a.cycle is None:
+                continue
+            d = max(a.stop_m - b.position_m, 0.0)
+            prev_x = a.last_x.get(b.vehicle_id)
+            if prev_x is not None and a.adv_x is not None and prev_x < a.adv_x <= b.position_m:
+                a.cv_cross += 1.0
+            a.last_x[b.vehicle_id] = b.position_m
+            if b.speed_mps < STOPPED_MPS:
+                a.cur_obs_m = max(a.cur_obs_m, d + p.jam_spacing_m)
+                a.max_obs_m = max(a.max_obs_m, d + p.jam_spacing_m)
+        for a in self._a.values():
+            if a.plan is not None and a.cycle is not None:
+                # Keep the probe correction current: the model tail now vs what probes show.
+                a.n0_corr = self._probe_correction(a)
+
+    def penetration_estimate(self, iid: str) -> float:
+        """Connected share seen at the advance loop: probes crossing it / loop counts."""
+        a = self._a[iid]
+        if a.det_cross < 20.0:
+            return 0.0
+        return min(a.cv_cross / a.det_cross, 1.0)
+
+    def _model_tail_now(self, a: _Approach, n0: float) -> float:
+        """Stopped queue length now by the model: arrivals since red start stack up until the
+        discharge wave reaches the tail, then nothing is standing any more."""
+        p = self.p
+        t_r, t_g, _ = cycle_times(a.plan, a.cycle)
+        now = a.last_t
+        tail = (n0 + a.arr_since_red) * p.jam_spacing_m
+        if now > t_g + p.lost_time_s and p.w2_mps * (now - t_g - p.lost_time_s) >= tail:
+            return 0.0
+        return tail
+
+    def _probe_correction(self, a: _Approach) -> float:
+        """Vehicles per lane to add to (or remove from) the model's initial queue so that the
+        tail now agrees with the probes, weighted by how many probes there are (p_hat)."""
+        p = self.p
+        ph = self.penetration_estimate(a.iid)
+        model = self._model_tail_now(a, a.q0_m / p.jam_spacing_m)
+        if a.cur_obs_m > 0.0:
+            # Behind the last stopped probe stand on average (1 - p) / p unconnected cars.
+            extra = p.jam_spacing_m * (1.0 - ph) / max(ph, 0.05)
+            seen = a.cur_obs_m + min(extra, p.approach_m)
+            target = max(a.cur_obs_m, (1.0 - ph) * model + ph * seen)
+            target = max(a.cur_obs_m, min(target, seen)) if model < a.cur_obs_m else target
+        else:
+            # No stopped probe: with many probes that is evidence of no queue.
+            n_cars = model / p.jam_spacing_m
+            target = model * (1.0 - ph) ** max(n_cars, 0.0)
+        return (target - model) / p.jam_spacing_m if model > 0.0 or target > 0.0 else 0.0
+
+    def current_queue_m(self, iid: str) -> float:
+        """Estimated standing queue now (m from the stop bar), probe-corrected."""
+        a = self._a[iid]
+        if a.plan is None or a.cycle is None or a.last_t is None:
+            return 0.0
+        n0 = a.q0_m / self.p.jam_spacing_m
+        return max(self._model_tail_now(a, n0) + a.n0_corr * self.p.jam_spacing_m, 0.0)
+
+    def _roll(self, a: _Approach, n: int) -> None:
+        """Close cycle ``a.cycle`` and open ``n`` with the carried-over queue."""
+        L, t_end = self._lmax(a, a.cycle, a.q0_m, True)
+        _, _, t_ge = cycle_times(a.plan, a.cycle)
+        left_veh_lane = max(0.0, t_end - t_ge) * self.p.q_sat_vps
+        a.q0_m = left_veh_lane * self.p.jam_spacing_m
+        a.cycle = n
+        a.arr_since_red = 0.0
+        a.n0_corr = 0.0
+        a.max_obs_m = 0.0
+        a.adv_bound_m = 0.0
+        a.adv_runs = {}
+        a.last_x = {k: v for k, v in a.last_x.items() if v < a.stop_m}
+
+    # -- model -------------------------------------------------------------------------------
+    def _lmax(self, a: _Approach, n: int, q0_m: float, observed: bool) -> tuple[float, float]:
+        """Maximum (stopped) queue of cycle n and the time its last car passes the stop bar.
+
+        Horizontal shockwave construction with a measured arrival profile: the tail is
+        ``(N0 + A(t)) * spacing`` (A: cumulative arrivals per lane since red start, measured up
+        to now and from the cyclic profile beyond), the discharge wave ``w2 (t - t_g)``; where
+        they meet is the maximum queue. A stopped probe farther back than the model's tail
+        raises N0 (the residual was under-counted)."""
+        p = self.p
+        plan = a.plan
+        C = int(round(plan.cycle_s))
+        t_r, t_g, t_ge = cycle_times(plan, n)
+        span = int(math.ceil(t_ge - t_r + 0.5 * plan.cycle_s))
+        ts = t_r + np.arange(1, span + 1, dtype=float)
+        bins = np.floor((ts - plan.offset_s) % plan.cycle_s).astype(int) % C
+        arr = a.profile[bins].copy()
+        n0 = q0_m / p.jam_spacing_m
+        now = a.last_t if a.last_t is not None else t_r
+        if observed and a.cycle == n and now > t_r:
+            k = min(int(now - t_r), span)
+            arr[:k] = 0.0
+            arr[0] = a.arr_since_red  # measured arrivals so far this cycle, per lane
+            n0 += a.n0_corr
+            obs = max(a.max_obs_m, a.adv_bound_m)
+            model_tail = (n0 + a.arr_since_red) * p.jam_spacing_m
+            if obs > model_tail:
+                n0 += (obs - model_tail) / p.jam_spacing_m
+        tail = (n0 + np.cumsum(arr)) * p.jam_spacing_m
+        wave = p.w2_mps * np.maximum(ts - t_g - p.lost_time_s, 0.0)
+        met = np.nonzero((ts > t_g) & (wave >= tail))[0]
+        L = float(tail[met[0]]) if met.size else float(tail[-1])
+        L = min(max(L, 0.0), p.approach_m)
+        t_end = t_g + ((p.lost_time_s + (L / p.jam_spacing_m) / p.q_sat_vps) if L > 0.5 else 0.0)
+        return L, t_end
+
+    def predict(self, iid: str, n: int) -> QueueEstimate:
+        """Queue (max over the cycle) and discharge end of cycle ``n`` of ``iid``. For cycles
+        after the current one the carried-over queue is propagated with the arrival prior."""
+        a = self._a[iid]
+        if a.plan is None or a.cycle is None:
+            return QueueEstimate(intersection_id=iid, t_s=a.last_t or 0.0, queue_length_m=0.0,
+                                 discharge_end_s=float("nan"), valid=False)
+        if n < a.cycle:
+            n = a.cycle
+        L, t_end = self._lmax(a, a.cycle, a.q0_m, True)
+        q0 = a.q0_m
+        for m in range(a.cycle + 1, n + 1):
+            _, _, t_ge = cycle_times(a.plan, m - 1)
+            q0 = max(0.0, t_end - t_ge) * self.p.q_sat_vps * self.p.jam_spacing_m
+            L, t_end = self._lmax(a, m, q0, False)
+        return QueueEstimate(intersection_id=iid, t_s=a.last_t or 0.0, queue_length_m=L,
+                             discharge_end_s=t_end, valid=a.q_lane_vps is not None)
+
+    def estimate(self, iid: str, t_s: float) -> QueueEstimate:
+        a = self._a[iid]
+        if a.plan is None:
+            return self.predict(iid, 0)
+        return self.predict(iid, cycle_index(a.plan, t_s))
+
+    def current_cycle(self, iid: str) -> int | None:
+        return self._a[iid].cycle
+
+
+def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int = 0,
+                               duration_s: float = 1500.0, corridor=None) -> dict:
+    """Run the corridor once (background traffic, seeded) and score the estimator's maximum
+    queue per cycle, as forecast at green start, against SUMO's ground truth.
+
+    Two scores per penetration: the standing queue now (every second after a 300 s warm-up,
+    ``queue_now_*``), and the cycle's maximum queue as forecast at green start
+    (``cycle_max_*``). MAE in m and mean absolute relative error in % (over true queues of at
+    least 15 m); samples where both queues are under one car are skipped."""
+    import numpy as np
+
+    from ecoheat_core.traffic.corridor import build_network, load_corridor, planner_intersections
+    from ecoheat_core.traffic.sumo_sim import CorridorSim, frame_at_penetration
+
+    corr = corridor or load_corridor()
+    files = build_network(corr)
+    inters = planner_intersections(corr, files)
+    sim = CorridorSim(corr, seed=seed, end_s=duration_s, files=files, penetration=1.0,
+                      record_probes=True)
+    frames = []
+    sim.start()
+    try:
+        while sim.t_s < duration_s - 1e-6:
+            sim.step()
+            if abs(sim.t_s - round(sim.t_s)) < 1e-6:
+                row0 = len(sim.probes.rows)
+                f = sim.v2i_frame()
+                frames.append((f, sim.probes.rows[row0:]))
+    finally:
+        sim.close()
+    t_truth = np.asarray(sim.truth.t_s)
+    q_truth = np.asarray(sim.truth.queue_m)
+    warm_s = 300.0
+    out = {}
+    for pen in penetrations:
+        est = ShockwaveQueueEstimator(inters, QueueParams(lanes=corr.params.main_lanes))
+        forecasts = {}  # (k, n) -> forecast of the cycle's max queue at green start
+        now_err, now_rel = [], []
+        for i, (f, rows) in enumerate(frames):
+            est.update(frame_at_penetration(f, rows, pen))
+            for k, it in enumerate(inters):
+                n = est.current_cycle(it.id)
+                if n is None:
+                    continue
+                _, t_g, _ = cycle_times(it.plan, n)
+                if f.t_s >= t_g and (k, n) not in forecasts and f.t_s - t_g < 1.5:
+                    forecasts[(k, n)] = est.predict(it.id, n).queue_length_m
+                if f.t_s >= warm_s:
+                    L_true = float(q_truth[i, k])
+                    L_est = est.current_queue_m(it.id)
+                    if max(L_true, L_est) >= 7.0:
+                        now_err.append(abs(L_est - L_true))
+                        if L_true >= 15.0:
+                            now_rel.append(abs(L_est - L_true) / L_true)
+        errs, rels = [], []
+        for (k, n), L_est in forecasts.items():
+            t_r, t_g, t_ge = cycle_times(inters[k].plan, n)
+            if t_r < warm_s or t_ge + 5 > t_truth[-1]:
+                continue
+            m = (t_truth >= t_r) & (t_truth <= t_ge)
+            L_true = float(q_truth[m, k].max()) if m.any() else 0.0
+            if max(L_true, L_est) < 7.0:
+                continue
+            errs.append(abs(L_est - L_true))
+            if L_true >= 15.0:
+                rels.append(abs(L_est - L_true) / L_true)
+
+        def _m(x, scale=1.0):
+            return round(scale * float(np.mean(x)), 2) if x else float("nan")
+
+        out[f"{round(pen * 100)}%"] = {
+            "queue_now_mae_m": _m(now_err), "queue_now_mare_pct": _m(now_rel, 100.0),
+            "queue_now_samples": len(now_err),
+            "cycle_max_mae_m": _m(errs), "cycle_max_mare_pct": _m(rels, 100.0),
+            "cycles": len(errs)}
+    return out
