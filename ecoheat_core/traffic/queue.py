@@ -262,7 +262,7 @@ class ShockwaveQueueEstimator:
         span = int(math.ceil(t_ge - t_r + 0.5 * plan.cycle_s))
         ts = t_r + np.arange(1, span + 1, dtype=float)
         bins = np.floor((ts - plan.offset_s) % plan.cycle_s).astype(int) % C
-        arr = a.profile[bins].copy()
+        arr = a.profile[bins].copy() if a.profile is not None else np.zeros(span)
         n0 = q0_m / p.jam_spacing_m
         now = a.last_t if a.last_t is not None else t_r
         if observed and a.cycle == n and now > t_r:
@@ -280,11 +280,19 @@ class ShockwaveQueueEstimator:
         L = float(tail[met[0]]) if met.size else float(tail[-1])
         L = min(max(L, 0.0), p.approach_m)
         t_end = t_g + ((p.lost_time_s + (L / p.jam_spacing_m) / p.q_sat_vps) if L > 0.5 else 0.0)
+        # Standing queue at green start: the cars a car arriving in this green waits for.
+        k_g = int(np.searchsorted(ts, t_g))
+        Lg = float(tail[min(k_g, span - 1)]) if span else 0.0
+        Lg = min(max(Lg, 0.0), L)
+        self._green = (Lg, t_g + ((p.lost_time_s + (Lg / p.jam_spacing_m) / p.q_sat_vps)
+                                  if Lg > 0.5 else 0.0))
         return L, t_end
 
-    def predict(self, iid: str, n: int) -> QueueEstimate:
-        """Queue (max over the cycle) and discharge end of cycle ``n`` of ``iid``. For cycles
-        after the current one the carried-over queue is propagated with the arrival prior."""
+    def predict(self, iid: str, n: int, *, kind: str = "green") -> QueueEstimate:
+        """Queue of cycle ``n`` of ``iid``: ``kind="green"`` the standing queue at green start
+        and the time its last car passes the stop bar (what green windows need); ``"max"`` the
+        cycle's maximum queue and its discharge end. Cycles after the current one propagate the
+        carried-over queue with the arrival profile."""
         a = self._a[iid]
         if a.plan is None or a.cycle is None:
             return QueueEstimate(intersection_id=iid, t_s=a.last_t or 0.0, queue_length_m=0.0,
@@ -292,11 +300,15 @@ class ShockwaveQueueEstimator:
         if n < a.cycle:
             n = a.cycle
         L, t_end = self._lmax(a, a.cycle, a.q0_m, True)
+        green = self._green
         q0 = a.q0_m
         for m in range(a.cycle + 1, n + 1):
             _, _, t_ge = cycle_times(a.plan, m - 1)
             q0 = max(0.0, t_end - t_ge) * self.p.q_sat_vps * self.p.jam_spacing_m
             L, t_end = self._lmax(a, m, q0, False)
+            green = self._green
+        if kind == "green":
+            L, t_end = green
         return QueueEstimate(intersection_id=iid, t_s=a.last_t or 0.0, queue_length_m=L,
                              discharge_end_s=t_end, valid=a.q_lane_vps is not None)
 
@@ -356,7 +368,7 @@ def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int 
                     continue
                 _, t_g, _ = cycle_times(it.plan, n)
                 if f.t_s >= t_g and (k, n) not in forecasts and f.t_s - t_g < 1.5:
-                    forecasts[(k, n)] = est.predict(it.id, n).queue_length_m
+                    forecasts[(k, n)] = est.predict(it.id, n, kind="max").queue_length_m
                 if f.t_s >= warm_s:
                     L_true = float(q_truth[i, k])
                     L_est = est.current_queue_m(it.id)

@@ -1,0 +1,415 @@
+"""Queue-aware eco-arrival/eco-departure (EAD) planner over all intersections ahead.
+
+Decision per intersection (UCR EAD / GlidePath tree, made queue-aware by the green windows):
+with the entry state (t0, x0, v0) of the segment up to stop line i,
+
+* t_cruise: arrival driving at the posted speed (reached at comfortable rates);
+* t_min: arrival accelerating at ``accel_max`` to the limit;  t_max: decelerating at the
+  comfortable rate to the crawl speed;
+* the first queue-aware window that intersects [t_min, t_max] (shrunk by ``buffer_s``) gives the
+  target arrival t* (closest to t_cruise): t* = t_cruise -> cruise, earlier -> speed_up, later ->
+  slow_down; no such window -> stop at the stop line and leave when the next window opens.
+
+The profile is shaped by a forward simulation of a jerk-limited speed tracker (0.2 s steps),
+sampled at 1 s: accel, decel, jerk and speed limits hold by construction. Bad input (no frame,
+SPaT missing/stale/contradictory, NaN state) gives a conservative profile that prepares to stop
+at the next stop line, flagged ``valid=False`` with the reason. ``plan`` never raises.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+from ecoheat_core.params import bounded
+from ecoheat_core.planner.windows import green_windows
+from ecoheat_core.traffic.queue import QueueParams, ShockwaveQueueEstimator, cycle_times
+from ecoheat_core.types import (GreenWindow, IntersectionPlan, QueueEstimate, SignalPlan, Spat,
+                                SpeedPreview, V2IFrame)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class EadParams:
+    # Peer defaults (REFERENCE s.2): accel 2.0 m/s^2, crawl 8 mph; comfort rates are the
+    # advisory's normal driving, max rates its limits.
+    accel_max_mps2: float = bounded(2.0, lo=0.3, hi=4.0)
+    accel_comf_mps2: float = bounded(1.0, lo=0.2, hi=4.0)
+    decel_max_mps2: float = bounded(3.0, lo=0.5, hi=6.0)
+    decel_comf_mps2: float = bounded(1.5, lo=0.2, hi=6.0)
+    jerk_max_mps3: float = bounded(2.5, lo=0.5, hi=20.0)
+    crawl_mps: float = bounded(3.58, lo=0.5, hi=10.0, doc="8 mph")
+    buffer_s: float = bounded(1.0, lo=0.0, hi=6.0, doc="arrival margin inside a window")
+    cruise_tol_s: float = bounded(0.5, lo=0.0, hi=5.0)
+    stale_s: float = bounded(2.0, lo=0.1, hi=10.0)
+    spat_tol_s: float = bounded(1.5, lo=0.1, hi=10.0, doc="allowed SPaT vs plan disagreement")
+    horizon_s: float = bounded(300.0, lo=30.0, hi=1200.0)
+    min_horizon_s: float = bounded(30.0, lo=10.0, hi=300.0)
+    dt_s: float = bounded(1.0, lo=0.1, hi=5.0)
+    sim_dt_s: float = bounded(0.2, lo=0.02, hi=1.0)
+    stop_margin_m: float = bounded(1.0, lo=0.0, hi=10.0)
+    approach_range_m: float = bounded(250.0, lo=50.0, hi=2000.0, doc="crawl allowed within")
+    far_floor_frac: float = bounded(0.5, lo=0.1, hi=1.0, doc="min speed share farther out")
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class PlannedIntersection:
+    """Map data the car has for one signal: id, stop line and the published fixed-time plan."""
+
+    id: str
+    position_m: float
+    plan: SignalPlan | None = None
+
+
+def time_to_cover(d_m: float, v0: float, v1: float, rate: float) -> float:
+    """Time (s) to cover ``d_m`` changing speed from v0 to v1 at ``rate`` (m/s^2, > 0), then
+    holding v1. Infinite if the car stops before covering it."""
+    if d_m <= 0:
+        return 0.0
+    dv = v1 - v0
+    t1 = abs(dv) / rate if rate > 0 else 0.0
+    d1 = 0.5 * (v0 + v1) * t1
+    if d1 >= d_m:
+        a = rate if dv > 0 else -rate
+        disc = v0 * v0 + 2 * a * d_m
+        if disc < 0:
+            return math.inf
+        return (math.sqrt(disc) - v0) / a if a != 0 else d_m / v0
+    if v1 <= 1e-9:
+        return math.inf
+    return t1 + (d_m - d1) / v1
+
+
+def speed_for_arrival(d_m: float, T_s: float, v0: float, up: float, down: float,
+                      v_lo: float, v_hi: float) -> float:
+    """Speed v_c in [v_lo, v_hi] such that changing to it (at ``up``/``down``) then holding it
+    covers ``d_m`` in ``T_s``. Bisection: the arrival time falls as v_c rises."""
+    def t_of(vc):
+        return time_to_cover(d_m, v0, vc, up if vc > v0 else down)
+    lo, hi = v_lo, v_hi
+    if t_of(hi) >= T_s:
+        return hi
+    if t_of(lo) <= T_s:
+        return lo
+    for _ in range(28):
+        mid = 0.5 * (lo + hi)
+        if t_of(mid) > T_s:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+@dataclass
+class _Seg:
+    x_m: float
+    v_c: float
+    stop: bool
+    t_dep: float
+    fast: bool
+
+
+class EadPlanner:
+    """Receding-horizon EAD planner. Call ``plan`` at 1 Hz (each V2I frame) or when SPaT or
+    queues change; it keeps its own queue estimator fed by the frames it is given."""
+
+    def __init__(self, intersections: Sequence, *, speed_limit_mps: float, trip_end_m: float,
+                 params: EadParams | None = None, queue_params: QueueParams | None = None,
+                 estimator: ShockwaveQueueEstimator | None = None, use_queues: bool = True):
+        self.p = params or EadParams()
+        self.inters = tuple(PlannedIntersection(id=i.id, position_m=float(i.position_m),
+                                                plan=getattr(i, "plan", None))
+                            for i in intersections)
+        self.v_lim = float(speed_limit_mps)
+        self.trip_end_m = float(trip_end_m)
+        self.estimator = estimator or ShockwaveQueueEstimator(self.inters, queue_params)
+        self.use_queues = use_queues
+        self._last_frame_t: float | None = None
+        self._prev_spat: dict[str, Spat] = {}
+
+    @classmethod
+    def for_corridor(cls, corr, files=None, **kw) -> "EadPlanner":
+        from ecoheat_core.traffic.corridor import build_network, planner_intersections
+        files = files or build_network(corr)
+        qp = QueueParams(lanes=corr.params.main_lanes, free_speed_mps=corr.speed_limit_mps)
+        return cls(planner_intersections(corr, files), speed_limit_mps=corr.speed_limit_mps,
+                   trip_end_m=corr.length_m, queue_params=qp, **kw)
+
+    # -- public ------------------------------------------------------------------------------
+    def observe(self, v2i: V2IFrame | None) -> None:
+        """Feed a frame to the queue estimator (once per frame time)."""
+        if v2i is None or (self._last_frame_t is not None and v2i.t_s <= self._last_frame_t):
+            return
+        self._last_frame_t = v2i.t_s
+        self.estimator.update(v2i)
+
+    def plan(self, t_s: float, ego_position_m: float, ego_speed_mps: float,
+             v2i: V2IFrame | None) -> SpeedPreview:
+        """Speed preview from ``t_s`` (absolute s) at ``dt_s`` resolution; never raises."""
+        try:
+            return self._plan(float(t_s), float(ego_position_m), float(ego_speed_mps), v2i)
+        except Exception as exc:  # the loop must go on: degrade, say why
+            try:
+                return self._conservative(float(t_s), float(ego_position_m),
+                                          float(ego_speed_mps), f"planner error: {exc!r}")
+            except Exception:
+                return SpeedPreview(t0_s=0.0, dt_s=self.p.dt_s, v_mps=(0.0,), valid=False,
+                                    reason=f"planner error: {exc!r}")
+
+    # -- checks ------------------------------------------------------------------------------
+    def _check_spat(self, t: float, ahead, v2i: V2IFrame | None) -> tuple[dict, str]:
+        if v2i is None:
+            return {}, "no V2I frame"
+        by_id = {}
+        for s in v2i.spat:
+            by_id[s.intersection_id] = s
+        reason = ""
+        for it in ahead:
+            s = by_id.get(it.id)
+            if s is None:
+                reason = reason or f"SPaT missing for {it.id}"
+                continue
+            if not (math.isfinite(s.t_s) and math.isfinite(s.time_to_change_s)) \
+                    or s.time_to_change_s < 0 or s.state not in ("green", "yellow", "red"):
+                reason = reason or f"SPaT of {it.id} malformed"
+                continue
+            if t - s.t_s > self.p.stale_s:
+                reason = reason or f"SPaT of {it.id} stale ({t - s.t_s:.1f} s old)"
+                continue
+            if s.t_s - t > self.p.stale_s:
+                reason = reason or f"SPaT of {it.id} from the future"
+                continue
+            plan = s.plan or it.plan
+            if plan is not None:
+                from ecoheat_core.traffic.sumo_sim import signal_plan_state
+                st, ttc = signal_plan_state(plan, s.t_s)
+                elapsed = self._elapsed_in_state(plan, s.t_s)
+                near_switch = min(ttc, elapsed) <= self.p.spat_tol_s
+                if (st != s.state and not near_switch) or \
+                        (st == s.state and abs(ttc - s.time_to_change_s) > self.p.spat_tol_s
+                         and not near_switch):
+                    reason = reason or (f"SPaT of {it.id} contradicts its plan "
+                                        f"({s.state} {s.time_to_change_s:.1f} s vs {st} {ttc:.1f} s)")
+            prev = self._prev_spat.get(it.id)
+            if prev is not None and prev.state == s.state and s.t_s > prev.t_s:
+                expect = prev.time_to_change_s - (s.t_s - prev.t_s)
+                if expect > self.p.spat_tol_s and abs(expect - s.time_to_change_s) > self.p.spat_tol_s:
+                    reason = reason or f"SPaT of {it.id} jumped ({expect:.1f} -> {s.time_to_change_s:.1f} s)"
+        for s in by_id.values():
+            self._prev_spat[s.intersection_id] = s
+        return by_id, reason
+
+    @staticmethod
+    def _elapsed_in_state(plan: SignalPlan, t_s: float) -> float:
+        c = (t_s - plan.offset_s) % plan.cycle_s
+        if c < plan.green_s:
+            return c
+        if c < plan.green_s + plan.yellow_s:
+            return c - plan.green_s
+        return c - plan.green_s - plan.yellow_s
+
+    # -- planning ----------------------------------------------------------------------------
+    def _windows(self, it: PlannedIntersection, s: Spat, t: float, t_to: float,
+                 x_ego: float) -> list[GreenWindow]:
+        plan = s.plan or it.plan
+        if plan is None:
+            # Only the current state is known: a green until it changes, or the next green
+            # with an unknown length (assume a short one).
+            if s.state == "green":
+                return [GreenWindow(intersection_id=it.id, position_m=it.position_m,
+                                    start_s=t, end_s=s.t_s + s.time_to_change_s)]
+            if s.state == "red":
+                st = s.t_s + s.time_to_change_s
+                return [GreenWindow(intersection_id=it.id, position_m=it.position_m,
+                                    start_s=st, end_s=st + 5.0)]
+            return []
+        if not self.use_queues:
+            return green_windows(it.id, it.position_m, plan, t, t_to, None)
+        cap_m = max(it.position_m - x_ego, 0.0)
+
+        def q_of(n: int):
+            # Only the cars ahead of the ego delay it: a queue longer than the ego's distance
+            # to the stop line is cut there (the ego is part of that queue).
+            q = self.estimator.predict(it.id, n)
+            if q.queue_length_m <= cap_m or q.queue_length_m <= 0.0:
+                return q
+            _, t_g, _ = cycle_times(plan, n)
+            f = cap_m / q.queue_length_m
+            return QueueEstimate(intersection_id=q.intersection_id, t_s=q.t_s,
+                                 queue_length_m=cap_m, valid=q.valid,
+                                 discharge_end_s=t_g + f * max(q.discharge_end_s - t_g, 0.0))
+        return green_windows(it.id, it.position_m, plan, t, t_to, q_of)
+
+    def _plan(self, t: float, x: float, v: float, v2i: V2IFrame | None) -> SpeedPreview:
+        p = self.p
+        if not (math.isfinite(t) and math.isfinite(x) and math.isfinite(v)) or v < -0.5:
+            return self._conservative(t, x, v, "ego state not finite")
+        v = max(v, 0.0)
+        self.observe(v2i)
+        ahead = [it for it in self.inters if it.position_m > x + 0.5]
+        spat, reason = self._check_spat(t, ahead, v2i)
+        if reason:
+            return self._conservative(t, x, v, reason)
+        t_to = t + p.horizon_s
+        segs: list[_Seg] = []
+        plans: list[IntersectionPlan] = []
+        t0, x0, v0 = t, x, v
+        for i, it in enumerate(ahead):
+            D = it.position_m - x0
+            wins = self._windows(it, spat[it.id], t, t_to, x)
+            v_ref = self.v_lim  # cruise: the posted speed (reached at comfortable rates)
+            t_cruise = t0 + time_to_cover(D, v0, v_ref, p.accel_comf_mps2 if v_ref > v0 else p.decel_comf_mps2)
+            t_min = t0 + time_to_cover(D, v0, self.v_lim, p.accel_max_mps2)
+            # Slow to the crawl speed only near the signal; farther out keep a floor, so the
+            # car does not creep for minutes ahead of a far window (replanning catches up).
+            v_floor = p.crawl_mps if D <= p.approach_range_m else max(p.crawl_mps, p.far_floor_frac * self.v_lim)
+            t_max = t0 + time_to_cover(D, v0, v_floor,
+                                       p.decel_comf_mps2 if v0 > v_floor else p.accel_comf_mps2)
+            chosen = None
+            for w in wins:
+                lo_w, hi_w = w.start_s + p.buffer_s, w.end_s - p.buffer_s
+                if hi_w < lo_w:
+                    lo_w = hi_w = 0.5 * (w.start_s + w.end_s)
+                lo, hi = max(lo_w, t_min), min(hi_w, t_max)
+                if lo <= hi:
+                    chosen = (w, min(max(t_cruise, lo), hi))
+                    break
+            if chosen is not None:
+                w, t_star = chosen
+                if abs(t_star - t_cruise) <= p.cruise_tol_s:
+                    strategy, v_c, fast = "cruise", v_ref, False
+                elif t_star < t_cruise:
+                    strategy, fast = "speed_up", True
+                    v_c = speed_for_arrival(D, t_star - t0, v0, p.accel_max_mps2,
+                                            p.decel_comf_mps2, p.crawl_mps, self.v_lim)
+                else:
+                    strategy, fast = "slow_down", False
+                    v_c = speed_for_arrival(D, t_star - t0, v0, p.accel_comf_mps2,
+                                            p.decel_comf_mps2, v_floor, self.v_lim)
+                segs.append(_Seg(x_m=it.position_m, v_c=v_c, stop=False, t_dep=t_star, fast=fast))
+                plans.append(IntersectionPlan(intersection_id=it.id, position_m=it.position_m,
+                                              strategy=strategy, window=w))
+                t0, x0, v0 = t_star, it.position_m, v_c
+            else:
+                # Stop: the soonest the car can stand at the line, then the first window after.
+                t_ready = t0 + time_to_cover(D, v0, p.crawl_mps, p.decel_comf_mps2) if v0 > 0.1 \
+                    else t0 + time_to_cover(D, v0, p.crawl_mps, p.accel_comf_mps2)
+                w_dep = next((w for w in wins if w.end_s - p.buffer_s >= t_ready), None)
+                t_dep = max(w_dep.start_s, t_ready) if w_dep is not None else math.inf
+                # Approach no faster than needed to reach the line by t_dep: the stop is short
+                # and the braking gentle (the last metres are the comfortable stop).
+                v_app = self.v_lim
+                if math.isfinite(t_dep) and v0 > 0.1:
+                    v_app = speed_for_arrival(D, t_dep - t0, v0, p.accel_comf_mps2,
+                                              p.decel_comf_mps2, v_floor, self.v_lim)
+                segs.append(_Seg(x_m=it.position_m, v_c=v_app, stop=True, t_dep=t_dep,
+                                 fast=False))
+                plans.append(IntersectionPlan(intersection_id=it.id, position_m=it.position_m,
+                                              strategy="stop", window=w_dep))
+                if not math.isfinite(t_dep):
+                    break
+                t0, x0, v0 = t_dep, it.position_m, 0.0
+        v_out = self._synthesize(t, x, v, segs)
+        return SpeedPreview(t0_s=t, dt_s=p.dt_s, v_mps=v_out,
+                            strategy=plans[0].strategy if plans else "cruise",
+                            intersections=tuple(plans), valid=True, reason="")
+
+    def _conservative(self, t: float, x: float, v: float, reason: str) -> SpeedPreview:
+        """Prepare to stop at the next stop line that can still be made at max decel."""
+        p = self.p
+        if not math.isfinite(v):
+            v = 0.0
+        v = max(v, 0.0)
+        segs = []
+        plans = []
+        if math.isfinite(x):
+            for it in self.inters:
+                d = it.position_m - x - p.stop_margin_m
+                if d > 0 and v * v / (2 * p.decel_max_mps2) < d:
+                    segs.append(_Seg(x_m=it.position_m, v_c=v, stop=True, t_dep=math.inf, fast=False))
+                    plans.append(IntersectionPlan(intersection_id=it.id, position_m=it.position_m,
+                                                  strategy="stop", window=None))
+                    break
+            v_out = self._synthesize(t if math.isfinite(t) else 0.0, x, v, segs, hold=v if not segs else None)
+        else:
+            # Position unknown: slow down to a stop at the comfortable rate.
+            n = int(p.min_horizon_s / p.dt_s) + 1
+            v_out = tuple(max(v - p.decel_comf_mps2 * p.dt_s * k, 0.0) for k in range(n))
+        return SpeedPreview(t0_s=t if math.isfinite(t) else 0.0, dt_s=p.dt_s, v_mps=v_out,
+                            strategy="stop" if segs else "none", intersections=tuple(plans),
+                            valid=False, reason=reason)
+
+    def _synthesize(self, t: float, x: float, v: float, segs: list[_Seg],
+                    hold: float | None = None) -> tuple[float, ...]:
+        """Jerk-limited forward simulation of the plan, sampled every ``dt_s``.
+
+        Pass segments track their speed v_c until their stop line is passed; stop segments
+        approach (never faster than a comfortable stop allows), brake to the line and wait
+        until t_dep. After the last segment: the limit (or ``hold``)."""
+        p = self.p
+        h = p.sim_dt_s
+        j_step = p.jerk_max_mps3 * h
+        n_per = max(int(round(p.dt_s / h)), 1)
+        v_lim = self.v_lim
+        a = 0.0
+        out = [v]
+        k = 0
+        braking = False
+        t_end_step = None
+        t_k = t
+        steps_max = int(round(p.horizon_s / h))
+        min_steps = int(round(p.min_horizon_s / h))
+        for step in range(1, steps_max + 1):
+            # Advance past finished segments.
+            while k < len(segs):
+                sg = segs[k]
+                if sg.stop and t_k >= sg.t_dep:
+                    k += 1
+                    braking = False
+                elif not sg.stop and x >= sg.x_m:
+                    k += 1
+                else:
+                    break
+            rate_up, rate_dn = p.accel_comf_mps2, p.decel_comf_mps2
+            a_des = None
+            if k < len(segs):
+                sg = segs[k]
+                if sg.stop:
+                    d = sg.x_m - p.stop_margin_m - x
+                    d_eff = max(d - 0.5 * v * p.decel_comf_mps2 / p.jerk_max_mps3, 0.05)
+                    b_need = v * v / (2.0 * d_eff)
+                    if d <= 0.3 and v < 0.3:
+                        a_des, v_tgt = -p.decel_max_mps2, 0.0
+                    elif braking or b_need >= p.decel_comf_mps2:
+                        braking = True
+                        a_des = -min(b_need, p.decel_max_mps2)
+                    else:
+                        base = hold if hold is not None else sg.v_c
+                        v_tgt = min(base, math.sqrt(2.0 * p.decel_comf_mps2 * d_eff))
+                else:
+                    v_tgt = sg.v_c
+                    if sg.fast:
+                        rate_up = p.accel_max_mps2
+            else:
+                v_tgt = v_lim if hold is None else hold
+            if a_des is None:
+                e = v_tgt - v
+                lim = rate_up if e > 0 else rate_dn
+                a_des = math.copysign(min(lim, math.sqrt(2.0 * p.jerk_max_mps3 * abs(e))), e)
+            a += min(max(a_des - a, -j_step), j_step)
+            a = min(max(a, -p.decel_max_mps2), p.accel_max_mps2)
+            v_new = v + a * h
+            if v_new <= 0.0:
+                v_new, a = 0.0, max(a, 0.0) if a_des > 0 else 0.0
+            elif v_new > v_lim:
+                v_new, a = v_lim, 0.0
+            x += 0.5 * (v + v_new) * h
+            v = v_new
+            t_k += h
+            if step % n_per == 0:
+                out.append(v)
+            if t_end_step is None and x >= self.trip_end_m:
+                t_end_step = step
+            if t_end_step is not None and step >= max(min_steps, t_end_step + int(5 / h)):
+                break
+        return tuple(out)
