@@ -3,7 +3,7 @@
 For cycle n with green [t_g, t_ge] (yellow not used, conservative):
 ``start = max(t_g, discharge_end) + headway_s`` where ``discharge_end`` is the time the last
 queued car passes the stop bar (``t_g + lost + N / q_sat``, i.e. ``t_g + Q / v_discharge`` with
-``v_discharge = q_sat / k_jam``) and ``end = t_ge - end_buffer_s``. A window whose start is not
+``v_discharge = q_sat / k_jam``) and ``end = t_ge - end_buffer_s`` (end_buffer_s = -1: the first second of yellow is usable). A window whose start is not
 before its end is dropped: the queue is carried over and the car must wait for a later cycle.
 """
 
@@ -16,7 +16,7 @@ from ecoheat_core.traffic.queue import cycle_index, cycle_times
 from ecoheat_core.types import GreenWindow, QueueEstimate, SignalPlan
 
 HEADWAY_S = 2.0     # time gap behind the last discharging queued car
-END_BUFFER_S = 1.0  # do not plan to cross in the last second of green
+END_BUFFER_S = -1.0  # may cross in the first second of yellow (permissive yellow rule)
 
 
 def green_windows(iid: str, position_m: float, plan: SignalPlan, t_from_s: float,

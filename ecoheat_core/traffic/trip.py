@@ -50,7 +50,8 @@ class TripResult:
     stops: int
     depart_abs_s: float      # absolute simulation time of departure
     signals: list            # per intersection: id, position_m, cycle/green/yellow, offset (trip clock)
-    windows_queue: dict = field(default_factory=dict)  # (iid, n) -> QueueEstimate at green start
+    windows_queue: dict = field(default_factory=dict)  # (iid, n) -> estimate at green start
+    windows_truth: dict = field(default_factory=dict)  # (iid, n) -> SUMO truth at green start
     replan_ms: list = field(default_factory=list)
     invalid_plans: int = 0
     completed: bool = True
@@ -73,6 +74,7 @@ def run_trip(driving: str, seed: int, *, penetration: float = 0.3, corridor: Cor
     sim = CorridorSim(corr, seed=seed, end_s=end_s, step_s=STEP_S, penetration=penetration,
                       ego=driving, ego_depart_s=dep, files=files)
     wq: dict[tuple[str, int], QueueEstimate] = {}
+    wt: dict[tuple[str, int], QueueEstimate] = {}
     replan_ms: list[float] = []
     strategies = []
     invalid = 0
@@ -87,13 +89,20 @@ def run_trip(driving: str, seed: int, *, penetration: float = 0.3, corridor: Cor
             if abs(now - round(now)) < 1e-6:
                 frame = sim.v2i_frame()
                 planner.observe(frame)
-                for it in inters:
+                for k, it in enumerate(inters):
                     n = planner.estimator.current_cycle(it.id)
                     if n is None:
                         continue
                     _, t_g, _ = cycle_times(it.plan, n)
                     if 0.0 <= now - t_g < 1.0 + 1e-6 and (it.id, n) not in wq:
                         wq[(it.id, n)] = planner.estimator.predict(it.id, n)
+                        # Ground truth at green start, for the DP's perfect-knowledge windows.
+                        L = float(sim.truth.queue_m[-1][k])
+                        qp_ = planner.estimator.p
+                        end = t_g + (qp_.lost_time_s + L / qp_.jam_spacing_m / qp_.q_sat_vps
+                                     if L > 0.5 else 0.0)
+                        wt[(it.id, n)] = QueueEstimate(intersection_id=it.id, t_s=now,
+                                                       queue_length_m=L, discharge_end_s=end)
                 st = sim.ego_state()
                 if driving == "eco" and st is not None:
                     t0 = time.perf_counter()
@@ -120,15 +129,16 @@ def run_trip(driving: str, seed: int, *, penetration: float = 0.3, corridor: Cor
                 "offset_s": (it.plan.offset_s - t0) % it.plan.cycle_s} for it in inters]
     return TripResult(driving=driving, seed=seed, penetration=penetration, t_s=grid, v_mps=v,
                       x_m=x, travel_time_s=float(t_rel[-1]), stops=count_stops(v),
-                      depart_abs_s=float(t0), signals=signals, windows_queue=wq,
+                      depart_abs_s=float(t0), signals=signals, windows_queue=wq, windows_truth=wt,
                       replan_ms=replan_ms, invalid_plans=invalid, completed=completed,
                       strategies=strategies)
 
 
-def trip_windows(result: TripResult, corridor: Corridor | None = None, files=None):
-    """The queue-aware green windows of the trip (trip clock), per intersection, from the
-    signal plans and the queue estimates recorded at each green start: the windows the DP
-    benchmark uses."""
+def trip_windows(result: TripResult, corridor: Corridor | None = None, files=None, *,
+                 truth: bool = True, queues: bool = True):
+    """The queue-aware green windows of the trip (trip clock), per intersection, by the
+    planner's window rule from the signal plans and the queues at each green start: SUMO's
+    ground truth (``truth=True``, the DP benchmark's perfect knowledge) or the estimates."""
     from ecoheat_core.planner.windows import green_windows
     corr = corridor or load_corridor()
     files = files or build_network(corr)
@@ -137,8 +147,9 @@ def trip_windows(result: TripResult, corridor: Corridor | None = None, files=Non
     out = []
     for it in inters:
         def q_of(n, _id=it.id):
-            return result.windows_queue.get((_id, n))
-        ws = green_windows(it.id, it.position_m, it.plan, t0, t0 + MAX_TRIP_S, q_of)
+            return (result.windows_truth if truth else result.windows_queue).get((_id, n))
+        ws = green_windows(it.id, it.position_m, it.plan, t0, t0 + MAX_TRIP_S,
+                           q_of if queues else None)
         out.append((it.position_m, [(w.start_s - t0, w.end_s - t0) for w in ws]))
     return out
 

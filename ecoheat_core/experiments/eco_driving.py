@@ -1,0 +1,210 @@
+"""Eco-driving experiment: N seeded corridor trips each way (normal = SUMO's human driver model,
+eco = the queue-aware EAD planner in closed loop), each speed trace then driven by the plant
+(``ecoheat_core.sim.simulate_profile``, constant heating) for E_eq, and the DP optimum (perfect
+signal and queue knowledge, same window rule, the eco trip's time) driven by the same plant."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ecoheat_core.planner.dp import optimal_profile
+from ecoheat_core.traffic.corridor import build_network, load_corridor
+from ecoheat_core.traffic.trip import TripResult, run_trip, trip_windows
+
+DP_DS_M = 20.0   # DP distance step (m); 10 m changes the optimum by < 1 % here, at 2x the cost
+DP_DV_MPS = 0.5
+
+
+def corridor_trip(driving: str, seed: int, *, penetration: float = 0.3) -> TripResult:
+    """One corridor trip for ``ecoheat simulate --driving eco|normal``: ``.t_s``, ``.v_mps``
+    (1 s, numpy), ``.travel_time_s``, ``.stops``, ``.signals`` (plans on the trip clock)."""
+    return run_trip(driving, seed, penetration=penetration)
+
+
+def _dp_trace(eco: TripResult, corr, files):
+    """DP optimum for the eco trip: truth-queue windows at the eco trip time first. The window
+    rule counts the whole standing queue, and a car that is itself in that queue can leave
+    earlier, so the rule may leave no trajectory within the eco trip's time; then the plain
+    signal windows are used, and if SUMO let the ego through a yellow that the grid cannot
+    match, the time is relaxed by 5 % steps. The note says which was used."""
+    # (queue-aware windows, time-price mu in W, trip-time slack)
+    tries = [(True, 3e3, 1.0), (True, 15e3, 1.0), (False, 15e3, 1.0), (False, 15e3, 1.05),
+             (False, 15e3, 1.10)]
+    res = None
+    for queues, mu, slack in tries:
+        wins = trip_windows(eco, corr, files, truth=True, queues=queues)
+        res = optimal_profile(corr.length_m, float(eco.v_mps[0]), wins, eco.travel_time_s * slack,
+                              v_lim_mps=corr.speed_limit_mps, ds_m=DP_DS_M, dv_mps=DP_DV_MPS,
+                              mu_w=mu)
+        if res.feasible:
+            note = ("truth-queue windows" if queues else "signal-only windows") + \
+                f", mu {mu / 1e3:.0f} kW" + \
+                (f", trip time +{round(100 * (slack - 1))} %" if slack > 1 else "")
+            return res, note
+    return res, "infeasible"
+
+
+def run(*, runs: int = 10, seed: int = 0, ambient_c: float = -5.0, progress: bool = False) -> dict:
+    """``runs`` seeded trips each way; returns the JSON-ready result (see module docstring)."""
+    from ecoheat_core.sim import simulate_profile
+
+    if runs < 1:
+        raise ValueError("runs must be >= 1")
+    corr = load_corridor()
+    files = build_network(corr)
+    t_wall = time.perf_counter()
+    rows, normal_e, eco_e, savings, opt_savings, notes = [], [], [], [], [], []
+    figure_data = None
+    seeds = [seed + i for i in range(runs)]
+    it = seeds
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=runs, desc="eco-driving", unit="pair")
+    for s in it:
+        trips = {}
+        energy = {}
+        for driving in ("normal", "eco"):
+            tr = run_trip(driving, s, corridor=corr, files=files)
+            sim = simulate_profile(tr.t_s, tr.v_mps, ambient_c=ambient_c, heating="constant", seed=s)
+            trips[driving] = tr
+            energy[driving] = float(sim.summary["e_eq_mj"])
+            rows.append({"driving": driving, "seed": s, "e_eq_mj": energy[driving],
+                         "travel_time_s": tr.travel_time_s, "stops": tr.stops,
+                         "completed": tr.completed})
+        dp, note = _dp_trace(trips["eco"], corr, files)
+        notes.append(note)
+        if dp.feasible and dp.t_s.size >= 2:
+            e_dp = float(simulate_profile(dp.t_s, dp.v_mps, ambient_c=ambient_c,
+                                          heating="constant", seed=s).summary["e_eq_mj"])
+            opt_savings.append(100.0 * (1.0 - e_dp / energy["normal"]))
+            rows.append({"driving": "optimal", "seed": s, "e_eq_mj": e_dp,
+                         "travel_time_s": dp.travel_time_s, "stops": int(_stops(dp.v_mps)),
+                         "windows": note})
+        normal_e.append(energy["normal"])
+        eco_e.append(energy["eco"])
+        savings.append(100.0 * (1.0 - energy["eco"] / energy["normal"]))
+        if figure_data is None:
+            figure_data = {"seed": s, "signals": trips["eco"].signals}
+            for d, tr in trips.items():
+                figure_data[d] = {"t_s": tr.t_s.tolist(), "v_mps": tr.v_mps.tolist(),
+                                  "x_m": tr.x_m.tolist()}
+            if dp.feasible:
+                figure_data["optimal"] = {"t_s": dp.t_s.tolist(), "v_mps": dp.v_mps.tolist()}
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    sav = np.asarray(savings)
+    opt = float(np.mean(opt_savings)) if opt_savings else float("nan")
+    mean_sav = float(sav.mean())
+    share = mean_sav / opt if opt_savings and abs(opt) > 1e-9 else float("nan")
+    return {
+        "normal_e_eq_mj_mean": float(np.mean(normal_e)),
+        "eco_e_eq_mj_mean": float(np.mean(eco_e)),
+        "saving_pct_mean": mean_sav,
+        "saving_pct_std": float(sav.std(ddof=1)) if sav.size > 1 else 0.0,
+        "optimal_saving_pct": opt,
+        "share_of_optimal": share,
+        "runs": rows,
+        "ambient_c": ambient_c,
+        "dp_windows": notes,
+        "wall_s": time.perf_counter() - t_wall,
+        "figure_data": figure_data,
+    }
+
+
+def _stops(v) -> int:
+    from ecoheat_core.traffic.trip import count_stops
+    return count_stops(np.asarray(v))
+
+
+def write_figures(result: dict, out_dir: Path) -> list[Path]:
+    """PNG figures: eco vs normal speed profile with signals (time-space + speed), and the
+    savings bar chart with standard deviations."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    fd = result.get("figure_data")
+    if fd:
+        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True)
+        t_end = max(fd["normal"]["t_s"][-1], fd["eco"]["t_s"][-1])
+        for sg in fd["signals"]:
+            c, g, y, off = sg["cycle_s"], sg["green_s"], sg["yellow_s"], sg["offset_s"]
+            n0 = math.floor((0 - off) / c) - 1
+            for n in range(n0, n0 + int(t_end / c) + 3):
+                t_g = off + n * c
+                for a, b, col in ((t_g, t_g + g, "#2ca02c"), (t_g + g, t_g + g + y, "#ffbf00"),
+                                  (t_g + g + y, t_g + c, "#d62728")):
+                    a, b = max(a, 0.0), min(b, t_end)
+                    if b > a:
+                        ax1.plot([a, b], [sg["position_m"]] * 2, color=col, lw=4, solid_capstyle="butt")
+        ax1.plot(fd["normal"]["t_s"], fd["normal"]["x_m"], color="#7f7f7f", label="normal (SUMO human model)")
+        ax1.plot(fd["eco"]["t_s"], fd["eco"]["x_m"], color="#1f77b4", label="eco (EAD planner)")
+        ax1.set_ylabel("position along corridor (m)")
+        ax1.legend(loc="upper left")
+        ax1.set_title(f"Corridor trip, seed {fd['seed']}: signals (green/yellow/red bars at stop lines)")
+        ax2.plot(fd["normal"]["t_s"], np.asarray(fd["normal"]["v_mps"]) * 2.23694, color="#7f7f7f", label="normal")
+        ax2.plot(fd["eco"]["t_s"], np.asarray(fd["eco"]["v_mps"]) * 2.23694, color="#1f77b4", label="eco")
+        if "optimal" in fd:
+            ax2.plot(fd["optimal"]["t_s"], np.asarray(fd["optimal"]["v_mps"]) * 2.23694, color="#9467bd",
+                     ls="--", lw=1, label="DP optimum")
+        ax2.set_xlabel("time (s)")
+        ax2.set_ylabel("speed (mph)")
+        ax2.legend(loc="upper right")
+        fig.tight_layout()
+        p = out_dir / "eco_driving_speed_profile.png"
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        paths.append(p)
+    rows = result.get("runs", [])
+    e = {d: [r["e_eq_mj"] for r in rows if r["driving"] == d] for d in ("normal", "eco", "optimal")}
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    names = [d for d in ("normal", "eco", "optimal") if e[d]]
+    ax1.bar(names, [np.mean(e[d]) for d in names],
+            yerr=[np.std(e[d], ddof=1) if len(e[d]) > 1 else 0.0 for d in names],
+            color=["#7f7f7f", "#1f77b4", "#9467bd"][:len(names)], capsize=6)
+    ax1.set_ylabel("E_eq per trip (MJ)")
+    ax1.set_title("Energy per trip (mean +- std)")
+    labels = ["eco-driving", "DP optimum"]
+    vals = [result["saving_pct_mean"], result["optimal_saving_pct"]]
+    errs = [result["saving_pct_std"], 0.0]
+    ax2.bar(labels, vals, yerr=errs, color=["#1f77b4", "#9467bd"], capsize=6)
+    ax2.axhline(0, color="k", lw=0.8)
+    ax2.set_ylabel("saving vs normal (%)")
+    ax2.set_title(f"Savings over {len(e['normal'])} trip pairs")
+    fig.tight_layout()
+    p = out_dir / "eco_driving_savings.png"
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
+def bench(*, runs: int = 2) -> dict:
+    """Planner replan latency over the eco trips of a small experiment, and that experiment's
+    wall time (``experiment_runs`` pairs; the 20-trip figure scales about linearly)."""
+    t0 = time.perf_counter()
+    corr = load_corridor()
+    files = build_network(corr)
+    ms = []
+    for s in range(runs):
+        tr = run_trip("eco", s, corridor=corr, files=files)
+        ms.extend(tr.replan_ms)
+    t_trips = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    run(runs=runs, seed=0)
+    wall = time.perf_counter() - t1
+    a = np.asarray(ms)
+    return {"replan_ms_p50": float(np.percentile(a, 50)), "replan_ms_p99": float(np.percentile(a, 99)),
+            "experiment_wall_s": wall, "experiment_runs": runs,
+            "experiment_wall_per_pair_s": wall / runs, "eco_trip_wall_s": t_trips / runs,
+            "replans": int(a.size)}
