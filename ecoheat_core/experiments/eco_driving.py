@@ -31,18 +31,15 @@ def _dp_trace(eco: TripResult, corr, files):
     earlier, so the rule may leave no trajectory within the eco trip's time; then the plain
     signal windows are used, and if SUMO let the ego through a yellow that the grid cannot
     match, the time is relaxed by 5 % steps. The note says which was used."""
-    # (queue-aware windows, time-price mu in W, trip-time slack)
-    tries = [(True, 3e3, 1.0), (True, 15e3, 1.0), (False, 15e3, 1.0), (False, 15e3, 1.05),
-             (False, 15e3, 1.10)]
+    # (queue-aware windows, trip-time slack)
+    tries = [(True, 1.0), (False, 1.0), (False, 1.05), (False, 1.10)]
     res = None
-    for queues, mu, slack in tries:
+    for queues, slack in tries:
         wins = trip_windows(eco, corr, files, truth=True, queues=queues)
         res = optimal_profile(corr.length_m, float(eco.v_mps[0]), wins, eco.travel_time_s * slack,
-                              v_lim_mps=corr.speed_limit_mps, ds_m=DP_DS_M, dv_mps=DP_DV_MPS,
-                              mu_w=mu)
+                              v_lim_mps=corr.speed_limit_mps, ds_m=DP_DS_M, dv_mps=DP_DV_MPS)
         if res.feasible:
             note = ("truth-queue windows" if queues else "signal-only windows") + \
-                f", mu {mu / 1e3:.0f} kW" + \
                 (f", trip time +{round(100 * (slack - 1))} %" if slack > 1 else "")
             return res, note
     return res, "infeasible"

@@ -48,18 +48,32 @@ def profile_energy_j(t_s: np.ndarray, v_mps: np.ndarray, energy_fn: EnergyFn | N
     return float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(t)))
 
 
-def optimal_profile(length_m: float, v0_mps: float, windows: Sequence[tuple[float, Sequence[tuple[float, float]]]],
-                    t_max_s: float, *, energy_fn: EnergyFn | None = None, v_lim_mps: float = 17.88,
-                    a_max_mps2: float = 2.0, b_max_mps2: float = 3.0, ds_m: float = 10.0,
-                    dv_mps: float = 0.5, dt_bin_s: float = 0.5, v_end_free: bool = True,
-                    mu_w: float = 3000.0) -> DpResult:
+def optimal_profile(length_m: float, v0_mps: float, windows, t_max_s: float, *,
+                    mu_w: float | Sequence[float] = (3e3, 15e3, 50e3), **kw) -> DpResult:
     """Minimum-energy trip of ``length_m`` from speed ``v0_mps`` at t = 0, arriving by
     ``t_max_s``, crossing each stop line (``windows``: [(position_m, [(start_s, end_s), ...])])
     inside a window. Returns the optimal trace at 1 s (``feasible=False`` if none exists).
 
-    Within one time bin, paths compete on energy + ``mu_w`` x exact time: comparing energy
-    alone would keep the latest path of every bin and drift the clock late stage by stage (a
-    2 s drift per km at 1 s bins); mu_w is about the power of one second of driving."""
+    Within one time bin, paths compete on energy + mu x exact time: comparing energy alone
+    keeps the latest path of every bin and drifts the clock late stage by stage, which can
+    make a tight trip time look infeasible. mu (W, about the power of a second of driving)
+    is raised through ``mu_w`` until a trajectory is found; the first (lowest) that works is
+    used. Keyword arguments go to the grid (see ``_optimal_profile``)."""
+    mus = [mu_w] if isinstance(mu_w, (int, float)) else list(mu_w)
+    res = None
+    for mu in mus:
+        res = _optimal_profile(length_m, v0_mps, windows, t_max_s, mu_w=float(mu), **kw)
+        if res.feasible:
+            return res
+    return res
+
+
+def _optimal_profile(length_m: float, v0_mps: float, windows: Sequence[tuple[float, Sequence[tuple[float, float]]]],
+                    t_max_s: float, *, energy_fn: EnergyFn | None = None, v_lim_mps: float = 17.88,
+                    a_max_mps2: float = 2.0, b_max_mps2: float = 3.0, ds_m: float = 10.0,
+                    dv_mps: float = 0.5, dt_bin_s: float = 0.5, v_end_free: bool = True,
+                    mu_w: float = 3000.0) -> DpResult:
+    """One DP pass with a fixed in-bin time price ``mu_w`` (W)."""
     f = energy_fn or _default_energy()
     n_st = int(math.ceil(length_m / ds_m))
     ds = length_m / n_st

@@ -1,0 +1,149 @@
+"""EAD planner against independent answers: closed-form single-signal arrival, the four
+strategies, limits, and the conservative fallback on bad V2I input."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ecoheat_core.planner.ead import EadParams, EadPlanner, PlannedIntersection
+from ecoheat_core.traffic.sumo_sim import signal_plan_state
+from ecoheat_core.types import SignalPlan, Spat, V2IFrame
+
+V_LIM = 17.88
+
+
+def _planner(pos_m, plan, trip_end_m=None, **kw):
+    return EadPlanner([PlannedIntersection(id="A", position_m=pos_m, plan=plan)],
+                      speed_limit_mps=V_LIM, trip_end_m=trip_end_m or pos_m + 400.0,
+                      use_queues=False, **kw)
+
+
+def _frame(t, plan, pos_m, *, age_s=0.0, state=None, ttc=None):
+    st, tt = signal_plan_state(plan, t - age_s)
+    return V2IFrame(t_s=t, spat=(Spat(t_s=t - age_s, intersection_id="A", position_m=pos_m,
+                                      state=state or st,
+                                      time_to_change_s=tt if ttc is None else ttc, plan=plan),))
+
+
+def _arrival(preview, x0, pos_m):
+    v = np.asarray(preview.v_mps)
+    x = x0 + np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * preview.dt_s)])
+    i = int(np.searchsorted(x, pos_m))
+    # linear interpolation of the crossing time
+    f = (pos_m - x[i - 1]) / max(x[i] - x[i - 1], 1e-9)
+    return preview.t0_s + (i - 1 + f) * preview.dt_s, v, x
+
+
+def test_single_signal_slow_down_matches_closed_form():
+    # Red now; green starts at t = 45 s. From 500 m at 15 m/s the car would arrive in the red;
+    # the best arrival is the green start plus the buffer, with one constant comfortable
+    # deceleration to v_c then cruise: D = v_c T + (v0 - v_c)^2 / (2 b).
+    plan = SignalPlan(cycle_s=100.0, green_s=30.0, yellow_s=3.0, offset_s=45.0)
+    p = EadParams()
+    pl = _planner(500.0, plan)
+    pv = pl.plan(0.0, 0.0, 15.0, _frame(0.0, plan, 500.0))
+    assert pv.valid and pv.strategy == "slow_down"
+    T = 45.0 + p.buffer_s
+    b, v0, D = p.decel_comf_mps2, 15.0, 500.0
+    u = b * T - math.sqrt(b * b * T * T - 2 * b * (v0 * T - D))
+    v_c = v0 - u
+    t_arr, v, _ = _arrival(pv, 0.0, 500.0)
+    assert t_arr == pytest.approx(T, abs=1.5)
+    assert v[: int(T) - 2].min() == pytest.approx(v_c, abs=0.4)
+    assert pv.intersections[0].window.start_s == pytest.approx(45.0)
+
+
+def test_cruise_when_green_at_nominal_arrival():
+    plan = SignalPlan(cycle_s=120.0, green_s=80.0, yellow_s=4.0, offset_s=0.0)
+    pv = _planner(400.0, plan).plan(10.0, 0.0, V_LIM, _frame(10.0, plan, 400.0))
+    assert pv.valid and pv.strategy == "cruise"
+    assert min(pv.v_mps[:20]) == pytest.approx(V_LIM, abs=1e-6)
+
+
+def test_speed_up_when_only_the_earliest_arrival_makes_the_green():
+    # From 8 m/s, 300 m out: comfortable acceleration arrives at ~19.5 s, max acceleration at
+    # ~18.1 s; the green ends at 18.8 s (window end = green end + 1 s of yellow - 1 s buffer).
+    plan = SignalPlan(cycle_s=60.0, green_s=30.0, yellow_s=3.0, offset_s=(18.8 - 30.0) % 60.0)
+    pl = _planner(300.0, plan)
+    pv = pl.plan(0.0, 0.0, 8.0, _frame(0.0, plan, 300.0))
+    assert pv.valid and pv.strategy == "speed_up"
+    t_arr, v, _ = _arrival(pv, 0.0, 300.0)
+    assert t_arr <= 18.8 + 0.5
+    assert max(np.diff(v)) > EadParams().accel_comf_mps2 + 0.2  # it used more than comfort
+
+
+def test_stop_when_no_window_is_reachable():
+    plan = SignalPlan(cycle_s=100.0, green_s=30.0, yellow_s=3.0, offset_s=50.0)  # red until 50 s
+    pv = _planner(60.0, plan).plan(0.0, 0.0, 15.0, _frame(0.0, plan, 60.0))
+    assert pv.valid and pv.strategy == "stop"
+    v = np.asarray(pv.v_mps)
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]))])
+    assert v[40] == 0.0 and x[40] <= 60.0  # standing before the line during the red
+    assert v[60] > 0.0  # and leaves once the green opens
+
+
+def _check_limits(pv, p: EadParams):
+    v = np.asarray(pv.v_mps)
+    dt = pv.dt_s
+    a = np.diff(v) / dt
+    assert v.min() >= 0.0 and v.max() <= V_LIM + 1e-9
+    assert a.max() <= p.accel_max_mps2 + 1e-6
+    assert a.min() >= -p.decel_max_mps2 - 1e-6
+    if a.size > 1:  # 1 s averages of a jerk-limited signal change by at most j * dt
+        assert np.abs(np.diff(a)).max() / dt <= p.jerk_max_mps3 + 1e-6
+
+
+def test_limits_never_exceeded_over_random_situations():
+    rng = np.random.default_rng(12345)  # seed printed by the name: reproduce with it
+    p = EadParams()
+    for _ in range(150):
+        plan = SignalPlan(cycle_s=float(rng.uniform(60, 150)), green_s=float(rng.uniform(15, 50)),
+                          yellow_s=3.0, offset_s=float(rng.uniform(0, 150)))
+        pos = float(rng.uniform(20, 800))
+        v0 = float(rng.uniform(0, V_LIM))
+        t = float(rng.uniform(0, 300))
+        pl = _planner(pos, plan)
+        pv = pl.plan(t, 0.0, v0, _frame(t, plan, pos))
+        assert pv.horizon_s() >= 30.0
+        # the first step starts from the measured speed; limits hold from there on
+        _check_limits(pv, p)
+
+
+@pytest.mark.parametrize("case", ["stale", "none", "contradict", "missing", "nan"])
+def test_bad_spat_gives_flagged_conservative_stop(case):
+    plan = SignalPlan(cycle_s=100.0, green_s=60.0, yellow_s=3.0, offset_s=0.0)
+    pl = _planner(300.0, plan)
+    t = 10.0  # plan says green for 50 s more
+    frame = {"stale": _frame(t, plan, 300.0, age_s=3.0),
+             "none": None,
+             "contradict": _frame(t, plan, 300.0, state="red", ttc=20.0),
+             "missing": V2IFrame(t_s=t),
+             "nan": _frame(t, plan, 300.0, ttc=float("nan"))}[case]
+    pv = pl.plan(t, 0.0, 15.0, frame)
+    assert not pv.valid and pv.reason
+    v = np.asarray(pv.v_mps)
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]))])
+    assert v[-1] == 0.0 and x[-1] <= 300.0  # prepared to stop at the next stop line
+    _check_limits(pv, pl.p)
+
+
+def test_phase_jump_is_flagged():
+    # No plan known (neither in the map nor in the SPaT): only the countdown can be checked.
+    pl = _planner(300.0, None)
+    ok = V2IFrame(t_s=10.0, spat=(Spat(t_s=10.0, intersection_id="A", position_m=300.0,
+                                       state="green", time_to_change_s=50.0, plan=None),))
+    assert pl.plan(10.0, 0.0, 15.0, ok).valid
+    # one second later the broadcast green suddenly has 20 s more
+    bad = V2IFrame(t_s=11.0, spat=(Spat(t_s=11.0, intersection_id="A", position_m=300.0,
+                                        state="green", time_to_change_s=69.0, plan=None),))
+    pv = pl.plan(11.0, 15.0, 15.0, bad)
+    assert not pv.valid and "jump" in pv.reason
+
+
+def test_never_raises_on_garbage_state():
+    plan = SignalPlan(cycle_s=100.0, green_s=60.0, yellow_s=3.0, offset_s=0.0)
+    pl = _planner(300.0, plan)
+    for x, v in ((float("nan"), 10.0), (0.0, float("inf")), (0.0, -5.0)):
+        pv = pl.plan(10.0, x, v, _frame(10.0, plan, 300.0))
+        assert not pv.valid and len(pv.v_mps) >= 1

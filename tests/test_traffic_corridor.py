@@ -1,0 +1,75 @@
+"""Corridor data file, SUMO build, V2I extraction and the queue estimator (short seeded SUMO runs)."""
+
+import re
+
+import pytest
+
+from ecoheat_core.params import ParamError
+from ecoheat_core.planner.ead import EadPlanner
+from ecoheat_core.traffic.corridor import DEFAULT_CORRIDOR, build_network, load_corridor
+from ecoheat_core.traffic.sumo_sim import CorridorSim, signal_plan_state
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s.replace("cycle_s = 120.0", "cycle_s = 12.0"), "cycle_s"),
+    (lambda s: s.replace("[demand]", "[demand]\nbogus_vph = 3.0"), "bogus_vph"),
+    (lambda s: s.replace("main_eb_vph", "#main_eb_vph", 1), "main_eb_vph"),
+    (lambda s: s.replace('position_m = 830.0', 'position_m = 320.0'), "positions"),
+    (lambda s: s.replace("side_vph = [", "side_vph = [1.0, "), "side_vph"),
+    (lambda s: s + "\n[[[broken", "TOML"),
+    (lambda s: s.replace("[demand]", "[demandx]"), "demand"),
+])
+def test_corrupt_corridor_or_demand_refused(tmp_path, edit, message):
+    text = edit(DEFAULT_CORRIDOR.read_text())
+    with pytest.raises(ParamError, match=re.escape(message)):
+        load_corridor(_write(tmp_path, text))
+
+
+def test_missing_file_refused(tmp_path):
+    with pytest.raises(ParamError, match="not found"):
+        load_corridor(tmp_path / "nope.toml")
+
+
+def test_corridor_numbers():
+    c = load_corridor()
+    assert c.length_m == pytest.approx(3540.0)
+    xs = [i.position_m for i in c.intersections]
+    assert len(xs) == 6
+    gaps = [b - a for a, b in zip(xs, xs[1:])]
+    assert max(gaps) - min(gaps) > 100.0  # irregular spacing
+
+
+def test_spat_from_sumo_agrees_with_the_published_plan(tmp_path):
+    c = load_corridor()
+    files = build_network(c, cache_dir=tmp_path)
+    sim = CorridorSim(c, seed=3, end_s=200.0, files=files)
+    mismatches = checked = 0
+    sim.start()
+    try:
+        while sim.t_s < 200.0:
+            sim.step()
+            if abs(sim.t_s - round(sim.t_s)) < 1e-9:
+                frame = sim.v2i_frame()
+                for s in frame.spat:
+                    st, ttc = signal_plan_state(s.plan, s.t_s)
+                    if min(ttc, EadPlanner._elapsed_in_state(s.plan, s.t_s)) < 1.0:
+                        continue  # within a step of a switch
+                    checked += 1
+                    mismatches += (st != s.state) or abs(ttc - s.time_to_change_s) > 0.6
+                assert all(d.count >= 0 for d in frame.detectors)
+    finally:
+        sim.close()
+    assert checked > 500 and mismatches == 0
+
+
+def test_queue_error_shrinks_with_penetration():
+    from ecoheat_core.traffic.queue import queue_error_by_penetration
+    r = queue_error_by_penetration((0.1, 1.0), seed=0, duration_s=900.0)
+    assert r["100%"]["queue_now_samples"] > 200
+    assert r["100%"]["queue_now_mae_m"] < r["10%"]["queue_now_mae_m"]
