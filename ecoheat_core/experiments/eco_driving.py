@@ -15,8 +15,9 @@ from ecoheat_core.planner.dp import optimal_profile
 from ecoheat_core.traffic.corridor import build_network, load_corridor
 from ecoheat_core.traffic.trip import TripResult, run_trip, trip_windows
 
-DP_DS_M = 20.0   # DP distance step (m); 10 m changes the optimum by < 1 % here, at 2x the cost
-DP_DV_MPS = 0.5
+DP_DS_M = 20.0     # DP distance step (m)
+DP_DV_MPS = 0.5    # DP speed step (m/s)
+DP_BIN_S = 1.0     # DP time bin (s); 0.5 s changed the optimum by < 1 % (seed 4) at 2x the cost
 
 
 def corridor_trip(driving: str, seed: int, *, penetration: float = 0.3) -> TripResult:
@@ -37,7 +38,8 @@ def _dp_trace(eco: TripResult, corr, files):
     for queues, slack in tries:
         wins = trip_windows(eco, corr, files, truth=True, queues=queues)
         res = optimal_profile(corr.length_m, float(eco.v_mps[0]), wins, eco.travel_time_s * slack,
-                              v_lim_mps=corr.speed_limit_mps, ds_m=DP_DS_M, dv_mps=DP_DV_MPS)
+                              v_lim_mps=corr.speed_limit_mps, ds_m=DP_DS_M, dv_mps=DP_DV_MPS,
+                              dt_bin_s=DP_BIN_S)
         if res.feasible:
             note = ("truth-queue windows" if queues else "signal-only windows") + \
                 (f", trip time +{round(100 * (slack - 1))} %" if slack > 1 else "")

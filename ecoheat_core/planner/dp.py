@@ -36,6 +36,16 @@ class DpResult:
     reason: str = ""
 
 
+def _groups(sorted_keys: np.ndarray):
+    """(key, start, end) of the runs of equal values in a sorted array."""
+    if sorted_keys.size == 0:
+        return [], [], []
+    cut = np.nonzero(np.diff(sorted_keys))[0] + 1
+    starts = np.concatenate([[0], cut])
+    ends = np.concatenate([cut, [sorted_keys.size]])
+    return sorted_keys[starts], starts, ends
+
+
 def profile_energy_j(t_s: np.ndarray, v_mps: np.ndarray, energy_fn: EnergyFn | None = None) -> float:
     """Energy of a speed trace in the same quasi-static model (trapezoid in time)."""
     f = energy_fn or _default_energy()
@@ -107,54 +117,74 @@ def _optimal_profile(length_m: float, v0_mps: float, windows: Sequence[tuple[flo
     pred_v = np.zeros((n_st + 1, nv, nt), dtype=np.int16)
     pred_b = np.zeros((n_st + 1, nv, nt), dtype=np.int32)
     wait_from = np.full((n_st + 1, nt), -1, dtype=np.int32)  # waited at v=0 since bin
+    # Pairs grouped by target speed, as arrays (vectorised over pairs and time bins).
+    pi = np.array([i for i, j in pairs], dtype=np.int64)
+    pj = np.array([j for i, j in pairs], dtype=np.int64)
+    order = np.argsort(pj, kind="stable")
+    pi, pj = pi[order], pj[order]
+    pd = dur[pi, pj]
+    pc = cost[pi, pj]
+    ps = np.floor(pd / dt_bin_s).astype(np.int64)
+    groups = [(int(j), int(a), int(b)) for j, a, b in zip(*_groups(pj))]
+    tb = np.arange(nt)
+    rows = np.arange(pi.size)[:, None]
     for k in range(1, n_st + 1):
+        Jsrc, Tsrc = J[pi], T[pi]
+        tn = Tsrc + pd[:, None]
+        c = Jsrc + pc[:, None]
+        key = c + mu_w * tn
+        with np.errstate(invalid="ignore"):
+            bn = np.floor(tn / dt_bin_s + 1e-9)
+        best_key = np.full((pi.size, nt), INF)
+        best_src = np.zeros((pi.size, nt), dtype=np.int64)
+        for o in (0, 1):
+            src = tb[None, :] - (ps + o)[:, None]
+            okk = src >= 0
+            srcc = np.where(okk, src, 0)
+            kk = np.where(okk & (bn[rows, srcc] == tb[None, :]), key[rows, srcc], INF)
+            better = kk < best_key
+            best_key = np.where(better, kk, best_key)
+            best_src = np.where(better, srcc, best_src)
         J2 = np.full((nv, nt), INF)
         T2 = np.full((nv, nt), INF)
-        K2 = np.full((nv, nt), INF)  # comparison key within a bin: energy + mu * time
+        K2 = np.full((nv, nt), INF)
         PV = np.zeros((nv, nt), dtype=np.int16)
         PB = np.zeros((nv, nt), dtype=np.int32)
-        live = np.isfinite(J).any(axis=1)
-        for i, j in pairs:
-            if not live[i]:
+        for j, a, b in groups:
+            blk = best_key[a:b]
+            m = np.argmin(blk, axis=0)
+            kmin = blk[m, tb]
+            fin = np.isfinite(kmin)
+            if not fin.any():
                 continue
-            d = dur[i, j]
-            tn = T[i] + d
-            bn = np.floor(tn / dt_bin_s + 1e-9)
-            c = J[i] + cost[i, j]
-            key = c + mu_w * tn
-            for s in (int(d // dt_bin_s), int(d // dt_bin_s) + 1):
-                if s >= nt:
-                    continue
-                src = slice(0, nt - s)
-                dst = slice(s, nt)
-                m = (bn[src] == (np.arange(nt - s) + s)) & (key[src] < K2[j, dst])
-                if not m.any():
-                    continue
-                idx = np.nonzero(m)[0]
-                J2[j, idx + s] = c[src][idx]
-                T2[j, idx + s] = tn[src][idx]
-                K2[j, idx + s] = key[src][idx]
-                PV[j, idx + s] = i
-                PB[j, idx + s] = idx
-        # Waiting at standstill: carry the best stop forward bin by bin.
-        z = J2[0]
-        for b in range(1, nt):
-            cand = J2[0, b - 1] + p_idle * (bins[b] - (T2[0, b - 1] if b - 1 >= 0 else 0)) \
-                if np.isfinite(J2[0, b - 1]) else INF
-            if cand < z[b]:
-                z[b] = cand
-                T2[0, b] = bins[b]
-                wait_from[k, b] = b - 1
+            prow = a + m
+            sb = best_src[prow, tb]
+            K2[j] = kmin
+            J2[j] = np.where(fin, c[prow, sb], INF)
+            T2[j] = np.where(fin, tn[prow, sb], INF)
+            PV[j] = np.where(fin, pi[prow], 0)
+            PB[j] = np.where(fin, sb, 0)
+        # Waiting at standstill from the best earlier stop: cost J(b') + P_idle (t_b - T(b')).
+        with np.errstate(invalid="ignore"):
+            base = np.where(np.isfinite(J2[0]), J2[0] - p_idle * T2[0], INF)
+        pref = np.minimum.accumulate(base)
+        arg = np.maximum.accumulate(np.where(base <= pref, tb, 0))
+        wait_cost = np.full(nt, INF)
+        wait_cost[1:] = pref[:-1] + p_idle * bins[1:]
+        wait_arg = np.full(nt, -1)
+        wait_arg[1:] = arg[:-1]
+        take = (wait_cost + mu_w * bins) < K2[0]
+        take &= np.isfinite(wait_cost)
+        J2[0] = np.where(take, wait_cost, J2[0])
+        T2[0] = np.where(take, bins, T2[0])
+        wait_from[k] = np.where(take, wait_arg, -1)
         if k in masks:
-            allowed = np.zeros(nt, bool)
-            for a0, a1 in masks[k]:
-                allowed |= (bins + 0.5 * dt_bin_s >= a0) & (bins + 0.5 * dt_bin_s <= a1)
-            # exact times must be inside too
             inside = np.zeros_like(T2, dtype=bool)
             for a0, a1 in masks[k]:
                 inside |= (T2 >= a0) & (T2 <= a1)
             J2 = np.where(inside, J2, INF)
-        J, T = J2, T2
+            T2 = np.where(inside, T2, INF)
+        J, T = np.where(np.isfinite(J2), J2, INF), T2
         pred_v[k], pred_b[k] = PV, PB
     Tok = np.where(T <= t_max_s + 1e-9, J, INF)
     if not v_end_free:
