@@ -108,6 +108,7 @@ def run(*, runs: int = 10, seed: int = 0, ambient_c: float = -5.0, progress: boo
         "saving_pct_mean": mean_sav,
         "saving_pct_std": float(sav.std(ddof=1)) if sav.size > 1 else 0.0,
         "optimal_saving_pct": opt,
+        "optimal_saving_pct_std": float(np.std(opt_savings, ddof=1)) if len(opt_savings) > 1 else 0.0,
         "share_of_optimal": share,
         "runs": rows,
         "ambient_c": ambient_c,
@@ -175,7 +176,7 @@ def write_figures(result: dict, out_dir: Path) -> list[Path]:
     ax1.set_title("Energy per trip (mean +- std)")
     labels = ["eco-driving", "DP optimum"]
     vals = [result["saving_pct_mean"], result["optimal_saving_pct"]]
-    errs = [result["saving_pct_std"], 0.0]
+    errs = [result["saving_pct_std"], result.get("optimal_saving_pct_std", 0.0)]
     ax2.bar(labels, vals, yerr=errs, color=["#1f77b4", "#9467bd"], capsize=6)
     ax2.axhline(0, color="k", lw=0.8)
     ax2.set_ylabel("saving vs normal (%)")
