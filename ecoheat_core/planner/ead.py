@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from ecoheat_core.params import bounded
+
+DISCHARGE_SPEED_MPS = 5.0  # typical speed of a discharging queue, to time leaving its tail
 from ecoheat_core.planner.windows import green_windows
 from ecoheat_core.traffic.queue import QueueParams, ShockwaveQueueEstimator, cycle_times
 from ecoheat_core.types import (GreenWindow, IntersectionPlan, QueueEstimate, SignalPlan, Spat,
@@ -102,11 +104,12 @@ def speed_for_arrival(d_m: float, T_s: float, v0: float, up: float, down: float,
 
 @dataclass
 class _Seg:
-    x_m: float
+    x_m: float  # stop line
     v_c: float
     stop: bool
     t_dep: float
     fast: bool
+    stop_x_m: float | None = None  # where to stand (queue tail) if not at the stop line
 
 
 class EadPlanner:
@@ -302,8 +305,20 @@ class EadPlanner:
                 if math.isfinite(t_dep) and v0 > 0.1:
                     v_app = speed_for_arrival(D, t_dep - t0, v0, p.accel_comf_mps2,
                                               p.decel_comf_mps2, v_floor, self.v_lim)
-                segs.append(_Seg(x_m=it.position_m, v_c=v_app, stop=True, t_dep=t_dep,
-                                 fast=False))
+                # Queue-aware stop: at the next signal, stand behind the estimated standing
+                # queue rather than plan to the stop line and brake hard at its tail; leave it
+                # when the discharge reaches the car (about Q / 5 m/s before the window).
+                stop_x, t_leave = it.position_m, t_dep
+                if i == 0 and self.use_queues and math.isfinite(t_dep):
+                    q_m = min(self.estimator.current_queue_m(it.id), max(D - 5.0, 0.0))
+                    if q_m > 1.0:
+                        stop_x = it.position_m - q_m
+                        t_leave = max(t_ready, t_dep - q_m / DISCHARGE_SPEED_MPS)
+                        v_app = speed_for_arrival(max(stop_x - x0, 0.1), max(t_leave - t0, 0.1),
+                                                  v0, p.accel_comf_mps2, p.decel_comf_mps2,
+                                                  v_floor, self.v_lim) if v0 > 0.1 else v_app
+                segs.append(_Seg(x_m=it.position_m, v_c=v_app, stop=True, t_dep=t_leave,
+                                 fast=False, stop_x_m=stop_x))
                 plans.append(IntersectionPlan(intersection_id=it.id, position_m=it.position_m,
                                               strategy="stop", window=w_dep))
                 if not math.isfinite(t_dep):
@@ -375,7 +390,7 @@ class EadPlanner:
             if k < len(segs):
                 sg = segs[k]
                 if sg.stop:
-                    d = sg.x_m - p.stop_margin_m - x
+                    d = (sg.x_m if sg.stop_x_m is None else sg.stop_x_m) - p.stop_margin_m - x
                     d_eff = max(d - 0.5 * v * p.decel_comf_mps2 / p.jerk_max_mps3, 0.05)
                     b_need = v * v / (2.0 * d_eff)
                     if d <= 0.3 and v < 0.3:

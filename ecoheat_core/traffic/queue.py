@@ -30,7 +30,8 @@ import numpy as np
 from ecoheat_core.params import bounded
 from ecoheat_core.types import QueueEstimate, SignalPlan, V2IFrame
 
-STOPPED_MPS = 1.4  # a probe slower than this has joined the queue (same threshold as truth)
+STOPPED_MPS = 1.4
+GREEN_LEAD_S = 30.0  # lead time of the green-start forecast scored by queue_error_by_penetration  # a probe slower than this has joined the queue (same threshold as truth)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -329,7 +330,8 @@ def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int 
 
     Two scores per penetration: the standing queue now (every second after a 300 s warm-up,
     ``queue_now_*``), and the cycle's maximum queue as forecast at green start
-    (``cycle_max_*``). MAE in m and mean absolute relative error in % (over true queues of at
+    (``cycle_max_*``), and the standing queue at green start as forecast 30 s before
+    (``green_start_*``, what the green windows use). MAE in m and mean absolute relative error in % (over true queues of at
     least 15 m); samples where both queues are under one car are skipped."""
     import numpy as np
 
@@ -359,6 +361,7 @@ def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int 
     for pen in penetrations:
         est = ShockwaveQueueEstimator(inters, QueueParams(lanes=corr.params.main_lanes))
         forecasts = {}  # (k, n) -> forecast of the cycle's max queue at green start
+        green_fc = {}   # (k, n) -> forecast of the standing queue at green start, 30 s ahead
         now_err, now_rel = [], []
         for i, (f, rows) in enumerate(frames):
             est.update(frame_at_penetration(f, rows, pen))
@@ -369,6 +372,8 @@ def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int 
                 _, t_g, _ = cycle_times(it.plan, n)
                 if f.t_s >= t_g and (k, n) not in forecasts and f.t_s - t_g < 1.5:
                     forecasts[(k, n)] = est.predict(it.id, n, kind="max").queue_length_m
+                if 0.0 <= t_g - f.t_s - GREEN_LEAD_S < 1.0 and (k, n) not in green_fc:
+                    green_fc[(k, n)] = est.predict(it.id, n, kind="green").queue_length_m
                 if f.t_s >= warm_s:
                     L_true = float(q_truth[i, k])
                     L_est = est.current_queue_m(it.id)
@@ -389,6 +394,18 @@ def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int 
             if L_true >= 15.0:
                 rels.append(abs(L_est - L_true) / L_true)
 
+        g_err, g_rel = [], []
+        for (k, n), L_est in green_fc.items():
+            t_r, t_g, t_ge = cycle_times(inters[k].plan, n)
+            if t_r < warm_s or t_g + 1 > t_truth[-1]:
+                continue
+            L_true = float(q_truth[int(np.searchsorted(t_truth, t_g)), k])
+            if max(L_true, L_est) < 7.0:
+                continue
+            g_err.append(abs(L_est - L_true))
+            if L_true >= 15.0:
+                g_rel.append(abs(L_est - L_true) / L_true)
+
         def _m(x, scale=1.0):
             return round(scale * float(np.mean(x)), 2) if x else float("nan")
 
@@ -396,5 +413,7 @@ def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int 
             "queue_now_mae_m": _m(now_err), "queue_now_mare_pct": _m(now_rel, 100.0),
             "queue_now_samples": len(now_err),
             "cycle_max_mae_m": _m(errs), "cycle_max_mare_pct": _m(rels, 100.0),
-            "cycles": len(errs)}
+            "cycles": len(errs),
+            "green_start_mae_m": _m(g_err), "green_start_mare_pct": _m(g_rel, 100.0),
+            "green_start_cycles": len(g_err)}
     return out
