@@ -13,7 +13,7 @@ def test_eco_and_normal_trips_complete_within_limits():
         assert tr.t_s[0] == 0.0 and np.all(np.diff(tr.t_s) == 1.0)
         assert len(tr.signals) == 6
     assert eco.v_mps.max() <= 17.88 + 0.3  # follows the advice, which keeps the limit
-    assert eco.replan_ms and eco.invalid_plans == 0
+    assert eco.replans > 100 and eco.invalid_plans == 0
 
 
 def test_write_figures(tmp_path):

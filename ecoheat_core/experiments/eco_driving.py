@@ -197,7 +197,7 @@ def bench(*, runs: int = 2) -> dict:
     files = build_network(corr)
     ms = []
     for s in range(runs):
-        tr = run_trip("eco", s, corridor=corr, files=files)
+        tr = run_trip("eco", s, corridor=corr, files=files, clock=time.perf_counter)
         ms.extend(tr.replan_ms)
     t_trips = time.perf_counter() - t0
     t1 = time.perf_counter()

@@ -43,7 +43,7 @@ class QueueParams:
     lanes: float = bounded(2, lo=1, hi=4)
     arrival_tau_s: float = bounded(120.0, lo=10.0, hi=900.0, doc="EMA time constant of q_a")
     approach_m: float = bounded(400.0, lo=50.0, hi=2000.0, doc="probe range upstream of stop bar")
-    profile_gain: float = bounded(0.3, lo=0.01, hi=1.0, doc="per-cycle EMA gain of the profile")
+    profile_gain: float = bounded(0.15, lo=0.01, hi=1.0, doc="per-cycle EMA gain of the profile")
     advance_occupied_s: float = bounded(6.0, lo=1.0, hi=30.0)
 
     @property
@@ -84,6 +84,8 @@ class _Approach:
     plan: SignalPlan | None = None
     q_lane_vps: float | None = None  # EMA arrival rate per lane
     profile: np.ndarray | None = None  # cyclic arrival profile, veh/s per lane per 1 s bin
+    profile_raw: np.ndarray | None = None
+    profile_n: np.ndarray | None = None
     arr_since_red: float = 0.0
     cur_obs_m: float = 0.0
     n0_corr: float = 0.0  # probe correction of the initial queue, veh per lane
@@ -144,11 +146,17 @@ class ShockwaveQueueEstimator:
                 if a.q_lane_vps is None:
                     a.q_lane_vps = q
                     a.profile = np.full(C, 0.0)
+                    a.profile_raw = np.full(C, 0.0)
+                    a.profile_n = np.zeros(C)
                 else:
                     g = min(dt / p.arrival_tau_s, 1.0)
                     a.q_lane_vps += g * (q - a.q_lane_vps)
                 b = int((t - a.plan.offset_s) % a.plan.cycle_s) % C
-                a.profile[b] += p.profile_gain * (q - a.profile[b])
+                # Per-bin EMA over cycles, bias-corrected (it starts at zero), so the profile
+                # is unbiased from the first cycle and smooth later.
+                a.profile_raw[b] += p.profile_gain * (q - a.profile_raw[b])
+                a.profile_n[b] += 1
+                a.profile[b] = a.profile_raw[b] / (1.0 - (1.0 - p.profile_gain) ** a.profile_n[b])
                 a.arr_since_red += q * dt
                 a.det_cross += counts[iid]
             t_r, t_g, _ = cycle_times(a.plan, a.cycle)
@@ -324,7 +332,8 @@ class ShockwaveQueueEstimator:
 
 
 def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int = 0,
-                               duration_s: float = 1500.0, corridor=None) -> dict:
+                               duration_s: float = 1500.0, corridor=None,
+                               params: QueueParams | None = None) -> dict:
     """Run the corridor once (background traffic, seeded) and score the estimator's maximum
     queue per cycle, as forecast at green start, against SUMO's ground truth.
 
@@ -359,7 +368,7 @@ def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int 
     warm_s = 300.0
     out = {}
     for pen in penetrations:
-        est = ShockwaveQueueEstimator(inters, QueueParams(lanes=corr.params.main_lanes))
+        est = ShockwaveQueueEstimator(inters, params or QueueParams(lanes=corr.params.main_lanes))
         forecasts = {}  # (k, n) -> forecast of the cycle's max queue at green start
         green_fc = {}   # (k, n) -> forecast of the standing queue at green start, 30 s ahead
         now_err, now_rel = [], []
@@ -394,7 +403,7 @@ def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int 
             if L_true >= 15.0:
                 rels.append(abs(L_est - L_true) / L_true)
 
-        g_err, g_rel = [], []
+        g_err, g_rel, g_bias = [], [], []
         for (k, n), L_est in green_fc.items():
             t_r, t_g, t_ge = cycle_times(inters[k].plan, n)
             if t_r < warm_s or t_g + 1 > t_truth[-1]:
@@ -403,6 +412,7 @@ def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int 
             if max(L_true, L_est) < 7.0:
                 continue
             g_err.append(abs(L_est - L_true))
+            g_bias.append(L_est - L_true)
             if L_true >= 15.0:
                 g_rel.append(abs(L_est - L_true) / L_true)
 
@@ -415,5 +425,5 @@ def queue_error_by_penetration(penetrations=(0.1, 0.25, 0.5, 1.0), *, seed: int 
             "cycle_max_mae_m": _m(errs), "cycle_max_mare_pct": _m(rels, 100.0),
             "cycles": len(errs),
             "green_start_mae_m": _m(g_err), "green_start_mare_pct": _m(g_rel, 100.0),
-            "green_start_cycles": len(g_err)}
+            "green_start_bias_m": _m(g_bias), "green_start_cycles": len(g_err)}
     return out

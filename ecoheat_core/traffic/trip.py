@@ -5,8 +5,8 @@ following and signal logic still keep it from hitting cars or running reds)."""
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -52,15 +52,20 @@ class TripResult:
     signals: list            # per intersection: id, position_m, cycle/green/yellow, offset (trip clock)
     windows_queue: dict = field(default_factory=dict)  # (iid, n) -> estimate at green start
     windows_truth: dict = field(default_factory=dict)  # (iid, n) -> SUMO truth at green start
-    replan_ms: list = field(default_factory=list)
+    replan_ms: list = field(default_factory=list)  # only when run with a clock
+    replans: int = 0
     invalid_plans: int = 0
     completed: bool = True
     strategies: list = field(default_factory=list)  # (t_s trip clock, first strategy)
 
 
 def run_trip(driving: str, seed: int, *, penetration: float = 0.3, corridor: Corridor | None = None,
-             files=None, params: EadParams | None = None, use_queues: bool = True) -> TripResult:
-    """Drive one trip. ``driving``: "normal" or "eco". Deterministic in ``seed``."""
+             files=None, params: EadParams | None = None, use_queues: bool = True,
+             clock: Callable[[], float] | None = None) -> TripResult:
+    """Drive one trip. ``driving``: "normal" or "eco". Deterministic in ``seed``.
+
+    ``clock`` (e.g. ``time.perf_counter``, passed in by a benchmark) times each replan into
+    ``replan_ms``; the core itself reads no wall clock."""
     if driving not in ("normal", "eco"):
         raise ValueError(f"driving must be 'normal' or 'eco', got {driving!r}")
     corr = corridor or load_corridor()
@@ -78,6 +83,7 @@ def run_trip(driving: str, seed: int, *, penetration: float = 0.3, corridor: Cor
     replan_ms: list[float] = []
     strategies = []
     invalid = 0
+    n_replans = 0
     preview = None
     sim.start()
     try:
@@ -105,10 +111,12 @@ def run_trip(driving: str, seed: int, *, penetration: float = 0.3, corridor: Cor
                                                        queue_length_m=L, discharge_end_s=end)
                 st = sim.ego_state()
                 if driving == "eco" and st is not None:
-                    t0 = time.perf_counter()
+                    c0 = clock() if clock is not None else 0.0
                     preview = planner.plan(now, st[0], st[1], frame)
-                    replan_ms.append(1e3 * (time.perf_counter() - t0))
+                    if clock is not None:
+                        replan_ms.append(1e3 * (clock() - c0))
                     invalid += 0 if preview.valid else 1
+                    n_replans += 1
                     strategies.append((now - dep, preview.strategy))
             if driving == "eco" and preview is not None:
                 sim.command_ego_speed(preview.speed_at(sim.t_s + STEP_S))
@@ -130,7 +138,8 @@ def run_trip(driving: str, seed: int, *, penetration: float = 0.3, corridor: Cor
     return TripResult(driving=driving, seed=seed, penetration=penetration, t_s=grid, v_mps=v,
                       x_m=x, travel_time_s=float(t_rel[-1]), stops=count_stops(v),
                       depart_abs_s=float(t0), signals=signals, windows_queue=wq, windows_truth=wt,
-                      replan_ms=replan_ms, invalid_plans=invalid, completed=completed,
+                      replan_ms=replan_ms, replans=n_replans, invalid_plans=invalid,
+                      completed=completed,
                       strategies=strategies)
 
 
