@@ -197,9 +197,6 @@ def _optimal_profile(length_m: float, v0_mps: float, windows: Sequence[tuple[flo
     # Backtrack (stage, v index, bin), expanding waits.
     pts = []  # (t, v) points in reverse
     k = n_st
-    Tcur = T[j, b]
-    # Re-run forward times is costly; collect via the stored exact times.
-    times = {}
     while k > 0:
         while j == 0 and wait_from[k, b] >= 0:
             pts.append((bins[b], 0.0))
@@ -227,7 +224,6 @@ def _optimal_profile(length_m: float, v0_mps: float, windows: Sequence[tuple[flo
         t_list.append(t)
         v_list.append(v)
         prev_v = v
-    del times, Tcur
     tt = np.asarray(t_list)
     vv = np.asarray(v_list)
     grid = np.arange(0.0, math.floor(tt[-1]) + 1.0, 1.0)

@@ -12,7 +12,7 @@ import numpy as np
 
 from ecoheat_core.planner.ead import EadPlanner, EadParams
 from ecoheat_core.traffic.corridor import Corridor, build_network, load_corridor, planner_intersections
-from ecoheat_core.traffic.queue import QueueParams, cycle_index, cycle_times
+from ecoheat_core.traffic.queue import QueueParams, cycle_times
 from ecoheat_core.traffic.sumo_sim import CorridorSim
 from ecoheat_core.types import QueueEstimate
 
@@ -163,4 +163,4 @@ def trip_windows(result: TripResult, corridor: Corridor | None = None, files=Non
     return out
 
 
-__all__ = ["TripResult", "run_trip", "trip_windows", "count_stops", "cycle_index"]
+__all__ = ["TripResult", "run_trip", "trip_windows", "count_stops"]
