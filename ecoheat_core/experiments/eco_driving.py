@@ -47,8 +47,12 @@ def _dp_trace(eco: TripResult, corr, files):
     return res, "infeasible"
 
 
-def run(*, runs: int = 10, seed: int = 0, ambient_c: float = -5.0, progress: bool = False) -> dict:
-    """``runs`` seeded trips each way; returns the JSON-ready result (see module docstring)."""
+def run(*, runs: int = 10, seed: int = 0, ambient_c: float = -5.0, progress: bool = False,
+        penetration: float = 0.3) -> dict:
+    """``runs`` seeded trips each way (seeds ``seed .. seed + runs - 1``); returns the
+    JSON-ready result. ``figure_data`` holds the first pair's traces for ``write_figures``
+    (drop it before printing JSON if it is too long). A pair whose simulation fails is
+    listed under ``failed`` and left out of the means."""
     from ecoheat_core.sim import simulate_profile
 
     if runs < 1:
@@ -64,17 +68,27 @@ def run(*, runs: int = 10, seed: int = 0, ambient_c: float = -5.0, progress: boo
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=runs, desc="eco-driving", unit="pair")
+    failed = []
     for s in it:
         trips = {}
         energy = {}
-        for driving in ("normal", "eco"):
-            tr = run_trip(driving, s, corridor=corr, files=files)
-            sim = simulate_profile(tr.t_s, tr.v_mps, ambient_c=ambient_c, heating="constant", seed=s)
-            trips[driving] = tr
-            energy[driving] = float(sim.summary["e_eq_mj"])
-            rows.append({"driving": driving, "seed": s, "e_eq_mj": energy[driving],
-                         "travel_time_s": tr.travel_time_s, "stops": tr.stops,
-                         "completed": tr.completed})
+        pair_rows = []
+        try:
+            for driving in ("normal", "eco"):
+                tr = run_trip(driving, s, corridor=corr, files=files, penetration=penetration)
+                sim = simulate_profile(tr.t_s, tr.v_mps, ambient_c=ambient_c, heating="constant",
+                                       seed=s)
+                trips[driving] = tr
+                energy[driving] = float(sim.summary["e_eq_mj"])
+                pair_rows.append({"driving": driving, "seed": s, "e_eq_mj": energy[driving],
+                                  "travel_time_s": tr.travel_time_s, "stops": tr.stops,
+                                  "completed": tr.completed})
+        except Exception as exc:  # one broken seed must not lose the whole experiment
+            failed.append({"seed": s, "error": repr(exc)})
+            if bar is not None:
+                bar.update(1)
+            continue
+        rows.extend(pair_rows)
         dp, note = _dp_trace(trips["eco"], corr, files)
         notes.append(note)
         if dp.feasible and dp.t_s.size >= 2:
@@ -98,6 +112,8 @@ def run(*, runs: int = 10, seed: int = 0, ambient_c: float = -5.0, progress: boo
             bar.update(1)
     if bar is not None:
         bar.close()
+    if not savings:
+        raise RuntimeError(f"every trip pair failed: {failed}")
     sav = np.asarray(savings)
     opt = float(np.mean(opt_savings)) if opt_savings else float("nan")
     mean_sav = float(sav.mean())
@@ -113,6 +129,8 @@ def run(*, runs: int = 10, seed: int = 0, ambient_c: float = -5.0, progress: boo
         "runs": rows,
         "ambient_c": ambient_c,
         "dp_windows": notes,
+        "penetration": penetration,
+        "failed": failed,
         "wall_s": time.perf_counter() - t_wall,
         "figure_data": figure_data,
     }
