@@ -7,7 +7,7 @@ import importlib
 import sys
 
 # Sub-command modules, in the order ``ecoheat --help`` lists them.
-COMMANDS = ("simulate", "sysid", "bench")
+COMMANDS = ("simulate", "experiment", "sysid", "bench")
 
 
 from ecoheat_server.errors import CliError  # noqa: F401 - re-exported for the commands

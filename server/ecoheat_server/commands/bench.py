@@ -12,6 +12,7 @@ import time
 # (section, module, function): each returns a dict of figures. Later components add a line here.
 SECTIONS = (
     ("plant", "ecoheat_server.commands.bench", "bench_plant"),
+    ("planner", "ecoheat_core.experiments.eco_driving", "bench"),
 )
 
 

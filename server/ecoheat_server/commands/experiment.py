@@ -1,0 +1,93 @@
+"""``ecoheat experiment NAME``: the paper's experiments, computed from the simulation."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import sys
+from pathlib import Path
+
+from ecoheat_server.errors import CliError
+
+# name -> (module, help). Each module has run(**kw) -> dict and, where it makes figures,
+# write_figures(result, out_dir) -> list[Path].
+EXPERIMENTS = {
+    "eco-driving": ("ecoheat_core.experiments.eco_driving", "normal vs eco-driving corridor trips (paper: 14.5 %)"),
+    "queue-error": ("ecoheat_core.traffic.queue", "queue estimator error vs SUMO truth at 10/25/50/100 % penetration"),
+}
+BULKY_KEYS = ("figure_data",)  # traces kept for the figures, not printed
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("experiment", help="run one of the paper's experiments")
+    p.add_argument("name", choices=sorted(EXPERIMENTS), help="; ".join(f"{k}: {v[1]}" for k, v in EXPERIMENTS.items()))
+    p.add_argument("--runs", type=int, help="number of seeded trips (pairs) where the experiment takes it")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", type=Path, help="write result.json and the figures (PNG) here")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=run)
+
+
+def _jsonable(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if hasattr(x, "item"):
+        return _jsonable(x.item())
+    return x
+
+
+def _call(name: str, args: argparse.Namespace) -> dict:
+    mod = importlib.import_module(EXPERIMENTS[name][0])
+    progress = not args.no_progress and sys.stderr.isatty()
+    if name == "queue-error":
+        return mod.queue_error_by_penetration(seed=args.seed)
+    kw = {"seed": args.seed, "progress": progress}
+    if args.runs is not None:
+        if args.runs < 1:
+            raise CliError("--runs must be >= 1")
+        kw["runs"] = args.runs
+    return mod.run(**kw)
+
+
+def _summary_lines(name: str, r: dict) -> list[str]:
+    if name == "eco-driving":
+        return [f"eco-driving over {len([x for x in r['runs'] if x['driving'] == 'eco'])} seeded trip pairs "
+                f"at {r['ambient_c']:+.0f} C (constant heating):",
+                f"  E_eq normal {r['normal_e_eq_mj_mean']:.2f} MJ, eco {r['eco_e_eq_mj_mean']:.2f} MJ",
+                f"  saving {r['saving_pct_mean']:.1f} +/- {r['saving_pct_std']:.1f} %  (paper: 14.5 % measured, 13-18 % simulated)",
+                f"  optimal (DP) saving {r['optimal_saving_pct']:.1f} %; planner reaches {r['share_of_optimal']:.2f} of it"]
+    if "saving_pct" in r:
+        return [f"{name}: saving {r['saving_pct']:.1f} %"]
+    if "saving_pct_mean" in r:
+        return [f"{name}: mean saving {r['saving_pct_mean']:.1f} %"]
+    return [json.dumps(_jsonable(r), indent=1)]
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        result = _call(args.name, args)
+    except (ValueError, RuntimeError) as exc:
+        raise CliError(f"experiment {args.name}: {exc}") from None
+    printable = {k: v for k, v in result.items() if k not in BULKY_KEYS}
+    if args.out is not None:
+        try:
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / "result.json").write_text(json.dumps(_jsonable(printable), indent=2) + "\n")
+            mod = importlib.import_module(EXPERIMENTS[args.name][0])
+            figures = mod.write_figures(result, args.out) if hasattr(mod, "write_figures") else []
+        except OSError as exc:
+            raise CliError(f"cannot write to {args.out}: {exc}") from None
+    if args.json:
+        print(json.dumps(_jsonable(printable)))
+    else:
+        print("\n".join(_summary_lines(args.name, printable)))
+        if args.out is not None:
+            print(f"  wrote {args.out}/result.json" + "".join(f", {Path(f).name}" for f in figures))
+    return 0
