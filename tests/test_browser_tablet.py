@@ -49,8 +49,8 @@ def recorded_drive(tmp_path: Path) -> Path:
     """A real sim recording (plant + driver) with the SPaT feed added to its inputs."""
     raw = tmp_path / "sim.jsonl"
     params = RunParams(seed=1)
-    stack, end_s = make_stack(params)
-    Runtime(params=params, stack=stack, source=make_source(params, end_s=end_s), clock=FreeClock(),
+    stack, scen = make_stack(params)
+    Runtime(params=params, stack=stack, source=make_source(params, scenario=scen), clock=FreeClock(),
             log_path=raw, max_ticks=400).run()
     log = read_ticklog(raw)
     out = tmp_path / "drive.jsonl"

@@ -128,8 +128,8 @@ def test_sim_through_the_can_codec_runs_closed_loop(tmp_path):
     from ecoheat_server.ticklog import read_ticklog
 
     params = RunParams(can_sim=True, seed=2)
-    stack, end_s = make_stack(params)
-    src = make_source(params, end_s=end_s)
+    stack, scen = make_stack(params)
+    src = make_source(params, scenario=scen)
     stack.heating = TwoDegreesWarmer()
     rt = Runtime(params=params, stack=stack, source=src, clock=FreeClock(),
                  log_path=tmp_path / "cansim.jsonl", max_ticks=120)

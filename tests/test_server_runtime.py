@@ -22,9 +22,9 @@ N_TICKS = 400  # 40 s of the default trip: launch, cruise
 
 def sim_run(path, ticks=N_TICKS, **kw):
     params = RunParams(**kw)
-    stack, end_s = make_stack(params)
+    stack, scen = make_stack(params)
     frames = []
-    rt = Runtime(params=params, stack=stack, source=make_source(params, end_s=end_s),
+    rt = Runtime(params=params, stack=stack, source=make_source(params, scenario=scen),
                  clock=FreeClock(), log_path=path, on_frame=frames.append, max_ticks=ticks,
                  frame_hz=0)
     rt.run()
@@ -118,8 +118,8 @@ def test_bad_inputs_in_a_log_give_invalid_frames_not_a_crash(recorded):
 
 def test_paced_run_in_its_thread_stops_on_request(tmp_path):
     params = RunParams(speedup=20.0)
-    stack, end_s = make_stack(params)
-    rt = Runtime(params=params, stack=stack, source=make_source(params, end_s=end_s),
+    stack, scen = make_stack(params)
+    rt = Runtime(params=params, stack=stack, source=make_source(params, scenario=scen),
                  clock=PacedClock(params.speedup), log_path=tmp_path / "p.jsonl")
     rt.start()
     import time
@@ -133,9 +133,9 @@ def test_paced_run_in_its_thread_stops_on_request(tmp_path):
 
 def test_unavailable_modes_say_what_they_need():
     with pytest.raises(SourceUnavailable, match="live mode: cannot open CAN bus"):
-        make_source(RunParams(mode="live", can_channel="nocan-ecoheat-test"), end_s=None)
-    with pytest.raises(SourceUnavailable, match="V2I feed"):
-        make_source(RunParams(driving="ead"), end_s=None)
+        make_source(RunParams(mode="live", can_channel="nocan-ecoheat-test"))
+    with pytest.raises(SourceUnavailable, match="scenario corridor"):
+        make_stack(RunParams(driving="ead"))
     with pytest.raises(SourceUnavailable, match="unknown scenario"):
         make_stack(RunParams(scenario="nowhere"))
 
@@ -177,8 +177,8 @@ def test_unwritable_log_fails_the_run_with_a_reason(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     params = RunParams()
-    stack, end_s = make_stack(params)
-    rt = Runtime(params=params, stack=stack, source=make_source(params, end_s=end_s),
+    stack, scen = make_stack(params)
+    rt = Runtime(params=params, stack=stack, source=make_source(params, scenario=scen),
                  clock=FreeClock(), log_path=blocker / "sub" / "log.jsonl", max_ticks=3)
     rt.run()
     assert rt.state == "failed" and rt.error and rt.ticks == 0

@@ -20,13 +20,14 @@ from pathlib import Path
 from ecoheat_core.stack import AdvisoryStack, PlannerPreview, ProfilePreview
 from ecoheat_core.types import TickInput, TickOutput
 
-from ecoheat_server.sources import (DRIVING_MODES, HEATING_MODES, LiveSource, ReplaySource,
-                                    RunParams, SimSource, SourceUnavailable, load_profile)
+from ecoheat_server.sources import (HEATING_MODES, LiveSource, ReplaySource, RunParams, Scenario,
+                                    SimSource, SourceUnavailable, load_scenario)
 from ecoheat_server.ticklog import TickLog, TickLogWriter, to_jsonable
 
 TICK_HZ = 10.0  # plant and frame rate
 FRAME_HZ = 10.0  # websocket frames per wall-clock second, whatever the speedup
 SIGNALS_SHOWN = 3  # next intersections in a frame
+FRAME_PREVIEW_MAX_S = 60.0  # the tablet shows 35 s; a planner's plan may reach the trip's end
 JITTER_WINDOW = 600  # ticks kept for the status percentiles (60 s at 10 Hz)
 
 
@@ -113,28 +114,17 @@ class TripMeter:
 
 
 # ---------------------------------------------------------------- stack factory
-def make_stack(params: RunParams) -> tuple[AdvisoryStack, float | None]:
-    """The stack a run's parameters ask for, and the scenario's end time (s) if it has one.
+def make_stack(params: RunParams) -> tuple[AdvisoryStack, Scenario]:
+    """The stack a run's parameters ask for, and its scenario (profile, signals, end).
     Raises ``SourceUnavailable`` with a clear message when a part is not built yet."""
     if params.heating not in HEATING_MODES:
         raise SourceUnavailable(f"unknown heating {params.heating!r} "
                                 f"(known: {', '.join(HEATING_MODES)})")
-    if params.driving not in DRIVING_MODES:
-        raise SourceUnavailable(f"unknown driving {params.driving!r} "
-                                f"(known: {', '.join(DRIVING_MODES)})")
-    t_prof, v_prof = load_profile(params.scenario)
-    end_s = float(t_prof[-1])
-    if params.driving == "baseline":
-        preview_source = ProfilePreview(t_prof, v_prof)
+    scenario = load_scenario(params)
+    if scenario.profile is not None:
+        preview_source = ProfilePreview(*scenario.profile)
     else:
-        try:  # built by the eco-driving issue
-            from ecoheat_core.planner.ead import EadPlanner
-            from ecoheat_core.traffic.corridor import load_corridor
-        except ImportError:
-            raise SourceUnavailable("driving 'ead' needs the eco-approach planner "
-                                    "(ecoheat_core.planner.ead), not in this build; "
-                                    "use --driving baseline") from None
-        preview_source = PlannerPreview(EadPlanner.for_corridor(load_corridor()))
+        preview_source = PlannerPreview(scenario.planner_factory())
     from ecoheat_core.heating.registry import make_heating
 
     try:
@@ -142,16 +132,16 @@ def make_stack(params: RunParams) -> tuple[AdvisoryStack, float | None]:
     except ValueError as exc:  # e.g. the eco-heating MPC is not in this build
         raise SourceUnavailable(f"{exc}; use --heating constant") from None
     return AdvisoryStack(preview_source=preview_source, heating=heating,
-                         timer=time.perf_counter), end_s
+                         timer=time.perf_counter), scenario
 
 
-def make_source(params: RunParams, *, replay_log: TickLog | None = None, end_s: float | None):
+def make_source(params: RunParams, *, scenario: Scenario | None = None,
+                replay_log: TickLog | None = None):
+    """The input source of ``params.mode`` (sim needs the run's scenario)."""
     if params.mode == "sim":
-        if params.driving == "ead":  # the planner needs SPaT/BSMs: no V2I feed in SimSource yet
-            raise SourceUnavailable("sim with driving 'ead' needs the SUMO corridor V2I feed, "
-                                    "which is not wired into the sim source yet; use "
-                                    "--driving baseline (or replay a log with V2I)")
-        return SimSource(params, dt_s=1.0 / TICK_HZ, end_s=end_s)
+        scenario = scenario or load_scenario(params)
+        return SimSource(params, dt_s=1.0 / TICK_HZ, end_s=scenario.end_s,
+                         end_position_m=scenario.end_position_m, signals=scenario.signals)
     if params.mode == "replay":
         if replay_log is None:
             raise SourceUnavailable("replay mode needs a tick log (--replay LOG)")
@@ -188,7 +178,7 @@ def build_frame(*, seq: int, mode: str, inp: TickInput, out: TickOutput, extra: 
     t = inp.t_s
     p = out.preview
     # preview resampled at 1 s from "now" to the end of the plan (>= 30 s ahead at 1 Hz replans)
-    n_ahead = max(int(math.floor(p.t0_s + p.horizon_s() - t + 1e-9)), 0)
+    n_ahead = max(int(math.floor(min(p.t0_s + p.horizon_s() - t, FRAME_PREVIEW_MAX_S) + 1e-9)), 0)
     preview = [{"t_s": _num(t + i), "v_mps": _num(p.speed_at(t + i))} for i in range(n_ahead + 1)]
     windows = {ip.intersection_id: ip for ip in p.intersections}
     signals = []

@@ -48,10 +48,10 @@ class Session:
             stack, _ = make_stack(recorded)
             run_params = dataclasses.replace(recorded, mode="replay")
         else:
-            stack, end_s = make_stack(params)
+            stack, scenario = make_stack(params)
             run_params = params
         source = make_source(run_params, replay_log=self.replay_log,
-                             end_s=None if params.mode != "sim" else end_s)
+                             scenario=scenario if params.mode == "sim" else None)
         log_path = Path(self._first_log_path or default_log_path(self.runs_dir, params.mode))
         sinks = []
         if self.rerun or self.rerun_connect:

@@ -8,10 +8,11 @@ stack's step (live: send the HVAC command over CAN), ``close(t_s)`` at the end o
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 from ecoheat_core.heating.registry import HEATING_MODES  # one registry of heating modes
-from ecoheat_core.types import TickInput, TickOutput, VehicleState
+from ecoheat_core.types import SignalPlan, Spat, TickInput, TickOutput, V2IFrame, VehicleState
 
 from ecoheat_server.ticklog import TickLog
 
@@ -38,19 +39,94 @@ class RunParams:
     can_channel: str = "can0"
 
 
-SCENARIOS = ("default",)
+SCENARIOS = ("default", "corridor")
 DRIVING_MODES = ("baseline", "ead")
+CORRIDOR_MAX_TRIP_S = 900.0  # give up a corridor trip after this (the car would be stuck)
 
 
-def load_profile(scenario: str):
-    """(t_s, v_mps) arrays of a scenario's nominal speed profile."""
-    if scenario != "default":
-        raise SourceUnavailable(f"unknown scenario {scenario!r} (known: {', '.join(SCENARIOS)})")
+@dataclass(frozen=True, kw_only=True)
+class Signal:
+    """One signalized stop line on the route and its fixed-time plan (the MAP/SPaT content)."""
+
+    id: str
+    position_m: float
+    plan: SignalPlan
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """What a run drives: a time-indexed target profile (``None``: the live planner advises),
+    the signals on the route, when the run ends (time and/or distance)."""
+
+    name: str
+    profile: tuple | None  # (t_s, v_mps) arrays
+    signals: tuple[Signal, ...] = ()
+    end_s: float | None = None
+    end_position_m: float | None = None
+    planner_factory: object = None  # () -> planner with plan(t, x, v, v2i) (driving "ead")
+
+
+@functools.lru_cache(maxsize=4)
+def _corridor_trip(driving: str, seed: int):
+    from ecoheat_core.experiments.eco_driving import corridor_trip
+
+    return corridor_trip(driving, seed)
+
+
+def load_scenario(params: RunParams) -> Scenario:
+    """The scenario of a run. ``default``: the built-in city trip profile, no signals (driving
+    ``baseline`` only). ``corridor``: the signalized SUMO corridor; ``baseline`` follows the
+    trip SUMO's human driver model drove (seeded), with that trip's signal plans; ``ead`` is
+    advised live by the EAD planner from SPaT of the corridor's fixed-time plans (no background
+    traffic in the loop: no queues)."""
+    if params.scenario not in SCENARIOS:
+        raise SourceUnavailable(f"unknown scenario {params.scenario!r} "
+                                f"(known: {', '.join(SCENARIOS)})")
+    if params.driving not in DRIVING_MODES:
+        raise SourceUnavailable(f"unknown driving {params.driving!r} "
+                                f"(known: {', '.join(DRIVING_MODES)})")
+    if params.scenario == "default":
+        if params.driving == "ead":
+            raise SourceUnavailable("driving 'ead' needs signals: use --scenario corridor")
+        try:
+            from ecoheat_core.sim import default_profile
+        except ImportError as exc:
+            raise SourceUnavailable(f"the sim module is not available: {exc}") from None
+        t, v = default_profile()
+        return Scenario(name="default", profile=(t, v), end_s=float(t[-1]))
     try:
-        from ecoheat_core.sim import default_profile
+        from ecoheat_core.planner.ead import EadPlanner
+        from ecoheat_core.traffic.corridor import build_network, load_corridor, planner_intersections
     except ImportError as exc:
-        raise SourceUnavailable(f"the sim module is not available: {exc}") from None
-    return default_profile()
+        raise SourceUnavailable(f"scenario 'corridor' needs the SUMO corridor and the EAD "
+                                f"planner: {exc}") from None
+    if params.driving == "baseline":
+        trip = _corridor_trip("normal", params.seed)
+        signals = tuple(Signal(id=s["id"], position_m=float(s["position_m"]),
+                               plan=SignalPlan(cycle_s=s["cycle_s"], green_s=s["green_s"],
+                                               yellow_s=s["yellow_s"], offset_s=s["offset_s"]))
+                        for s in trip.signals)  # plans on the trip clock (t = 0 at departure)
+        return Scenario(name="corridor", profile=(trip.t_s, trip.v_mps), signals=signals,
+                        end_s=float(trip.t_s[-1]))
+    corr = load_corridor()
+    files = build_network(corr)
+    signals = tuple(Signal(id=i.id, position_m=float(i.position_m), plan=i.plan)
+                    for i in planner_intersections(corr, files))
+    return Scenario(name="corridor", profile=None, signals=signals, end_s=CORRIDOR_MAX_TRIP_S,
+                    end_position_m=float(corr.length_m),
+                    planner_factory=lambda: EadPlanner.for_corridor(corr, files))
+
+
+def spat_frame(t_s: float, signals: tuple[Signal, ...]) -> V2IFrame:
+    """The SPaT broadcast of fixed-time signals at ``t_s``: state and time to change of each."""
+    from ecoheat_core.traffic.sumo_sim import signal_plan_state
+
+    spat = []
+    for sig in signals:
+        state, ttc = signal_plan_state(sig.plan, t_s)
+        spat.append(Spat(t_s=t_s, intersection_id=sig.id, position_m=sig.position_m,
+                         state=state, time_to_change_s=ttc, plan=sig.plan))
+    return V2IFrame(t_s=t_s, spat=tuple(spat))
 
 
 class SimSource:
@@ -59,7 +135,8 @@ class SimSource:
     Tick k=0 reads the initial sensors; each later tick first advances the plant by ``dt_s`` with
     the driver's pedal (tracking the previous tick's preview) and the HVAC command in force."""
 
-    def __init__(self, params: RunParams, *, dt_s: float, end_s: float | None = None) -> None:
+    def __init__(self, params: RunParams, *, dt_s: float, end_s: float | None = None,
+                 end_position_m: float | None = None, signals: tuple[Signal, ...] = ()) -> None:
         try:
             from ecoheat_core.vehicle.driver import DriverModel
             from ecoheat_core.vehicle.plant import Prius
@@ -68,6 +145,8 @@ class SimSource:
         self.params = params
         self.dt_s = dt_s
         self.end_s = end_s
+        self.end_position_m = end_position_m
+        self.signals = signals
         self.plant = Prius(ambient_c=params.ambient_c, soc0=params.soc0, cabin0_c=params.cabin0_c)
         self.driver = DriverModel(seed=params.seed)
         self._t_s = 0.0
@@ -86,6 +165,8 @@ class SimSource:
     def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
         if self.end_s is not None and t_s > self.end_s + 1e-9:
             return None
+        if self.end_position_m is not None and self.plant.sensors().position_m >= self.end_position_m:
+            return None  # arrived
         if k > 0 and last is not None:
             v_now = self.plant.sensors().speed_mps
             accel = self.driver.accel_cmd(self._t_s, v_now, last.preview.speed_at)
@@ -102,7 +183,8 @@ class SimSource:
             state = _replace_t(state, t_s)
         if self.bridge is not None:
             state = self.bridge.exchange(state).state  # encoded, sent, decoded (valid if fresh)
-        return TickInput(t_s=t_s, vehicle=state, v2i=None)
+        v2i = spat_frame(t_s, self.signals) if self.signals else None
+        return TickInput(t_s=t_s, vehicle=state, v2i=v2i)
 
     def apply(self, out: TickOutput, t_s: float) -> None:
         if self.bridge is not None:

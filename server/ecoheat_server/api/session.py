@@ -18,7 +18,7 @@ class SessionRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True)
     action: Literal["start", "stop", "reset"]
-    scenario: Literal["default"] | None = None
+    scenario: Literal["default", "corridor"] | None = None
     ambient_c: float | None = Field(default=None, ge=-40.0, le=40.0)
     heating: Literal["constant", "eco", "eco-predictive"] | None = None
     driving: Literal["baseline", "ead"] | None = None

@@ -25,7 +25,9 @@ def add_arguments(p) -> None:
     p.add_argument("--ambient-c", type=float, default=-5.0, help="ambient temperature, C")
     p.add_argument("--heating", choices=("constant", "eco", "eco-predictive"), default="constant")
     p.add_argument("--driving", choices=("baseline", "ead"), default="baseline")
-    p.add_argument("--seed", type=int, default=0, help="driver model seed")
+    p.add_argument("--seed", type=int, default=0, help="driver model (and corridor traffic) seed")
+    p.add_argument("--scenario", choices=("default", "corridor"), default="default",
+                   help="default: the built-in city trip; corridor: the signalized SUMO corridor")
     p.add_argument("--replay", metavar="LOG", default=None, help="serve a recorded tick log")
     p.add_argument("--can-sim", action="store_true",
                    help="sim: pass the car's signals and the HVAC commands through the CAN codec")
@@ -93,7 +95,8 @@ def build(args):
     replay_log = None
     if mode == "live" and args.speedup != 1.0:
         raise CliError("--speedup applies to sim and replay only (live runs in real time)")
-    params = RunParams(mode=mode, ambient_c=args.ambient_c, heating=args.heating,
+    params = RunParams(mode=mode, scenario=args.scenario, ambient_c=args.ambient_c,
+                       heating=args.heating,
                        driving=args.driving, seed=args.seed, speedup=args.speedup,
                        can_interface=args.can_interface, can_channel=args.can_channel,
                        can_sim=args.can_sim)
@@ -107,8 +110,8 @@ def build(args):
                 raise CliError(f"{args.replay}: no ticks to replay")
             make_stack(params_from_header(replay_log.header))
         else:
-            _, end_s = make_stack(params)
-            probe = make_source(params, end_s=end_s)  # live mode says what it needs here
+            _, scenario = make_stack(params)
+            probe = make_source(params, scenario=scenario)  # live mode says what it needs here
             close = getattr(probe, "close", None)
             if close is not None:  # live: the bus opens; release it until the run starts
                 close(0.0)
