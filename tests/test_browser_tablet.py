@@ -4,7 +4,6 @@ shows the stale indicator when the server stops sending, and reconnects by itsel
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import shutil
@@ -17,50 +16,14 @@ from pathlib import Path
 
 import pytest
 
-from ecoheat_core.types import SignalPlan, Spat, V2IFrame
-from ecoheat_server.runtime import FreeClock, Runtime, make_source, make_stack
-from ecoheat_server.sources import RunParams
-from ecoheat_server.ticklog import TickLogWriter, read_ticklog
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 ARTIFACTS = Path(os.environ.get("ECOHEAT_ARTIFACTS", Path(__file__).resolve().parents[1] / "artifacts")) / "browser"
 TOKEN = "browser-test-token-0123456789"
-# Fixed-time plan of one intersection 600 m down the road (V2I SPaT as a feed would give it)
-PLAN = SignalPlan(cycle_s=30.0, green_s=12.0, yellow_s=3.0, offset_s=0.0)
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian chromium not installed")
-
-
-def spat_at(t_s: float) -> Spat:
-    phase = (t_s - PLAN.offset_s) % PLAN.cycle_s
-    if phase < PLAN.green_s:
-        state, ttc = "green", PLAN.green_s - phase
-    elif phase < PLAN.green_s + PLAN.yellow_s:
-        state, ttc = "yellow", PLAN.green_s + PLAN.yellow_s - phase
-    else:
-        state, ttc = "red", PLAN.cycle_s - phase
-    return Spat(t_s=t_s, intersection_id="I1", position_m=600.0, state=state,
-                time_to_change_s=ttc, plan=PLAN)
-
-
-def recorded_drive(tmp_path: Path) -> Path:
-    """A real sim recording (plant + driver) with the SPaT feed added to its inputs."""
-    raw = tmp_path / "sim.jsonl"
-    params = RunParams(seed=1)
-    stack, scen = make_stack(params)
-    Runtime(params=params, stack=stack, source=make_source(params, scenario=scen), clock=FreeClock(),
-            log_path=raw, max_ticks=400).run()
-    log = read_ticklog(raw)
-    out = tmp_path / "drive.jsonl"
-    w = TickLogWriter(out, mode="sim", tick_hz=10.0, params=log.header["params"])
-    for rec in log.ticks[30:]:  # from t = 3 s: the launch, so the dot climbs
-        inp = dataclasses.replace(rec.input, v2i=V2IFrame(t_s=rec.input.t_s,
-                                                          spat=(spat_at(rec.input.t_s),)))
-        w.tick(rec.k, inp, rec.output)
-    w.close()
-    return out
 
 
 def free_port() -> int:
@@ -72,13 +35,14 @@ def free_port() -> int:
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("browser")
-    drive = recorded_drive(tmp)
     port = free_port()
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "ECOHEAT_TOKEN": TOKEN, "PYTHONPATH": os.pathsep.join(
         [str(root), str(root / "server"), os.environ.get("PYTHONPATH", "")])}
+    # the signalized corridor, advised live by the EAD planner, at 2x: the car launches from rest
     proc = subprocess.Popen([sys.executable, "-m", "ecoheat_server.commands.serve", "--port",
-                             str(port), "--replay", str(drive), "--runs-dir", str(tmp / "runs")],
+                             str(port), "--scenario", "corridor", "--driving", "ead",
+                             "--speedup", "2", "--runs-dir", str(tmp / "runs")],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     base = f"http://127.0.0.1:{port}"
     try:
@@ -148,7 +112,7 @@ def test_tablet_page_in_chromium(server):
             speed0 = page.inner_text("#speed")
             page.screenshot(path=str(ARTIFACTS / "tablet-day.png"))
 
-            # ... and move (the car is launching), countdowns tick
+            # ... and move (the car is accelerating), countdowns tick
             page.wait_for_timeout(2000)
             later = {k: chart.get_attribute(f"data-{k}") for k in ("dot-y", "line-y0")}
             assert int(page.get_attribute("body", "data-seq")) >= seq0 + 10  # ~10 Hz frames
@@ -158,7 +122,7 @@ def test_tablet_page_in_chromium(server):
             count1 = page.locator(".countdown").first.inner_text()
             assert count1 != count0, (count0, count1)
             assert count0.endswith(" s") and count1.endswith(" s")
-            assert page.locator(".lamp").count() == 1
+            assert 1 <= page.locator(".lamp").count() <= 3
             assert page.inner_text("#hvmode").lower() == "constant"
             assert "°C" in page.inner_text("#tsp")
 
