@@ -10,7 +10,9 @@ from ecoheat_server.errors import CliError
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("replay", help="replay a tick log through the stack (headless)",
-                              description=__doc__.splitlines()[0])
+                              description="Run a recorded tick log through the same stack, "
+                                          "headless and deterministic, and compare the outputs "
+                                          "with the recorded ones (exit 1 on a difference).")
     p.add_argument("log", help="tick log (JSON lines) written by a previous run")
     p.add_argument("--out", default=None, help="write the replay's own tick log here")
     p.add_argument("--tolerance", type=float, default=1e-9,

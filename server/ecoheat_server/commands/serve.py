@@ -11,7 +11,8 @@ from ecoheat_server.errors import CliError
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("serve", help="run the advisory server and tablet page",
-                              description=__doc__.splitlines()[0])
+                              description="The advisory server: tick loop, REST API, tablet "
+                                          "stream and tablet page (docs/server.md).")
     add_arguments(p)
     p.set_defaults(func=run)
 
@@ -20,7 +21,7 @@ def add_arguments(p) -> None:
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
     p.add_argument("--mode", choices=("sim", "replay", "live"), default=None,
-                   help="sim (default), replay (needs --replay LOG), live (needs the CAN adapter)")
+                   help="sim (default), replay (needs --replay LOG), live (the car over CAN)")
     p.add_argument("--speedup", type=float, default=1.0, help="sim/replay time per wall time")
     p.add_argument("--ambient-c", type=float, default=-5.0, help="ambient temperature, C")
     p.add_argument("--heating", choices=("constant", "eco", "eco-predictive"), default="constant")
