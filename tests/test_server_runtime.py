@@ -212,3 +212,14 @@ def test_session_writes_rerun_next_to_the_tick_log(tmp_path):
     assert read_ticklog(log_path).complete
     assert log_path.with_suffix(".rrd").stat().st_size > 1000
     assert sess.runtime.stats()["sink_errors"] == {}
+
+
+@pytest.mark.parametrize("heating", ["eco", "eco-predictive"])
+def test_eco_heating_runs_in_the_loop_when_the_mpc_is_in_the_build(tmp_path, heating):
+    pytest.importorskip("ecoheat_core.heating.mpc", reason="eco-heating MPC not in this build")
+    rt, frames = sim_run(tmp_path / "eco.jsonl", ticks=300, heating=heating, ambient_c=-8.0)
+    assert rt.state == "finished", rt.error
+    modes = {f["hvac"]["mode"] for f in frames}
+    assert modes <= {heating, "eco", "eco-predictive", "fallback"} and modes & {"eco", "eco-predictive"}
+    assert rt.stats()["last_heating_solve_ms"] is not None
+    assert replay_ticklog(read_ticklog(tmp_path / "eco.jsonl")).max_diff == 0.0
