@@ -7,14 +7,14 @@ import importlib
 import sys
 
 # Sub-command modules, in the order ``ecoheat --help`` lists them.
-COMMANDS = ("simulate", "experiment", "sysid", "bench")
+COMMANDS = ("serve", "simulate", "replay", "experiment", "sysid", "bench")
 
 
 from ecoheat_server.errors import CliError  # noqa: F401 - re-exported for the commands
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ecoheat", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="ecoheat", description="Eco-driving and eco-heating advisory for a connected hybrid (SAE 2021-01-0435).")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(f"ecoheat_server.commands.{name}").register(sub)
