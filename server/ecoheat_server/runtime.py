@@ -140,6 +140,11 @@ def make_source(params: RunParams, *, scenario: Scenario | None = None,
     """The input source of ``params.mode`` (sim needs the run's scenario)."""
     if params.mode == "sim":
         scenario = scenario or load_scenario(params)
+        if scenario.traffic is not None:  # the corridor: SUMO traffic and the ego in the loop
+            from ecoheat_server.corridor_source import CorridorSource
+
+            return CorridorSource(params, scenario.traffic, dt_s=1.0 / TICK_HZ,
+                                  max_trip_s=scenario.end_s)
         return SimSource(params, dt_s=1.0 / TICK_HZ, end_s=scenario.end_s,
                          end_position_m=scenario.end_position_m, signals=scenario.signals)
     if params.mode == "replay":

@@ -8,7 +8,7 @@ stack's step (live: send the HVAC command over CAN), ``close(t_s)`` at the end o
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 from dataclasses import dataclass
 
 from ecoheat_core.heating.registry import HEATING_MODES  # one registry of heating modes
@@ -64,21 +64,16 @@ class Scenario:
     end_s: float | None = None
     end_position_m: float | None = None
     planner_factory: object = None  # () -> planner with plan(t, x, v, v2i) (driving "ead")
-
-
-@functools.lru_cache(maxsize=4)
-def _corridor_trip(driving: str, seed: int):
-    from ecoheat_core.experiments.eco_driving import corridor_trip
-
-    return corridor_trip(driving, seed)
+    traffic: object = None  # corridor_source.CorridorTraffic: SUMO in the loop (sim mode)
 
 
 def load_scenario(params: RunParams) -> Scenario:
     """The scenario of a run. ``default``: the built-in city trip profile, no signals (driving
-    ``baseline`` only). ``corridor``: the signalized SUMO corridor; ``baseline`` follows the
-    trip SUMO's human driver model drove (seeded), with that trip's signal plans; ``ead`` is
-    advised live by the EAD planner from SPaT of the corridor's fixed-time plans (no background
-    traffic in the loop: no queues)."""
+    ``baseline`` only). ``corridor``: the signalized SUMO corridor with its seeded rush-hour
+    traffic in the loop (``ecoheat_server.corridor_source``; trip clock 0 at the ego's seeded
+    departure); ``ead`` is advised live by the queue-aware EAD planner from SUMO's V2I frames,
+    ``baseline`` is driven by SUMO's human driver model (the preview holds the current speed,
+    strategy ``none``)."""
     if params.scenario not in SCENARIOS:
         raise SourceUnavailable(f"unknown scenario {params.scenario!r} "
                                 f"(known: {', '.join(SCENARIOS)})")
@@ -95,26 +90,25 @@ def load_scenario(params: RunParams) -> Scenario:
         t, v = default_profile()
         return Scenario(name="default", profile=(t, v), end_s=float(t[-1]))
     try:
-        from ecoheat_core.planner.ead import EadPlanner
-        from ecoheat_core.traffic.corridor import build_network, load_corridor, planner_intersections
+        from ecoheat_core.traffic.corridor import build_network, load_corridor
+
+        from ecoheat_server import corridor_source as cs
     except ImportError as exc:
         raise SourceUnavailable(f"scenario 'corridor' needs the SUMO corridor and the EAD "
                                 f"planner: {exc}") from None
-    if params.driving == "baseline":
-        trip = _corridor_trip("normal", params.seed)
-        signals = tuple(Signal(id=s["id"], position_m=float(s["position_m"]),
-                               plan=SignalPlan(cycle_s=s["cycle_s"], green_s=s["green_s"],
-                                               yellow_s=s["yellow_s"], offset_s=s["offset_s"]))
-                        for s in trip.signals)  # plans on the trip clock (t = 0 at departure)
-        return Scenario(name="corridor", profile=(trip.t_s, trip.v_mps), signals=signals,
-                        end_s=float(trip.t_s[-1]))
     corr = load_corridor()
     files = build_network(corr)
+    traffic = cs.CorridorTraffic(
+        corridor=corr, files=files, seed=params.seed,
+        depart_s=cs.trip_depart_s(params.seed, corr.params.cycle_s),
+        penetration=getattr(params, "penetration", cs.DEFAULT_PENETRATION))
     signals = tuple(Signal(id=i.id, position_m=float(i.position_m), plan=i.plan)
-                    for i in planner_intersections(corr, files))
-    return Scenario(name="corridor", profile=None, signals=signals, end_s=CORRIDOR_MAX_TRIP_S,
-                    end_position_m=float(corr.length_m),
-                    planner_factory=lambda: EadPlanner.for_corridor(corr, files))
+                    for i in cs.trip_intersections(traffic))  # plans on the trip clock
+    factory = (lambda: cs.make_planner(traffic)) if params.driving == "ead" \
+        else cs.HeldSpeedPlanner
+    return Scenario(name="corridor", profile=None, signals=signals, end_s=cs.MAX_TRIP_S,
+                    end_position_m=float(corr.length_m), planner_factory=factory,
+                    traffic=traffic)
 
 
 def spat_frame(t_s: float, signals: tuple[Signal, ...]) -> V2IFrame:
@@ -170,21 +164,29 @@ class SimSource:
         if k > 0 and last is not None:
             v_now = self.plant.sensors().speed_mps
             accel = self.driver.accel_cmd(self._t_s, v_now, last.preview.speed_at)
-            if self.bridge is None:
-                hvac = last.hvac
-            else:  # what the car applies: the command received over CAN, or its own setting
-                ov = self.bridge.car_override(t_s)
-                hvac = ov.command if ov.active else self._own_hvac.command(self.plant.sensors())
-            self.plant.step(self.dt_s, accel, hvac)
+            self.plant.step(self.dt_s, accel, self._hvac_in_force(t_s, last))
         self._t_s = t_s
+        v2i = spat_frame(t_s, self.signals) if self.signals else None
+        return TickInput(t_s=t_s, vehicle=self._sensed(t_s), v2i=v2i)
+
+    def _hvac_in_force(self, t_s: float, last: TickOutput) -> object:
+        """The HVAC command the car applies: the stack's, or (``--can-sim``) the one received
+        over CAN, or the car's own setting without an override."""
+        if self.bridge is None:
+            return last.hvac
+        ov = self.bridge.car_override(t_s)
+        return ov.command if ov.active else self._own_hvac.command(self.plant.sensors())
+
+    def _sensed(self, t_s: float) -> VehicleState:
+        """The plant's sensors at tick time ``t_s`` as the stack sees them (through the CAN
+        codec with ``--can-sim``)."""
         state = self.plant.sensors()
         # the plant keeps its own clock; the tick clock is authoritative for the stack
         if abs(state.t_s - t_s) > 1e-6:
-            state = _replace_t(state, t_s)
+            state = dataclasses.replace(state, t_s=t_s)
         if self.bridge is not None:
             state = self.bridge.exchange(state).state  # encoded, sent, decoded (valid if fresh)
-        v2i = spat_frame(t_s, self.signals) if self.signals else None
-        return TickInput(t_s=t_s, vehicle=state, v2i=v2i)
+        return state
 
     def apply(self, out: TickOutput, t_s: float) -> None:
         if self.bridge is not None:

@@ -1,0 +1,320 @@
+"""The corridor in the loop: SUMO traffic + the ego in SUMO + the simulated Prius, tick by tick.
+
+``CorridorSource`` is the sim source of ``--scenario corridor``. It runs the SUMO corridor
+(``ecoheat_core.traffic.sumo_sim.CorridorSim``, libsumo) with its seeded rush-hour background
+traffic; the ego car lives in SUMO, so SUMO's car following and signal logic keep it behind queued
+cars and at reds, as in ``traffic/trip.py``. The coupling, per 10 Hz tick ``t`` (trip clock,
+``t = 0`` at the ego's scheduled departure ``depart_s`` in SUMO time):
+
+- SUMO runs at its calibrated 0.5 s step (the traffic was calibrated at 0.5 s; Krauss dawdling
+  depends on the step length) and leads the plant by up to one step: in ``apply`` after the
+  stack's step at a tick on the 0.5 s grid, the ego's SUMO speed is set to the advice in force
+  (``driving="ead"``: ``preview.speed_at(t + 0.5)``, like trip.py's eco ego; ``"baseline"``: SUMO's
+  human driver model, no command) and SUMO steps to ``t + 0.5``.
+- The Prius plant (``ecoheat_core.vehicle.plant.Prius``) is driven by the ``DriverModel`` whose
+  target is the SUMO ego's motion: its speed, interpolated over the step SUMO has already made
+  (ballistic: linear in time), extrapolated with its last acceleration beyond, plus a position
+  term ``POSITION_GAIN_PER_S * (x_sumo - x_plant)`` so that the plant's position stays with the
+  SUMO car (the drift is reported in ``stats()``).
+- V2I, as the car receives it: at every whole second of SUMO time the ``V2IFrame`` (SPaT of the
+  ego's movement, BSMs of the connected share, loop detector events of the last second), moved to
+  the trip clock; it is delivered at the tick of its own time stamp. Between frames the tick
+  carries the last SPaT only (same ``t_s``, so the planner's ``observe`` does not count it again,
+  and the tablet's countdowns age correctly).
+
+One libsumo simulation per process: SUMO starts at the first ``read`` (not in the constructor,
+so a probe source costs nothing) and is closed by ``close``; a second source cannot start while
+one holds SUMO. A SUMO error ends the run (the source closes SUMO and raises ``CorridorSimError``
+with the SUMO time and the error, which the runtime shows as ``state="failed"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+from dataclasses import dataclass
+
+from ecoheat_core.types import SignalPlan, SpeedPreview, TickInput, TickOutput, V2IFrame
+
+from ecoheat_server.sources import RunParams, SimSource, SourceUnavailable
+
+SUMO_STEP_S = 0.5  # the step the corridor's traffic was calibrated at (traffic/trip.py)
+DEFAULT_PENETRATION = 0.3  # connected share of background traffic (the experiment's default)
+MAX_TRIP_S = 900.0  # give up after this (the ego would be stuck)
+POSITION_GAIN_PER_S = 0.5  # plant follows the SUMO car's position: m of lag -> m/s of target
+EXTRAPOLATE_MAX_S = 2.0  # the SUMO ego's last acceleration is extrapolated this far at most
+HOLD_HORIZON_S = 40.0  # baseline "advice": the current speed held this long
+
+_SUMO_LOCK = threading.Lock()  # libsumo is one simulation per process
+
+
+class CorridorSimError(RuntimeError):
+    """SUMO failed during a run (the message has the SUMO time and SUMO's error)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class CorridorTraffic:
+    """What the corridor source needs: the corridor, its built network, the seed, the ego's
+    departure in SUMO time (whole seconds: the trip clock's zero) and the connected share."""
+
+    corridor: object
+    files: object
+    seed: int
+    depart_s: float
+    penetration: float = DEFAULT_PENETRATION
+
+
+def trip_depart_s(seed: int, cycle_s: float) -> float:
+    """The ego's departure in SUMO time: trip.py's seeded departure after the warm-up, cut to a
+    whole second so that the 1 Hz V2I frames and the 1 Hz plans fall on the same ticks."""
+    from ecoheat_core.traffic.trip import ego_depart_s
+
+    return float(math.floor(ego_depart_s(seed, cycle_s)))
+
+
+def shift_plan(plan: SignalPlan, t0_s: float) -> SignalPlan:
+    """``plan`` on a clock whose zero is SUMO time ``t0_s``."""
+    return dataclasses.replace(plan, offset_s=(plan.offset_s - t0_s) % plan.cycle_s)
+
+
+def trip_intersections(traffic: CorridorTraffic) -> tuple:
+    """The MAP data of the corridor (stop lines, published plans) on the trip clock."""
+    from ecoheat_core.traffic.corridor import planner_intersections
+
+    return tuple(dataclasses.replace(i, plan=shift_plan(i.plan, traffic.depart_s))
+                 for i in planner_intersections(traffic.corridor, traffic.files))
+
+
+def make_planner(traffic: CorridorTraffic):
+    """The EAD planner on the trip clock, configured as in trip.py (queue-aware)."""
+    from ecoheat_core.planner.ead import EadPlanner
+    from ecoheat_core.traffic.queue import QueueParams
+
+    corr = traffic.corridor
+    qp = QueueParams(lanes=corr.params.main_lanes, free_speed_mps=corr.speed_limit_mps)
+    return EadPlanner(trip_intersections(traffic), speed_limit_mps=corr.speed_limit_mps,
+                      trip_end_m=corr.length_m, queue_params=qp)
+
+
+class HeldSpeedPlanner:
+    """No advice (driving ``baseline``): the preview is the current speed held, strategy
+    ``none``; SUMO's human driver model drives the ego."""
+
+    def plan(self, t_s: float, position_m: float, speed_mps: float, v2i) -> SpeedPreview:
+        v = max(float(speed_mps), 0.0) if math.isfinite(speed_mps) else 0.0
+        return SpeedPreview(t0_s=float(t_s), dt_s=1.0, v_mps=(v,) * (int(HOLD_HORIZON_S) + 1),
+                            strategy="none")
+
+
+def shift_frame(frame: V2IFrame, t0_s: float, plans: dict) -> V2IFrame:
+    """A V2I frame from SUMO time to the trip clock (``t - t0_s``); SPaT carries the trip-clock
+    plan of its intersection (``plans``: id -> SignalPlan)."""
+    rep = dataclasses.replace
+    return V2IFrame(
+        t_s=frame.t_s - t0_s,
+        spat=tuple(rep(s, t_s=s.t_s - t0_s, plan=plans.get(s.intersection_id, s.plan))
+                   for s in frame.spat),
+        bsms=tuple(rep(b, t_s=b.t_s - t0_s) for b in frame.bsms),
+        detectors=tuple(rep(d, t_s=d.t_s - t0_s) for d in frame.detectors))
+
+
+class CorridorSource(SimSource):
+    """Sim source of the corridor with SUMO in the loop (see the module docstring).
+
+    ``params.driving``: ``"ead"`` (the SUMO ego is commanded to the advice in force) or
+    ``"baseline"`` (SUMO's human driver model). The plant, driver model, HVAC in force and the
+    ``--can-sim`` bridge are ``SimSource``'s."""
+
+    def __init__(self, params: RunParams, traffic: CorridorTraffic, *, dt_s: float,
+                 max_trip_s: float = MAX_TRIP_S) -> None:
+        super().__init__(params, dt_s=dt_s, end_s=max_trip_s,
+                         end_position_m=float(traffic.corridor.length_m))
+        if params.driving not in ("ead", "baseline"):
+            raise SourceUnavailable(f"corridor: unknown driving {params.driving!r}")
+        try:
+            import libsumo  # noqa: F401
+        except ImportError as exc:
+            raise SourceUnavailable(f"scenario 'corridor' needs libsumo: {exc}") from None
+        self.traffic = traffic
+        self.t0_s = float(traffic.depart_s)
+        self.eco = params.driving == "ead"
+        self._plans = {i.id: i.plan for i in trip_intersections(traffic)}
+        self.sim = None
+        self._locked = False
+        self._frames: dict[float, V2IFrame] = {}  # trip-clock time -> frame to deliver then
+        self._last_frame: V2IFrame | None = None
+        self._ego: list[tuple[float, float, float]] = []  # (t trip clock, x_m, v_mps) from SUMO
+        self._on_road = False  # the plant took the SUMO ego's state at its departure
+        self.arrived = False
+        self.frames_delivered = 0
+        self.max_drift_m = 0.0
+        self.drift_m: list[float] = []  # plant - SUMO position at each SUMO step (m)
+
+    # -- SUMO lifecycle -------------------------------------------------------------------------
+    def _start(self) -> None:
+        from ecoheat_core.traffic.sumo_sim import CorridorSim
+
+        if not _SUMO_LOCK.acquire(blocking=False):
+            raise CorridorSimError("another SUMO simulation is running in this process "
+                                   "(libsumo runs one at a time): stop it first")
+        self._locked = True
+        tr = self.traffic
+        self.sim = CorridorSim(tr.corridor, seed=tr.seed, end_s=self.t0_s + (self.end_s or 0.0)
+                               + 10.0, step_s=SUMO_STEP_S, penetration=tr.penetration,
+                               ego="eco" if self.eco else "normal", ego_depart_s=self.t0_s,
+                               files=tr.files)
+        self.sim.start()
+        # warm-up: background traffic only; the loop counts of the warm-up are dropped (the car
+        # listens from its departure on), so the first frame holds one second of counts
+        while self.sim.t_s < self.t0_s - 1.0 - 1e-9:
+            self.sim.step()
+        self.sim.v2i_frame()
+        while self.sim.t_s < self.t0_s - 1e-9:
+            self.sim.step()
+        self._after_step()
+
+    def _sumo(self, what: str, fn, *args):
+        """Call into SUMO; an error closes SUMO and ends the run with a clear message."""
+        try:
+            return fn(*args)
+        except CorridorSimError:
+            self._close_sumo()
+            raise
+        except Exception as exc:
+            t = None
+            try:
+                t = self.sim.t_s if self.sim is not None else None
+            except Exception:
+                pass
+            self._close_sumo()
+            when = f" at SUMO t={t:.1f} s" if t is not None else ""
+            raise CorridorSimError(f"SUMO failed {what}{when}: {type(exc).__name__}: {exc}") \
+                from None
+
+    def _after_step(self) -> None:
+        sim = self.sim
+        t = sim.t_s - self.t0_s
+        st = sim.ego_state()
+        if st is not None:
+            self._ego.append((t, st[0], st[1]))
+            del self._ego[:-3]
+        if sim.ego_arrived_s is not None:
+            self.arrived = True
+        if abs(sim.t_s - round(sim.t_s)) < 1e-6:
+            self._frames[round(t, 6)] = shift_frame(sim.v2i_frame(), self.t0_s, self._plans)
+
+    def _close_sumo(self) -> None:
+        sim, self.sim = self.sim, None
+        try:
+            if sim is not None:
+                sim.close()
+        finally:
+            if self._locked:
+                self._locked = False
+                _SUMO_LOCK.release()
+
+    # -- the plant's target: the SUMO car's motion ------------------------------------------------
+    def _ego_speed_at(self, t: float) -> float:
+        """SUMO ego speed at trip time ``t``: linear between SUMO steps, the last acceleration
+        extrapolated (at most EXTRAPOLATE_MAX_S) beyond the last one."""
+        e = self._ego
+        if not e:
+            return 0.0
+        if len(e) >= 2:
+            for (ta, _, va), (tb, _, vb) in zip(e[:-1], e[1:]):
+                if ta <= t <= tb:
+                    return va + (vb - va) * (t - ta) / (tb - ta)
+            (ta, _, va), (tb, _, vb) = e[-2], e[-1]
+            if t > tb:
+                a = (vb - va) / (tb - ta)
+                return max(vb + a * min(t - tb, EXTRAPOLATE_MAX_S), 0.0)
+            return e[0][2]
+        return e[-1][2]
+
+    def _ego_position_at(self, t: float) -> float:
+        e = self._ego
+        if len(e) >= 2:
+            (ta, xa, va), (tb, xb, vb) = e[-2], e[-1]
+            if ta <= t <= tb:  # ballistic step: the position is the integral of linear speed
+                f = (t - ta) / (tb - ta)
+                return xa + (t - ta) * (va + 0.5 * f * (vb - va))
+        t_last, x_last, v_last = e[-1]
+        return x_last + v_last * (t - t_last)
+
+    def _target(self, t_now: float):
+        x_lag = self._ego_position_at(t_now) - self.plant.position_m
+        corr = POSITION_GAIN_PER_S * x_lag
+
+        def target(t: float) -> float:
+            return max(self._ego_speed_at(t) + corr, 0.0)
+        return target
+
+    # -- the source protocol ------------------------------------------------------------------------
+    def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
+        if self.sim is None:
+            if k > 0:
+                return None  # SUMO was closed (error or end): the run is over
+            self._sumo("to start", self._start)
+        if self.arrived or t_s > self.end_s + 1e-9:
+            return None
+        if self.plant.position_m >= self.end_position_m:
+            return None
+        if not self._on_road and self._ego and self._ego[0][0] <= t_s + 1e-9:
+            # The SUMO ego enters the corridor rolling (departSpeed "max"): the plant takes its
+            # state once, at the departure, so that both start together.
+            self.plant.position_m = float(self._ego_position_at(t_s))
+            self.plant.v_mps = float(self._ego_speed_at(t_s))
+            self._on_road = True
+        if k > 0 and last is not None:
+            if self._on_road:
+                accel = self.driver.accel_cmd(self._t_s, self.plant.sensors().speed_mps,
+                                              self._target(self._t_s))
+            else:
+                accel = -1.0  # waiting to be inserted: hold the brake
+            self.plant.step(self.dt_s, accel, self._hvac_in_force(t_s, last))
+        self._t_s = t_s
+        frame = self._frames.pop(round(t_s, 6), None)
+        if frame is not None:
+            self._last_frame = frame
+            self.frames_delivered += 1
+            v2i = frame
+        elif self._last_frame is not None:  # SPaT as last received (its t_s: already observed)
+            v2i = V2IFrame(t_s=self._last_frame.t_s, spat=self._last_frame.spat)
+        else:
+            v2i = None
+        return TickInput(t_s=t_s, vehicle=self._sensed(t_s), v2i=v2i)
+
+    def apply(self, out: TickOutput, t_s: float) -> None:
+        super().apply(out, t_s)
+        if self.sim is None:
+            return
+        n = t_s / SUMO_STEP_S
+        if abs(n - round(n)) > 1e-6:
+            return  # SUMO steps on its 0.5 s grid only
+        if self.eco:
+            v_cmd = out.preview.speed_at(t_s + SUMO_STEP_S)
+            if math.isfinite(v_cmd):
+                self._sumo("commanding the ego", self.sim.command_ego_speed, v_cmd)
+        self._sumo("stepping", self._step_sumo)
+        if self._on_road and self._ego:
+            d = self.plant.position_m - self._ego_position_at(t_s)
+            self.drift_m.append(d)
+            self.max_drift_m = max(self.max_drift_m, abs(d))
+
+    def _step_sumo(self) -> None:
+        self.sim.step()
+        self._after_step()
+
+    def close(self, t_s: float) -> None:
+        try:
+            super().close(t_s)
+        finally:
+            self._close_sumo()
+
+    def stats(self) -> dict:
+        """Coupling figures: V2I frames delivered, plant - SUMO position drift (m)."""
+        d = sorted(abs(x) for x in self.drift_m)
+        return {"frames": self.frames_delivered, "arrived": self.arrived,
+                "drift_m_max": self.max_drift_m,
+                "drift_m_p50": d[len(d) // 2] if d else None}
