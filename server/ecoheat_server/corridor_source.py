@@ -15,7 +15,10 @@ cars and at reds, as in ``traffic/trip.py``. The coupling, per 10 Hz tick ``t`` 
   target is the SUMO ego's motion: its speed, interpolated over the step SUMO has already made
   (ballistic: linear in time), extrapolated with its last acceleration beyond, plus a position
   term ``POSITION_GAIN_PER_S * (x_sumo - x_plant)`` so that the plant's position stays with the
-  SUMO car (the drift is reported in ``stats()``).
+  SUMO car (the drift is reported in ``stats()``). The driver's personal speed wander is off:
+  the plant *is* the SUMO car, whose driving imperfection is SUMO's (the human model in
+  ``baseline``; ``ead`` follows the advice exactly, like trip.py's eco ego). With the wander on,
+  the position term fought it (drift p95 4-8 m, a third more energy spent by the plant).
 - V2I, as the car receives it: at every whole second of SUMO time the ``V2IFrame`` (SPaT of the
   ego's movement, BSMs of the connected share, loop detector events of the last second), moved to
   the trip clock; it is delivered at the tick of its own time stamp. Between frames the tick
@@ -42,7 +45,7 @@ from ecoheat_server.sources import RunParams, SimSource, SourceUnavailable
 SUMO_STEP_S = 0.5  # the step the corridor's traffic was calibrated at (traffic/trip.py)
 DEFAULT_PENETRATION = 0.3  # connected share of background traffic (the experiment's default)
 MAX_TRIP_S = 900.0  # give up after this (the ego would be stuck)
-POSITION_GAIN_PER_S = 0.5  # plant follows the SUMO car's position: m of lag -> m/s of target
+POSITION_GAIN_PER_S = 1.0  # plant follows the SUMO car's position: m of lag -> m/s of target
 EXTRAPOLATE_MAX_S = 2.0  # the SUMO ego's last acceleration is extrapolated this far at most
 HOLD_HORIZON_S = 40.0  # baseline "advice": the current speed held this long
 
@@ -136,6 +139,9 @@ class CorridorSource(SimSource):
             import libsumo  # noqa: F401
         except ImportError as exc:
             raise SourceUnavailable(f"scenario 'corridor' needs libsumo: {exc}") from None
+        from ecoheat_core.vehicle.driver import DriverModel, DriverParams
+
+        self.driver = DriverModel(seed=params.seed, params=DriverParams(wander_std_mps=0.0))
         self.traffic = traffic
         self.t0_s = float(traffic.depart_s)
         self.eco = params.driving == "ead"
@@ -179,7 +185,7 @@ class CorridorSource(SimSource):
         try:
             return fn(*args)
         except CorridorSimError:
-            self._close_sumo()
+            self._close_sumo(quiet=True)
             raise
         except Exception as exc:
             t = None
@@ -187,7 +193,7 @@ class CorridorSource(SimSource):
                 t = self.sim.t_s if self.sim is not None else None
             except Exception:
                 pass
-            self._close_sumo()
+            self._close_sumo(quiet=True)
             when = f" at SUMO t={t:.1f} s" if t is not None else ""
             raise CorridorSimError(f"SUMO failed {what}{when}: {type(exc).__name__}: {exc}") \
                 from None
@@ -204,11 +210,14 @@ class CorridorSource(SimSource):
         if abs(sim.t_s - round(sim.t_s)) < 1e-6:
             self._frames[round(t, 6)] = shift_frame(sim.v2i_frame(), self.t0_s, self._plans)
 
-    def _close_sumo(self) -> None:
+    def _close_sumo(self, quiet: bool = False) -> None:
         sim, self.sim = self.sim, None
         try:
             if sim is not None:
                 sim.close()
+        except Exception:
+            if not quiet:  # after a SUMO error, closing may fail too: the first error counts
+                raise
         finally:
             if self._locked:
                 self._locked = False
@@ -318,3 +327,58 @@ class CorridorSource(SimSource):
         return {"frames": self.frames_delivered, "arrived": self.arrived,
                 "drift_m_max": self.max_drift_m,
                 "drift_m_p50": d[len(d) // 2] if d else None}
+
+
+def bench(seed: int = 0, *, seconds: float | None = None) -> dict:
+    """Wall time per tick with SUMO in the loop (source read + stack step + SUMO step, as the
+    runtime measures ``step_s``), and trip time / stops of one EAD and one baseline run of the
+    same seed, free-running (the per-tick work is the same as at 10 Hz real time; the paced
+    clock only adds sleep). ``seconds``: cut each run after this much trip time."""
+    import time
+
+    import numpy as np
+
+    from ecoheat_core.traffic.trip import count_stops
+    from ecoheat_server.runtime import TICK_HZ, FreeClock, Runtime, make_source, make_stack
+
+    out = {}
+    for driving in ("ead", "baseline"):
+        params = RunParams(scenario="corridor", driving=driving, seed=seed)
+        w0 = time.perf_counter()
+        stack, scen = make_stack(params)
+        src = make_source(params, scenario=scen)
+        speeds, stamps = [], []
+
+        class _Probe:
+            def tick(self, k, inp, o, extra):
+                stamps.append(time.perf_counter())
+                if k % int(TICK_HZ) == 0:
+                    speeds.append(inp.vehicle.speed_mps)
+
+            def close(self, reason):
+                pass
+
+        max_ticks = None if seconds is None else int(seconds * TICK_HZ)
+        rt = Runtime(params=params, stack=stack, source=src, clock=FreeClock(), log_path=None,
+                     sinks=(_Probe(),), max_ticks=max_ticks)
+        r0 = time.perf_counter()
+        rt.run()
+        wall = time.perf_counter() - w0
+        ms = np.diff(stamps) * 1e3  # every tick after the first: the whole loop iteration
+        out[driving] = {
+            "state": rt.state, "error": rt.error, "arrived": src.arrived,
+            "trip_time_s": rt.t_s, "stops": count_stops(np.array(speeds)),
+            "e_eq_mj": rt.trip.e_eq_j / 1e6, "ticks": rt.ticks,
+            "tick_ms_p50": float(np.percentile(ms, 50)), "tick_ms_p99": float(np.percentile(ms, 99)),
+            "tick_ms_max": float(ms.max()),
+            "sumo_step_tick_ms_p50": float(np.percentile(ms[4::5], 50)),  # ticks SUMO stepped
+            "first_tick_s": stamps[0] - r0,  # SUMO start + warm-up
+            "wall_s": wall, **{k: v for k, v in src.stats().items() if k != "arrived"}}
+    return out
+
+
+if __name__ == "__main__":  # python -m ecoheat_server.corridor_source [seed]
+    import json
+    import sys
+
+    print(json.dumps(bench(int(sys.argv[1]) if len(sys.argv) > 1 else 0), indent=2))
