@@ -169,5 +169,6 @@ def test_can_sim_passes_the_corridor_car_through_the_can_codec():
     rt.run()
     assert rt.state == "finished" and rt.error is None and src.bridge is not None
     assert all(i.vehicle.valid for i in rec.inputs[5:])
-    assert max(i.vehicle.speed_mps for i in rec.inputs) > 10.0  # decoded: the car drives
-    assert rec.inputs[-1].vehicle.position_m > 100.0
+    assert max(i.vehicle.speed_mps for i in rec.inputs) > 5.0  # decoded: the car drives
+    assert rec.inputs[-1].vehicle.position_m > 50.0
+    assert rec.inputs[-1].vehicle.speed_mps == pytest.approx(src.plant.v_mps, abs=0.1)  # CAN lsb

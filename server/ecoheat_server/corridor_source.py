@@ -47,6 +47,7 @@ DEFAULT_PENETRATION = 0.3  # connected share of background traffic (the experime
 MAX_TRIP_S = 900.0  # give up after this (the ego would be stuck)
 POSITION_GAIN_PER_S = 1.0  # plant follows the SUMO car's position: m of lag -> m/s of target
 EXTRAPOLATE_MAX_S = 2.0  # the SUMO ego's last acceleration is extrapolated this far at most
+ARRIVAL_GRACE_S = 5.0  # after SUMO's ego left the network, the plant may drive on this long
 HOLD_HORIZON_S = 40.0  # baseline "advice": the current speed held this long
 
 _SUMO_LOCK = threading.Lock()  # libsumo is one simulation per process
@@ -66,6 +67,8 @@ class CorridorTraffic:
     seed: int
     depart_s: float
     penetration: float = DEFAULT_PENETRATION
+    depart_speed: str = "0"  # SUMO departSpeed of the ego: "0" from rest (the driver starts the
+    #                           trip), "max" rolling in at the limit like trip.py's experiment
 
 
 def trip_depart_s(seed: int, cycle_s: float) -> float:
@@ -152,7 +155,8 @@ class CorridorSource(SimSource):
         self._last_frame: V2IFrame | None = None
         self._ego: list[tuple[float, float, float]] = []  # (t trip clock, x_m, v_mps) from SUMO
         self._on_road = False  # the plant took the SUMO ego's state at its departure
-        self.arrived = False
+        self.arrived = False  # the SUMO ego reached the end of its route
+        self.arrived_t_s: float | None = None  # trip clock
         self.frames_delivered = 0
         self.max_drift_m = 0.0
         self.drift_m: list[float] = []  # plant - SUMO position at each SUMO step (m)
@@ -171,6 +175,14 @@ class CorridorSource(SimSource):
                                ego="eco" if self.eco else "normal", ego_depart_s=self.t0_s,
                                files=tr.files)
         self.sim.start()
+        if tr.depart_speed != "max":  # CorridorSim adds the ego rolling: re-add it as asked
+            import libsumo
+
+            from ecoheat_core.traffic.sumo_sim import EGO_ID
+            vt = libsumo.vehicle.getTypeID(EGO_ID)
+            libsumo.vehicle.remove(EGO_ID)
+            libsumo.vehicle.add(EGO_ID, "ego_route", typeID=vt, depart=f"{self.t0_s:.1f}",
+                                departLane="best", departSpeed=tr.depart_speed, departPos="0")
         # warm-up: background traffic only; the loop counts of the warm-up are dropped (the car
         # listens from its departure on), so the first frame holds one second of counts
         while self.sim.t_s < self.t0_s - 1.0 - 1e-9:
@@ -205,8 +217,8 @@ class CorridorSource(SimSource):
         if st is not None:
             self._ego.append((t, st[0], st[1]))
             del self._ego[:-3]
-        if sim.ego_arrived_s is not None:
-            self.arrived = True
+        if sim.ego_arrived_s is not None and self.arrived_t_s is None:
+            self.arrived, self.arrived_t_s = True, t
         if abs(sim.t_s - round(sim.t_s)) < 1e-6:
             self._frames[round(t, 6)] = shift_frame(sim.v2i_frame(), self.t0_s, self._plans)
 
@@ -265,13 +277,13 @@ class CorridorSource(SimSource):
             if k > 0:
                 return None  # SUMO was closed (error or end): the run is over
             self._sumo("to start", self._start)
-        if self.arrived or t_s > self.end_s + 1e-9:
+        if t_s > self.end_s + 1e-9 or self.plant.position_m >= self.end_position_m:
             return None
-        if self.plant.position_m >= self.end_position_m:
-            return None
+        if self.arrived_t_s is not None and t_s > self.arrived_t_s + ARRIVAL_GRACE_S:
+            return None  # the plant lags a little: it drives on to the end, but not for ever
         if not self._on_road and self._ego and self._ego[0][0] <= t_s + 1e-9:
-            # The SUMO ego enters the corridor rolling (departSpeed "max"): the plant takes its
-            # state once, at the departure, so that both start together.
+            # The plant takes the SUMO ego's state once, at its departure (it may roll in at
+            # the limit: depart_speed "max"), so that both start together.
             self.plant.position_m = float(self._ego_position_at(t_s))
             self.plant.v_mps = float(self._ego_speed_at(t_s))
             self._on_road = True
@@ -329,6 +341,15 @@ class CorridorSource(SimSource):
                 "drift_m_p50": d[len(d) // 2] if d else None}
 
 
+def _stops_after_launch(speeds_mps, count_stops) -> int:
+    """Stops of a trip that starts from rest: the standstill before the launch is not one."""
+    from ecoheat_core.traffic.trip import REARM_ABOVE_MPS
+
+    v = list(speeds_mps)
+    i = next((j for j, x in enumerate(v) if x > REARM_ABOVE_MPS), len(v))
+    return count_stops(v[i:])
+
+
 def bench(seed: int = 0, *, seconds: float | None = None) -> dict:
     """Wall time per tick with SUMO in the loop (source read + stack step + SUMO step, as the
     runtime measures ``step_s``), and trip time / stops of one EAD and one baseline run of the
@@ -367,7 +388,7 @@ def bench(seed: int = 0, *, seconds: float | None = None) -> dict:
         ms = np.diff(stamps) * 1e3  # every tick after the first: the whole loop iteration
         out[driving] = {
             "state": rt.state, "error": rt.error, "arrived": src.arrived,
-            "trip_time_s": rt.t_s, "stops": count_stops(np.array(speeds)),
+            "trip_time_s": rt.t_s, "stops": _stops_after_launch(speeds, count_stops),
             "e_eq_mj": rt.trip.e_eq_j / 1e6, "ticks": rt.ticks,
             "tick_ms_p50": float(np.percentile(ms, 50)), "tick_ms_p99": float(np.percentile(ms, 99)),
             "tick_ms_max": float(ms.max()),
