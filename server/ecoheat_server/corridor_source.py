@@ -45,7 +45,10 @@ from ecoheat_server.sources import RunParams, SimSource, SourceUnavailable
 SUMO_STEP_S = 0.5  # the step the corridor's traffic was calibrated at (traffic/trip.py)
 DEFAULT_PENETRATION = 0.3  # connected share of background traffic (the experiment's default)
 MAX_TRIP_S = 900.0  # give up after this (the ego would be stuck)
-POSITION_GAIN_PER_S = 1.0  # plant follows the SUMO car's position: m of lag -> m/s of target
+POSITION_GAIN_PER_S = 0.5  # plant follows the SUMO car's position: m of lag -> m/s of target
+POSITION_CORR_MAX_MPS = 2.0  # at most this much faster/slower than the SUMO car to close a gap
+DRIVER_ACCEL_MAX_MPS2 = 3.0  # above the SUMO ego's 2.6 (and within the plant's 3.5 traction)
+DRIVER_DECEL_MAX_MPS2 = 5.0  # above the SUMO ego's 4.5
 EXTRAPOLATE_MAX_S = 2.0  # the SUMO ego's last acceleration is extrapolated this far at most
 ARRIVAL_GRACE_S = 5.0  # after SUMO's ego left the network, the plant may drive on this long
 HOLD_HORIZON_S = 40.0  # baseline "advice": the current speed held this long
@@ -144,7 +147,16 @@ class CorridorSource(SimSource):
             raise SourceUnavailable(f"scenario 'corridor' needs libsumo: {exc}") from None
         from ecoheat_core.vehicle.driver import DriverModel, DriverParams
 
-        self.driver = DriverModel(seed=params.seed, params=DriverParams(wander_std_mps=0.0))
+        # the driver must be able to do what the SUMO car does (ego type: accel 2.6, decel 4.5
+        # m/s^2), or the plant falls behind on launches and overshoots stops (seen: 57 m)
+        # It knows the SUMO car's motion one SUMO step (0.5 s) ahead, so it looks that far and
+        # applies the whole slope (feed-forward): lookahead 1.2 s / gain 0.6 / feed-forward 0.8
+        # (the advisory follower's defaults) hunted around the SUMO car (drift p95 3-4 m, up to
+        # 50 % more energy in EAD runs, whose plans start from the plant's speed).
+        self.driver = DriverModel(seed=params.seed, params=DriverParams(
+            wander_std_mps=0.0, accel_max_mps2=DRIVER_ACCEL_MAX_MPS2,
+            decel_max_mps2=DRIVER_DECEL_MAX_MPS2, lookahead_s=SUMO_STEP_S, gain_per_s=1.0,
+            feedforward=1.0))
         self.traffic = traffic
         self.t0_s = float(traffic.depart_s)
         self.eco = params.driving == "ead"
@@ -265,7 +277,7 @@ class CorridorSource(SimSource):
 
     def _target(self, t_now: float):
         x_lag = self._ego_position_at(t_now) - self.plant.position_m
-        corr = POSITION_GAIN_PER_S * x_lag
+        corr = min(max(POSITION_GAIN_PER_S * x_lag, -POSITION_CORR_MAX_MPS), POSITION_CORR_MAX_MPS)
 
         def target(t: float) -> float:
             return max(self._ego_speed_at(t) + corr, 0.0)
