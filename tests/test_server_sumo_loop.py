@@ -172,3 +172,25 @@ def test_can_sim_passes_the_corridor_car_through_the_can_codec():
     assert max(i.vehicle.speed_mps for i in rec.inputs) > 5.0  # decoded: the car drives
     assert rec.inputs[-1].vehicle.position_m > 50.0
     assert rec.inputs[-1].vehicle.speed_mps == pytest.approx(src.plant.v_mps, abs=0.1)  # CAN lsb
+
+
+def test_session_stop_start_reset_runs_sumo_afresh_each_time(tmp_path):
+    """The server's session (what POST /api/session start/stop/reset calls)."""
+    from ecoheat_server.broadcast import Broadcaster
+    from ecoheat_server.session import Session
+
+    sess = Session(params=RunParams(scenario="corridor", driving="ead", seed=0, speedup=20.0),
+                   broadcaster=Broadcaster(), runs_dir=tmp_path)
+    for action in ("start", "stop", "start", "reset", "stop"):
+        if action == "stop":
+            st = sess.stop()["run"]
+            assert st["state"] == "stopped" and st["error"] is None, st
+            assert not cs._SUMO_LOCK.locked()
+            continue
+        (sess.start if action == "start" else sess.reset)(driving="baseline"
+                                                          if action == "reset" else "ead")
+        _wait(lambda: sess.runtime.ticks > 30 or not sess.runtime.alive)
+        st = sess.status()["run"]
+        assert st["state"] == "running" and st["error"] is None, st
+        assert cs._SUMO_LOCK.locked()  # this run holds SUMO
+    assert sess.params.driving == "baseline"
