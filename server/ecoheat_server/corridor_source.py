@@ -3,7 +3,8 @@
 ``CorridorSource`` is the sim source of ``--scenario corridor``. It runs the SUMO corridor
 (``ecoheat_core.traffic.sumo_sim.CorridorSim``, libsumo) with its seeded rush-hour background
 traffic; the ego car lives in SUMO, so SUMO's car following and signal logic keep it behind queued
-cars and at reds, as in ``traffic/trip.py``. The coupling, per 10 Hz tick ``t`` (trip clock,
+cars and at reds, as in ``traffic/trip.py``; it departs from rest (``CorridorTraffic.depart_speed``)
+at the start of the corridor. The coupling, per 10 Hz tick ``t`` (trip clock,
 ``t = 0`` at the ego's scheduled departure ``depart_s`` in SUMO time):
 
 - SUMO runs at its calibrated 0.5 s step (the traffic was calibrated at 0.5 s; Krauss dawdling
@@ -14,8 +15,10 @@ cars and at reds, as in ``traffic/trip.py``. The coupling, per 10 Hz tick ``t`` 
 - The Prius plant (``ecoheat_core.vehicle.plant.Prius``) is driven by the ``DriverModel`` whose
   target is the SUMO ego's motion: its speed, interpolated over the step SUMO has already made
   (ballistic: linear in time), extrapolated with its last acceleration beyond, plus a position
-  term ``POSITION_GAIN_PER_S * (x_sumo - x_plant)`` so that the plant's position stays with the
-  SUMO car (the drift is reported in ``stats()``). The driver's personal speed wander is off:
+  term ``POSITION_GAIN_PER_S * (x_sumo - x_plant)`` (capped at ``POSITION_CORR_MAX_MPS``) so
+  that the plant's position stays with the SUMO car (the drift is reported in ``stats()``). The
+  driver looks one SUMO step ahead with full feed-forward and can accelerate/brake at least as
+  hard as the SUMO ego (see ``__init__``). The driver's personal speed wander is off:
   the plant *is* the SUMO car, whose driving imperfection is SUMO's (the human model in
   ``baseline``; ``ead`` follows the advice exactly, like trip.py's eco ego). With the wander on,
   the position term fought it (drift p95 4-8 m, a third more energy spent by the plant).
@@ -283,7 +286,7 @@ class CorridorSource(SimSource):
             return max(self._ego_speed_at(t) + corr, 0.0)
         return target
 
-    # -- the source protocol ------------------------------------------------------------------------
+    # -- the source protocol --------------------------------------------------------------------
     def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
         if self.sim is None:
             if k > 0:
@@ -402,7 +405,8 @@ def bench(seed: int = 0, *, seconds: float | None = None) -> dict:
             "state": rt.state, "error": rt.error, "arrived": src.arrived,
             "trip_time_s": rt.t_s, "stops": _stops_after_launch(speeds, count_stops),
             "e_eq_mj": rt.trip.e_eq_j / 1e6, "ticks": rt.ticks,
-            "tick_ms_p50": float(np.percentile(ms, 50)), "tick_ms_p99": float(np.percentile(ms, 99)),
+            "tick_ms_p50": float(np.percentile(ms, 50)),
+            "tick_ms_p99": float(np.percentile(ms, 99)),
             "tick_ms_max": float(ms.max()),
             "sumo_step_tick_ms_p50": float(np.percentile(ms[4::5], 50)),  # ticks SUMO stepped
             "first_tick_s": stamps[0] - r0,  # SUMO start + warm-up
