@@ -1,0 +1,488 @@
+"""Eco-heating MPC (SAE 2021-01-0435), solved with OSQP 1.x at 1 Hz.
+
+Paper mode::
+
+    min_{m_bl, T_sp}  sum_i (P_DAHP(i|k) - beta(v(i|k)) * P_targ)^2      i = 0..N-1, dt = 1 s
+    P_DAHP = c_p (T_ain(T_sp, T_cl) - T_amb) m_bl,  T_cl(i|k) = T_cl(k) (held over the horizon)
+    18 C <= T_sp <= 24 C,  m_bl(10 %) <= m_bl <= m_bl(70 %)  (blower map, monotonic)
+
+Nonlinearity (T_ain x m_bl): exact change of variables. The QP is posed in (m_bl, P) instead of
+(m_bl, T_sp). With the coolant given, ``d(T_sp) = T_ain - T_amb`` is a scalar function of T_sp whose
+range over [18, 24] C is [d_lo, d_hi], so ``T_sp in [18, 24]`` <=> ``d_lo m <= P / c_p <= d_hi m``:
+two constraints linear in (m, P) (m > 0). The cost is quadratic in P. After the solve,
+``T_sp = d^-1(P / (c_p m))`` inverts exactly (closed form, also for a3 != 0). So the QP *is* the
+nonlinear problem, not an approximation of it; the bench checks this against scipy.
+
+The paper's cost is degenerate (any (m, T_sp) with the same P is optimal), so a small tie-break
+pulls the flow to ``m_base * sqrt(beta)``: the requested change in power is split evenly (in log
+terms) between blower flow and vent temperature; with beta = 1 the baseline inputs come out
+exactly. Optional move smoothing (on by default, weights below): the car's occupants hear and feel
+blower steps, and it lets the preview act ahead of a speed change.
+
+Predictive mode (beyond the paper): coolant and cabin temperatures become predicted states, from an
+*estimated* model (``coolant_model.py``: engine-on logic and heat balance identified from
+VehicleState logs). Cost: track P_targ (beta = 1 unless asked), keep the heat delivered over the
+horizon equal to the baseline's (energy-parity term, so heat is shifted, not dropped), soft keep
+coolant >= engine-on threshold + margin and cabin in a comfort band. Only the coolant-dependent
+T_sp bounds of future steps are linearized: they use the previous solution's coolant forecast
+(shifted); the applied first move uses the measured coolant, so it is exact.
+
+The QP is built once per controller; each tick updates q, l, u and the values of A (fixed sparsity).
+Any failure (solver status, time budget, NaN, stale or invalid input, exception) returns the
+constant baseline command flagged ``mode="fallback", valid=False`` with a reason; never raises.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from ecoheat_core.heating.beta import BetaTable, load_beta_table
+from ecoheat_core.heating.constant import BASELINE_TSP_C, BASELINE_W_BL_PCT
+from ecoheat_core.heating.dahp import CP_AIR_J_PER_KGK
+from ecoheat_core.heating.models import HvacModels, TainModel, load_hvac_models
+from ecoheat_core.types import HvacCommand, SpeedPreview, VehicleState
+
+INF = np.inf
+
+
+@dataclass(frozen=True, kw_only=True)
+class MpcSettings:
+    """Tunables (weights are on normalized units: P / p_scale_w, m / m_scale_kgps)."""
+
+    horizon_n: int = 30  # the paper's N_p = 30 s
+    dt_s: float = 1.0  # the paper's sampling time
+    tsp_min_c: float = 18.0  # the paper's limits
+    tsp_max_c: float = 24.0
+    w_bl_min_pct: float = 10.0
+    w_bl_max_pct: float = 70.0
+    p_scale_w: float = 1000.0  # normalization of P (kW order)
+    m_scale_kgps: float = 0.1  # normalization of the flow
+    w_flow_tiebreak: float = 1e-3  # small: only picks among (m, T_sp) with equal P
+    w_move_power: float = 0.3  # smoothing of P moves (per step, normalized)
+    w_move_flow: float = 0.3  # smoothing of flow moves (blower noise)
+    # predictive mode
+    coolant_margin_c: float = 3.0  # above the estimated engine-on threshold
+    w_coolant_slack: float = 200.0  # per C^2 below threshold + margin
+    w_energy_parity: float = 0.05  # (sum_i (P_i - P_targ) dt / (p_scale * N dt))^2 * N^2
+    comfort_lo_c: float = 19.0  # cabin air comfort band (winter clothing, PMV ~ -0.6 .. +0.3)
+    comfort_hi_c: float = 25.0
+    cabin_cool_allow_c: float = 1.0  # below the band: may cool at most this much under current
+    w_cabin_slack: float = 2.0  # per C^2 outside the band
+    predictive_use_beta: bool = False
+    # solver
+    eps: float = 1e-5
+    max_iter: int = 4000
+    time_budget_ms: float = 50.0  # 1 Hz loop: anything beyond this is a failure
+    stale_after_s: float = 2.0  # t_s older than this vs the last state: stale
+
+
+def _finite(*xs: float) -> bool:
+    return all(isinstance(x, (int, float)) and math.isfinite(x) for x in xs)
+
+
+class TspInverter:
+    """``d(T_sp) = T_ain(T_sp, T_cl) - T_amb`` on [lo, hi]: its range and its exact inverse."""
+
+    def __init__(self, tain: TainModel, lo_c: float, hi_c: float) -> None:
+        self.tain, self.lo, self.hi = tain, lo_c, hi_c
+
+    def coeffs(self, coolant_c: float, ambient_c: float) -> tuple[float, float, float]:
+        m = self.tain
+        return m.a3, m.a1 + m.a2 * coolant_c, m.a4 - 15.0 * m.a2 * coolant_c - ambient_c
+
+    def d_range(self, coolant_c: float, ambient_c: float) -> tuple[float, float]:
+        a, b, c = self.coeffs(coolant_c, ambient_c)
+        xs = [self.lo, self.hi]
+        if abs(a) > 1e-12:
+            xv = -b / (2 * a)
+            if self.lo < xv < self.hi:
+                xs.append(xv)
+        vals = [a * x * x + b * x + c for x in xs]
+        return min(vals), max(vals)
+
+    def tsp_for(self, d: float, coolant_c: float, ambient_c: float) -> float:
+        """T_sp in [lo, hi] with d(T_sp) = d (the nearest feasible one if d is out of range)."""
+        a, b, c = self.coeffs(coolant_c, ambient_c)
+        if abs(a) < 1e-12:
+            if abs(b) < 1e-12:
+                return min(max(BASELINE_TSP_C, self.lo), self.hi)
+            x = (d - c) / b
+        else:
+            disc = b * b - 4 * a * (c - d)
+            if disc < 0:
+                x = -b / (2 * a)
+            else:
+                r = math.sqrt(disc)
+                roots = [(-b + r) / (2 * a), (-b - r) / (2 * a)]
+                x = min(roots, key=lambda z: max(self.lo - z, z - self.hi, 0.0))
+        return min(max(x, self.lo), self.hi)
+
+
+class EcoHeatingMPC:
+    """Eco-heating MPC; ``command`` at 1 Hz. See the module docstring for the formulation."""
+
+    def __init__(self, *, mode: str = "paper", models: HvacModels | None = None,
+                 beta: BetaTable | None = None, settings: MpcSettings | None = None,
+                 coolant_model=None) -> None:
+        if mode not in ("paper", "predictive"):
+            raise ValueError(f"EcoHeatingMPC: unknown mode {mode!r} (paper | predictive)")
+        self.mode = mode
+        self.models = models if models is not None else load_hvac_models()
+        self.beta_table = beta if beta is not None else load_beta_table()
+        self.s = settings or MpcSettings()
+        if mode == "predictive":
+            if coolant_model is None:
+                from ecoheat_core.heating.coolant_model import load_coolant_model
+                coolant_model = load_coolant_model()
+        self.coolant_model = coolant_model
+        s = self.s
+        self.n = s.horizon_n
+        bl = self.models.blower
+        self.m_min = bl.flow_kgps(s.w_bl_min_pct)
+        self.m_max = bl.flow_kgps(s.w_bl_max_pct)
+        self.m_base = bl.flow_kgps(BASELINE_W_BL_PCT)
+        self.inv = TspInverter(self.models.tain, s.tsp_min_c, s.tsp_max_c)
+        self.name = "eco" if mode == "paper" else "eco-predictive"
+        # diagnostics (read by loggers after each command)
+        self.beta = float("nan")
+        self.p_dahp_targ_w = float("nan")
+        self.p_dahp_pred_w = float("nan")
+        self.solve_ms = float("nan")
+        self.iterations = 0
+        self.status = ""
+        self.fallback = False
+        self.fallback_count = 0
+        self.reason = ""
+        self.coolant_forecast_c: np.ndarray | None = None
+        self.cabin_forecast_c: np.ndarray | None = None
+        self.solve_ms_log: list[float] = []
+        self.iterations_log: list[int] = []
+        self._last_t_s: float | None = None
+        self._build()
+        self.reset()
+
+    # ------------------------------------------------------------------ QP structure
+    def _build(self) -> None:
+        """Index layout, constant Hessian, A sparsity; then the OSQP setup (once)."""
+        s, n = self.s, self.n
+        pred = self.mode == "predictive"
+        blocks = ["m", "p"] + (["tcl", "tcab", "scl", "slo", "shi"] if pred else [])
+        self.ix = {b: np.arange(k * n, (k + 1) * n) for k, b in enumerate(blocks)}
+        nx = n * len(blocks)
+        self.nx = nx
+        # Hessian (upper triangle, 1/2 x'Px): constant
+        dmat = sp.diags([np.ones(n), -np.ones(n - 1)], [0, -1], shape=(n, n), format="csc")
+        dtd = (dmat.T @ dmat).tocsc()
+        eye = sp.eye(n, format="csc")
+        hp = 2.0 * (eye + s.w_move_power * dtd)
+        if pred:
+            hp = hp + 2.0 * s.w_energy_parity * sp.csc_matrix(np.ones((n, n)))
+        hm = 2.0 * (s.w_flow_tiebreak * eye + s.w_move_flow * dtd)
+        parts = [hm, hp]
+        if pred:
+            z = sp.csc_matrix((n, n))
+            parts += [z, z, 2.0 * s.w_coolant_slack * eye, 2.0 * s.w_cabin_slack * eye,
+                      2.0 * s.w_cabin_slack * eye]
+        self.P = sp.triu(sp.block_diag(parts, format="csc"), format="csc")
+        # A: triplets in a fixed order, values filled per step through _a_values()
+        rows, cols = [], []
+        self._arow = 0
+
+        def add(rr, cc):
+            rows.extend(rr)
+            cols.extend(cc)
+
+        def new_rows(k):
+            r = np.arange(self._arow, self._arow + k)
+            self._arow += k
+            return r
+
+        im, ipw = self.ix["m"], self.ix["p"]
+        self.r_mbox = new_rows(n)
+        add(self.r_mbox, im)
+        self.r_lo = new_rows(n)
+        add(self.r_lo, im)
+        add(self.r_lo, ipw)
+        self.r_hi = new_rows(n)
+        add(self.r_hi, im)
+        add(self.r_hi, ipw)
+        if pred:
+            itc, itb = self.ix["tcl"], self.ix["tcab"]
+            self.r_cl = new_rows(n)  # coolant dynamics (equality)
+            add(self.r_cl, itc)
+            add(self.r_cl[1:], itc[:-1])
+            add(self.r_cl, ipw)
+            self.r_cb = new_rows(n)  # cabin dynamics (equality)
+            add(self.r_cb, itb)
+            add(self.r_cb[1:], itb[:-1])
+            add(self.r_cb, ipw)
+            self.r_clmin = new_rows(n)
+            add(self.r_clmin, itc)
+            add(self.r_clmin, self.ix["scl"])
+            self.r_cblo = new_rows(n)
+            add(self.r_cblo, itb)
+            add(self.r_cblo, self.ix["slo"])
+            self.r_cbhi = new_rows(n)
+            add(self.r_cbhi, itb)
+            add(self.r_cbhi, self.ix["shi"])
+            self.r_slack = new_rows(3 * n)
+            add(self.r_slack, np.r_[self.ix["scl"], self.ix["slo"], self.ix["shi"]])
+        self.nrows = self._arow
+        self._rows, self._cols = np.asarray(rows), np.asarray(cols)
+        tag = np.arange(1, len(rows) + 1, dtype=float)
+        a_tag = sp.csc_matrix((tag, (self._rows, self._cols)), shape=(self.nrows, nx))
+        self._perm = a_tag.data.astype(int) - 1  # CSC data position -> triplet index
+        self._a_shape = (self.nrows, nx)
+        vals = self._a_values(np.full(n, 1.0), np.full(n, 2.0))
+        self.A = sp.csc_matrix((vals[self._perm], a_tag.indices, a_tag.indptr), shape=self._a_shape)
+        self.l = np.full(self.nrows, -INF)
+        self.u = np.full(self.nrows, INF)
+        self.q = np.zeros(nx)
+        self.solver = osqp.OSQP()
+        self.solver.setup(self.P, self.q, self.A, self.l, self.u, verbose=False, warm_starting=True,
+                          polishing=False, eps_abs=s.eps, eps_rel=s.eps, max_iter=s.max_iter,
+                          time_limit=s.time_budget_ms / 1000.0, check_termination=5)
+
+    def _a_values(self, d_lo: np.ndarray, d_hi: np.ndarray) -> np.ndarray:
+        """A's triplet values in build order, for per-step vent-temperature rise ranges (K)."""
+        s, n = self.s, self.n
+        c = CP_AIR_J_PER_KGK * s.m_scale_kgps / s.p_scale_w  # P/p_scale per (m/m_scale * K)
+        v = [np.ones(n), -c * d_lo, np.ones(n), -c * d_hi, np.ones(n)]
+        if self.mode == "predictive":
+            cm = self.coolant_model
+            dt = s.dt_s
+            v += [np.ones(n), -(1.0 - cm.loss_per_s * dt) * np.ones(n - 1),
+                  dt * cm.heater_k_per_j * s.p_scale_w * np.ones(n)]
+            v += [np.ones(n), -(1.0 - cm.cabin_loss_per_s * dt) * np.ones(n - 1),
+                  -dt * cm.cabin_k_per_j * s.p_scale_w * np.ones(n)]
+            v += [np.ones(n), np.ones(n), np.ones(n), np.ones(n), np.ones(n), -np.ones(n),
+                  np.ones(3 * n)]
+        return np.concatenate(v)
+
+    def reset(self) -> None:
+        """Forget the receding state (start of a trip)."""
+        self._prev_m = self.m_base
+        self._prev_p = None  # filled with P_targ at the first step
+        self._last_t_s = None
+        self._last_x = None
+        self.coolant_forecast_c = None
+
+    # ------------------------------------------------------------------ helpers
+    def p_targ_w(self, coolant_c: float, ambient_c: float) -> float:
+        """What the constant baseline (23 C, 40 %) delivers at this coolant/ambient, W."""
+        t_ain = self.models.tain.t_ain_c(BASELINE_TSP_C, coolant_c)
+        return CP_AIR_J_PER_KGK * (t_ain - ambient_c) * self.m_base
+
+    def _baseline(self, t_s: float, reason: str) -> HvacCommand:
+        self.fallback = True
+        self.fallback_count += 1
+        self.reason = reason
+        self._prev_m = self.m_base
+        self._prev_p = None
+        self._last_x = None
+        return HvacCommand(t_s=t_s if _finite(t_s) else 0.0, tsp_c=BASELINE_TSP_C,
+                           w_bl_pct=BASELINE_W_BL_PCT, mode="fallback", valid=False, reason=reason)
+
+    def _speeds(self, state: VehicleState, preview: SpeedPreview | None) -> np.ndarray:
+        """Planned speed at t_k + i dt, i = 0..N (N+1 values); current speed held without preview."""
+        ts = state.t_s + self.s.dt_s * np.arange(self.n + 1)
+        if preview is None or not preview.valid or not preview.v_mps:
+            return np.full(self.n + 1, max(state.speed_mps, 0.0))
+        v = np.array([preview.speed_at(t) for t in ts])
+        if not np.all(np.isfinite(v)):
+            return np.full(self.n + 1, max(state.speed_mps, 0.0))
+        v[0] = state.speed_mps  # the measurement wins for the present
+        return np.maximum(v, 0.0)
+
+    def _solve_qp(self):
+        """One OSQP solve (separate so tests can inject a failure)."""
+        return self.solver.solve(raise_error=False)
+
+    # ------------------------------------------------------------------ the tick
+    def command(self, state: VehicleState, preview: SpeedPreview | None = None) -> HvacCommand:
+        """HVAC inputs for the next second. Never raises: failures give the flagged baseline."""
+        try:
+            return self._command(state, preview)
+        except Exception as exc:  # noqa: BLE001 - the tick must survive anything
+            return self._baseline(getattr(state, "t_s", 0.0), f"internal error: {exc!r}")
+
+    def _command(self, state: VehicleState, preview: SpeedPreview | None) -> HvacCommand:
+        s, n = self.s, self.n
+        self.fallback = False
+        self.reason = ""
+        if not state.valid:
+            return self._baseline(state.t_s, "vehicle state invalid")
+        needed = [state.t_s, state.speed_mps, state.coolant_c, state.ambient_c]
+        if self.mode == "predictive":
+            needed.append(state.cabin_c)
+        if not _finite(*needed):
+            return self._baseline(state.t_s, "non-finite input")
+        if self._last_t_s is not None and state.t_s < self._last_t_s - s.stale_after_s:
+            return self._baseline(state.t_s, f"stale state (t_s {state.t_s:.1f} < last "
+                                             f"{self._last_t_s:.1f} - {s.stale_after_s:.1f})")
+        self._last_t_s = state.t_s if self._last_t_s is None else max(self._last_t_s, state.t_s)
+        tcl0, tamb = float(state.coolant_c), float(state.ambient_c)
+        v = self._speeds(state, preview)
+        p_targ = self.p_targ_w(tcl0, tamb)
+        beta = np.asarray(self.beta_table.beta_at(v[:n]), dtype=float)
+        if self.mode == "predictive" and not s.predictive_use_beta:
+            beta = np.ones(n)
+        tgt = beta * p_targ / s.p_scale_w  # normalized target power per step
+        m_ref = np.clip(self.m_base * np.sqrt(beta), self.m_min, self.m_max) / s.m_scale_kgps
+        if self._prev_p is None:
+            self._prev_p = p_targ
+        pprev = self._prev_p / s.p_scale_w
+        mprev = self._prev_m / s.m_scale_kgps
+        im, ipw = self.ix["m"], self.ix["p"]
+        q = np.zeros(self.nx)
+        q[ipw] = -2.0 * tgt
+        q[ipw[0]] += -2.0 * s.w_move_power * pprev
+        q[im] = -2.0 * s.w_flow_tiebreak * m_ref
+        q[im[0]] += -2.0 * s.w_move_flow * mprev
+        l, u = self.l, self.u
+        l[self.r_mbox] = self.m_min / s.m_scale_kgps
+        u[self.r_mbox] = self.m_max / s.m_scale_kgps
+        l[self.r_lo], u[self.r_lo] = 0.0, INF
+        l[self.r_hi], u[self.r_hi] = -INF, 0.0
+        # coolant per step for the T_sp bounds: measured (paper), forecast (predictive)
+        tcl_steps = np.full(n, tcl0)
+        if self.mode == "predictive":
+            tcl_steps = self._predictive_rows(state, v, tgt, q, l, u, tcl_steps)
+        rng = np.array([self.inv.d_range(t, tamb) for t in tcl_steps])
+        d_lo, d_hi = rng[:, 0], rng[:, 1]
+        vals = self._a_values(d_lo, d_hi)[self._perm]
+        self.solver.update(q=q, l=l, u=u, Ax=vals)
+        if self._last_x is None:  # cold start from the baseline inputs
+            x0 = np.zeros(self.nx)
+            x0[im], x0[ipw] = self.m_base / s.m_scale_kgps, p_targ / s.p_scale_w
+            if self.mode == "predictive":
+                x0[self.ix["tcl"]], x0[self.ix["tcab"]] = tcl0, state.cabin_c
+            self.solver.warm_start(x=x0)
+        else:
+            self.solver.warm_start(x=self._last_x)
+        self._problem = dict(tgt=tgt.copy(), m_ref=m_ref.copy(), pprev=pprev, mprev=mprev,
+                             tcl=tcl_steps.copy(), tamb=tamb)
+        t0 = time.perf_counter()
+        res = self._solve_qp()
+        self.solve_ms = (time.perf_counter() - t0) * 1e3
+        self.iterations = int(res.info.iter)
+        self.status = str(res.info.status)
+        self.solve_ms_log.append(self.solve_ms)
+        self.iterations_log.append(self.iterations)
+        ok = res.info.status_val in (osqp.SolverStatus.OSQP_SOLVED,
+                                     osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+        if not ok:
+            return self._baseline(state.t_s, f"solver status {res.info.status}")
+        x = np.asarray(res.x, dtype=float)
+        if x.shape != (self.nx,) or not np.all(np.isfinite(x)):
+            return self._baseline(state.t_s, "solver returned non-finite solution")
+        if self.solve_ms > s.time_budget_ms:
+            return self._baseline(state.t_s, f"solve took {self.solve_ms:.1f} ms > budget")
+        m0 = min(max(x[im[0]] * s.m_scale_kgps, self.m_min), self.m_max)
+        p0 = x[ipw[0]] * s.p_scale_w
+        tsp = self.inv.tsp_for(p0 / (CP_AIR_J_PER_KGK * m0), tcl0, tamb)
+        w_bl = min(max(self.models.blower.pwm_pct(m0), s.w_bl_min_pct), s.w_bl_max_pct)
+        t_ain = self.models.tain.t_ain_c(tsp, tcl0)
+        self.beta = float(beta[0])
+        self.p_dahp_targ_w = p_targ
+        self.p_dahp_pred_w = CP_AIR_J_PER_KGK * (t_ain - tamb) * m0
+        self.plan_p_w = x[ipw] * s.p_scale_w
+        self.plan_m_kgps = x[im] * s.m_scale_kgps
+        if self.mode == "predictive":
+            self.coolant_forecast_c = np.r_[tcl0, x[self.ix["tcl"]]]
+            self.cabin_forecast_c = np.r_[state.cabin_c, x[self.ix["tcab"]]]
+        self._prev_m, self._prev_p = m0, self.p_dahp_pred_w
+        self._last_x = x
+        return HvacCommand(t_s=state.t_s, tsp_c=tsp, w_bl_pct=w_bl,
+                           mode="eco" if self.mode == "paper" else "eco-predictive")
+
+    def _predictive_rows(self, state, v, tgt, q, l, u, tcl_steps):
+        """Fill the predictive-mode rows; return the coolant per step used for the T_sp bounds."""
+        s, n, cm = self.s, self.n, self.coolant_model
+        dt = s.dt_s
+        tcl0, tamb, tcab0 = float(state.coolant_c), float(state.ambient_c), float(state.cabin_c)
+        heat = cm.engine_heat_k_per_s(v, dt)[:n]  # predicted engine heat into the coolant, K/s
+        # coolant-dependent terms beyond the linear ones (thermostat knee) from the last forecast
+        if self.coolant_forecast_c is not None and len(self.coolant_forecast_c) == n + 1:
+            guess = np.r_[self.coolant_forecast_c[1:], self.coolant_forecast_c[-1]][:n]
+            guess = np.r_[tcl0, guess[1:]]
+        else:
+            guess = np.full(n, tcl0)
+        extra = -cm.knee_loss_k_per_s(guess)
+        rhs = dt * (heat + extra + cm.loss_per_s * tamb)
+        rhs[0] += (1.0 - cm.loss_per_s * dt) * tcl0
+        l[self.r_cl] = rhs
+        u[self.r_cl] = rhs
+        rhs_c = dt * (cm.cabin_loss_per_s * tamb + cm.cabin_offset_k_per_s) * np.ones(n)
+        rhs_c[0] += (1.0 - cm.cabin_loss_per_s * dt) * tcab0
+        l[self.r_cb] = rhs_c
+        u[self.r_cb] = rhs_c
+        l[self.r_clmin] = cm.engine_on_threshold_c + s.coolant_margin_c
+        u[self.r_clmin] = INF
+        lo = min(s.comfort_lo_c, tcab0 - s.cabin_cool_allow_c)
+        l[self.r_cblo], u[self.r_cblo] = lo, INF
+        l[self.r_cbhi], u[self.r_cbhi] = -INF, max(s.comfort_hi_c, tcab0 + 0.5)
+        l[self.r_slack], u[self.r_slack] = 0.0, INF
+        # energy parity: w_E (sum_i p_i - sum_i tgt_i)^2 -> q_p += -2 w_E sum(tgt)
+        q[self.ix["p"]] += -2.0 * s.w_energy_parity * float(np.sum(tgt))
+        return guess
+
+
+# ---------------------------------------------------------------------- reference solve
+def paper_cost(mpc: EcoHeatingMPC, m_kgps: np.ndarray, tsp_c: np.ndarray,
+               prob: dict | None = None) -> tuple[float, np.ndarray]:
+    """The paper-mode objective in the original variables (m_bl, T_sp) and its gradient.
+
+    Same weights and normalization as the QP, so costs compare one to one."""
+    s = mpc.s
+    pr = prob if prob is not None else mpc._problem
+    tm = mpc.models.tain
+    tcl, tamb = pr["tcl"], pr["tamb"]
+    g = tm.a1 * tsp_c + tm.a2 * (tsp_c - 15.0) * tcl + tm.a3 * tsp_c ** 2 + tm.a4 - tamb
+    dg = tm.a1 + tm.a2 * tcl + 2.0 * tm.a3 * tsp_c
+    k = CP_AIR_J_PER_KGK * s.m_scale_kgps / s.p_scale_w
+    mn = m_kgps / s.m_scale_kgps
+    p = k * g * mn
+    e = p - pr["tgt"]
+    dp = np.diff(np.r_[pr["pprev"], p])
+    dm = np.diff(np.r_[pr["mprev"], mn])
+    J = (e @ e + s.w_flow_tiebreak * np.sum((mn - pr["m_ref"]) ** 2)
+         + s.w_move_power * dp @ dp + s.w_move_flow * dm @ dm)
+    # gradient wrt p and mn
+    gp = 2 * e + 2 * s.w_move_power * (dp - np.r_[dp[1:], 0.0])
+    gm = 2 * s.w_flow_tiebreak * (mn - pr["m_ref"]) + 2 * s.w_move_flow * (dm - np.r_[dm[1:], 0.0])
+    grad_m = (gm + gp * k * g) / s.m_scale_kgps
+    grad_t = gp * k * dg * mn
+    return float(J), np.r_[grad_m, grad_t]
+
+
+def reference_solve(mpc: EcoHeatingMPC) -> dict:
+    """Solve the last paper-mode problem as the nonlinear program it is (scipy L-BFGS-B over
+    (m_bl, T_sp) boxes, analytic gradient, several starts); compare with the QP's solution."""
+    from scipy.optimize import minimize
+
+    n, s = mpc.n, mpc.s
+    pr = mpc._problem
+    x = mpc._last_x
+    m_qp = np.clip(x[mpc.ix["m"]] * s.m_scale_kgps, mpc.m_min, mpc.m_max)
+    p_qp = x[mpc.ix["p"]] * s.p_scale_w
+    t_qp = np.array([mpc.inv.tsp_for(p / (CP_AIR_J_PER_KGK * m), tc, pr["tamb"])
+                     for p, m, tc in zip(p_qp, m_qp, pr["tcl"])])
+    j_qp, _ = paper_cost(mpc, m_qp, t_qp, pr)
+    bounds = [(mpc.m_min, mpc.m_max)] * n + [(s.tsp_min_c, s.tsp_max_c)] * n
+    fun = lambda z: paper_cost(mpc, z[:n], z[n:], pr)  # noqa: E731
+    t0 = time.perf_counter()
+    best = None
+    for m0, t0_c in ((mpc.m_base, BASELINE_TSP_C), (mpc.m_max, s.tsp_max_c), (mpc.m_min, s.tsp_min_c)):
+        r = minimize(fun, np.r_[np.full(n, m0), np.full(n, t0_c)], jac=True, method="L-BFGS-B",
+                     bounds=bounds, options=dict(maxiter=5000, ftol=1e-15, gtol=1e-10))
+        if best is None or r.fun < best.fun:
+            best = r
+    ref_ms = (time.perf_counter() - t0) * 1e3 / 3.0
+    return {"j_qp": j_qp, "j_ref": float(best.fun), "ref_ms": ref_ms}
