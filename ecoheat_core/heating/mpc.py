@@ -268,7 +268,7 @@ class EcoHeatingMPC:
     def reset(self) -> None:
         """Forget the receding state (start of a trip)."""
         self._prev_m = self.m_base
-        self._prev_p = None  # filled with P_targ at the first step
+        self._prev_p = None  # previous P / P_targ (None: 1)
         self._last_t_s = None
         self._last_x = None
         self.coolant_forecast_c = None
@@ -335,9 +335,10 @@ class EcoHeatingMPC:
             beta = np.ones(n)
         tgt = beta * p_targ / s.p_scale_w  # normalized target power per step
         m_ref = np.clip(self.m_base * np.sqrt(beta), self.m_min, self.m_max) / s.m_scale_kgps
-        if self._prev_p is None:
-            self._prev_p = p_targ
-        pprev = self._prev_p / s.p_scale_w
+        # smoothing acts on the fraction of the baseline power, so that a drift of P_targ with the
+        # coolant is followed at once (beta = 1 then stays exactly the baseline)
+        ratio_prev = 1.0 if self._prev_p is None else self._prev_p
+        pprev = ratio_prev * p_targ / s.p_scale_w
         mprev = self._prev_m / s.m_scale_kgps
         im, ipw = self.ix["m"], self.ix["p"]
         q = np.zeros(self.nx)
@@ -397,7 +398,8 @@ class EcoHeatingMPC:
         if self.mode == "predictive":
             self.coolant_forecast_c = np.r_[tcl0, x[self.ix["tcl"]]]
             self.cabin_forecast_c = np.r_[state.cabin_c, x[self.ix["tcab"]]]
-        self._prev_m, self._prev_p = m0, self.p_dahp_pred_w
+        self._prev_m = m0
+        self._prev_p = self.p_dahp_pred_w / p_targ if abs(p_targ) > 1e-6 else 1.0
         self._last_x = x
         return HvacCommand(t_s=state.t_s, tsp_c=tsp, w_bl_pct=w_bl,
                            mode="eco" if self.mode == "paper" else "eco-predictive")
