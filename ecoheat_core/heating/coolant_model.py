@@ -6,7 +6,8 @@ blower PWM, ambient), never from the plant's internals or parameters. Discrete, 
     T_cl+ = T_cl + dt (h(v, a) - loss (T_cl - T_amb) - knee (T_cl - T_knee)^+ - k_hc P_DAHP)
     T_cab+ = T_cab + dt (k_cab P_DAHP - loss_cab (T_cab - T_amb) + off_cab)
     h(v, a) = on(v, a) (h0 + hv v + hv3 v^3 + hpa (v a)^+)        engine heat into coolant, K/s
-    on(v, a) = v >= v_on  or  v a >= pa_on                          supervisory logic (estimated)
+    on_i = sigma(w . [1, on_i-1, v, v a, v^3/100, soc]) > 1/2      supervisory logic (estimated,
+                                                                    logistic, rolled out from now)
     + heat-forced engine on below ``engine_on_threshold_c`` (estimated from unexplained starts)
 
 P_DAHP (W) is computed from the logs as c_p (T_ain - T_amb) m_bl(W_bl) with the identified
@@ -42,8 +43,7 @@ class CoolantModel:
     heat_pa_k_s2_per_m2: float  # per m^2/s^3 of positive specific traction power v a
     knee_c: float  # thermostat knee
     knee_loss_per_s: float  # extra loss per K above the knee, 1/s
-    on_speed_mps: float  # engine on at or above this speed
-    on_specific_power_m2ps3: float  # engine on at or above this v a
+    on_logit_w: tuple  # logistic weights on [1, on_prev, v, v a, v^3 / 100, soc]
     engine_on_threshold_c: float  # heat-forced engine start below this coolant temperature
     engine_off_threshold_c: float  # heat-forced run ends above this
     cabin_k_per_j: float  # cabin air rise per J of P_DAHP, K/J
@@ -51,35 +51,45 @@ class CoolantModel:
     cabin_offset_k_per_s: float  # cabin offset (solar, occupants, blower heat), K/s
     fit: dict = field(default_factory=dict, compare=False)
 
-    def engine_on_pred(self, v_mps: np.ndarray, dt_s: float) -> np.ndarray:
-        """Engine on (normal supervisory logic, no heat request) at v[0..N-1] from v[0..N]."""
+    def engine_on_pred(self, v_mps: np.ndarray, dt_s: float, *, soc: float = 0.6,
+                       on0: bool = False) -> np.ndarray:
+        """Engine on (normal supervisory logic, no heat request) at v[0..N-1] from v[0..N],
+        rolled out from the engine state ``on0`` now, SOC held."""
         v = np.asarray(v_mps, dtype=float)
         a = np.diff(v) / dt_s
-        vi = v[:-1]
-        return (vi >= self.on_speed_mps) | (vi * a >= self.on_specific_power_m2ps3)
+        w = np.asarray(self.on_logit_w, dtype=float)
+        base = w[0] + w[2] * v[:-1] + w[3] * v[:-1] * a + w[4] * v[:-1] ** 3 / 100.0 + w[5] * soc
+        out = np.zeros(len(a), dtype=bool)
+        prev = bool(on0)
+        for i in range(len(a)):
+            prev = bool(base[i] + w[1] * prev > 0.0)
+            out[i] = prev
+        return out
 
     def heat_when_on_k_per_s(self, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         return (self.heat_on_k_per_s + self.heat_v_k_per_m * v + self.heat_v3_k_s2_per_m3 * v ** 3
                 + self.heat_pa_k_s2_per_m2 * np.maximum(v * a, 0.0))
 
-    def engine_heat_k_per_s(self, v_mps: np.ndarray, dt_s: float) -> np.ndarray:
+    def engine_heat_k_per_s(self, v_mps: np.ndarray, dt_s: float, *, soc: float = 0.6,
+                            on0: bool = False) -> np.ndarray:
         """Predicted engine heat into the coolant at steps 0..N-1 from the speed preview v[0..N]."""
         v = np.asarray(v_mps, dtype=float)
         a = np.diff(v) / dt_s
-        on = self.engine_on_pred(v, dt_s)
+        on = self.engine_on_pred(v, dt_s, soc=soc, on0=on0)
         return np.where(on, self.heat_when_on_k_per_s(v[:-1], a), 0.0)
 
     def knee_loss_k_per_s(self, coolant_c: np.ndarray) -> np.ndarray:
         return self.knee_loss_per_s * np.maximum(np.asarray(coolant_c, dtype=float) - self.knee_c, 0.0)
 
     def predict_coolant(self, coolant0_c: float, v_mps: np.ndarray, p_dahp_w: np.ndarray,
-                        ambient_c: float, dt_s: float = 1.0, *, forced: bool = True) -> np.ndarray:
+                        ambient_c: float, dt_s: float = 1.0, *, forced: bool = True,
+                        soc: float = 0.6, on0: bool = False) -> np.ndarray:
         """Coolant forecast T_cl[0..N] for a speed preview v[0..N] and heater power P[0..N-1];
         with ``forced`` the estimated heat-forced engine-on logic is simulated too."""
         v = np.asarray(v_mps, dtype=float)
         n = len(v) - 1
         a = np.diff(v) / dt_s
-        on = self.engine_on_pred(v, dt_s)
+        on = self.engine_on_pred(v, dt_s, soc=soc, on0=on0)
         h_on = self.heat_when_on_k_per_s(v[:-1], a)
         out = np.empty(n + 1)
         out[0] = t = coolant0_c
@@ -117,14 +127,18 @@ def load_coolant_model(path: Path = COOLANT_MODEL_PATH) -> CoolantModel:
     for n in sorted(names - {"fit"}):
         if n not in doc:
             raise ParamError(f"{path}: missing key {n}")
-        if not isinstance(doc[n], (int, float)) or not math.isfinite(doc[n]):
-            raise ParamError(f"{path}: {n} is not a finite number")
+        vals = doc[n] if n == "on_logit_w" else [doc[n]]
+        if n == "on_logit_w" and (not isinstance(vals, list) or len(vals) != 6):
+            raise ParamError(f"{path}: on_logit_w must be a list of 6 numbers")
+        if any(not isinstance(x, (int, float)) or not math.isfinite(x) for x in vals):
+            raise ParamError(f"{path}: {n} is not finite")
+    doc["on_logit_w"] = tuple(doc["on_logit_w"])
     return CoolantModel(**doc)
 
 
 # ---------------------------------------------------------------------- identification
 LOG_KEYS = ("t_s", "speed_mps", "engine_on", "coolant_c", "cabin_c", "t_ain_c", "w_bl_pct",
-            "ambient_c")
+            "ambient_c", "soc")
 
 
 def _prepare(log: dict, blower: BlowerMap) -> dict:
@@ -135,6 +149,7 @@ def _prepare(log: dict, blower: BlowerMap) -> dict:
     grid = np.arange(math.ceil(t[0]), math.floor(t[-1]) + 1e-9, 1.0)
     idx = np.clip(np.searchsorted(t, grid), 0, len(t) - 1)  # sample-and-hold (sensor reading)
     out = {"t_s": grid, "v": v[idx], "amb": amb[idx]}
+    out["soc"] = np.asarray(log.get("soc", np.full(len(t), 0.6)), dtype=float)[idx]
     for k in ("engine_on", "coolant_c", "cabin_c", "t_ain_c", "w_bl_pct"):
         out[k] = np.asarray(log[k], dtype=float)[idx]
     m = np.interp(out["w_bl_pct"], blower.w_bl_pct, blower.m_bl_kgps)
@@ -147,7 +162,8 @@ def fit_coolant_model(logs: list[dict], blower: BlowerMap, *, source: str = "") 
     may be a scalar). Returns the model with its fit statistics in ``fit``."""
     d = [_prepare(lg, blower) for lg in logs]
     # one-step samples
-    cols = {k: [] for k in ("v", "a", "on", "tcl", "dtcl", "tcab", "dtcab", "p", "amb", "on_next")}
+    cols = {k: [] for k in ("v", "a", "on", "tcl", "dtcl", "tcab", "dtcab", "p", "amb", "on_next",
+                            "soc")}
     for x in d:
         v = x["v"]
         cols["v"].append(v[:-1])
@@ -160,6 +176,7 @@ def fit_coolant_model(logs: list[dict], blower: BlowerMap, *, source: str = "") 
         cols["dtcab"].append(np.diff(x["cabin_c"]))
         cols["p"].append(x["p_w"][:-1])
         cols["amb"].append(x["amb"][:-1])
+        cols["soc"].append(x["soc"][:-1])
     c = {k: np.concatenate(vv) for k, vv in cols.items()}
     v, a, on = c["v"], c["a"], c["on"].astype(float)
     pa = np.maximum(v * a, 0.0)
@@ -176,33 +193,25 @@ def fit_coolant_model(logs: list[dict], blower: BlowerMap, *, source: str = "") 
         if best is None or rmse < best[0]:
             best = (rmse, knee, full)
     rmse_cl, knee, th = best
-    # --- supervisory logic: engine on from (v, v a); heat-forced starts excluded as unexplained
-    grid_v = np.arange(1.0, 25.01, 1.0)
-    grid_pa = np.arange(0.5, 15.01, 0.5)
-    onb = c["on"]
-    best_on = None
-    moving = v > 0.3  # stationary running is heat/charge-forced, not traction demand
-    for von in grid_v:
-        pv = v >= von
-        for pon in grid_pa:
-            pred = pv | (v * a >= pon)
-            err = np.count_nonzero((pred != onb) & (moving | ~onb))
-            if best_on is None or err < best_on[0]:
-                best_on = (err, von, pon)
-    _, v_on, pa_on = best_on
-    pred_on = (v >= v_on) | (v * a >= pa_on)
-    acc = float(np.mean(pred_on == onb))
-    # unexplained starts -> heat-forced threshold; unexplained stops after them -> off threshold
-    clearly_off = (v < 0.5 * v_on) & (v * a < 0.5 * pa_on)  # far from a traction start
-    starts = (~onb) & c["on_next"] & clearly_off
-    stops = onb & ~c["on_next"] & clearly_off
+    # --- heat-forced threshold: coolant at engine starts while standing still (no traction need)
+    onb, on_next = c["on"], c["on_next"]
+    still = (v < 0.3) & (np.abs(a) < 0.05)
+    starts = (~onb) & on_next & still
+    stops = onb & ~on_next & still
     if np.count_nonzero(starts) >= 1:
         thr_on = float(np.median(c["tcl"][starts]))
-        src = f"{int(np.count_nonzero(starts))} unexplained engine starts"
+        src = f"{int(np.count_nonzero(starts))} engine starts at standstill"
     else:
-        thr_on, src = PRIOR_ON_THRESHOLD_C, "prior (no unexplained engine start in the logs)"
+        thr_on, src = PRIOR_ON_THRESHOLD_C, "prior (no engine start at standstill in the logs)"
     thr_off = float(np.median(c["tcl"][stops])) if np.count_nonzero(stops) else thr_on + 3.0
     thr_off = max(thr_off, thr_on + 0.5)
+    # --- supervisory logic (no heat request): logistic regression of on[k+1] on on[k] and the
+    # preview/SOC features, trained where the coolant is clear of the heat request
+    clear = c["tcl"] > thr_off + 1.0
+    Xl = np.column_stack([np.ones_like(v), onb, v, v * a, v ** 3 / 100.0, c["soc"]])
+    w_logit = _logit_fit(Xl[clear], on_next[clear])
+    pred_on = (Xl @ w_logit) > 0.0
+    acc = float(np.mean(pred_on[clear] == on_next[clear]))
     # --- cabin
     Xc = np.column_stack([c["p"], -(c["tcab"] - c["amb"]), np.ones_like(v)])
     thc, *_ = np.linalg.lstsq(Xc, c["dtcab"], rcond=None)
@@ -211,10 +220,26 @@ def fit_coolant_model(logs: list[dict], blower: BlowerMap, *, source: str = "") 
         heat_on_k_per_s=float(th[0]), heat_v_k_per_m=float(th[1]),
         heat_v3_k_s2_per_m3=float(th[2]), heat_pa_k_s2_per_m2=float(th[3]),
         loss_per_s=float(th[4]), knee_c=float(knee), knee_loss_per_s=float(th[5]),
-        heater_k_per_j=float(th[6]), on_speed_mps=float(v_on),
-        on_specific_power_m2ps3=float(pa_on), engine_on_threshold_c=thr_on,
+        heater_k_per_j=float(th[6]), on_logit_w=tuple(float(x) for x in w_logit),
+        engine_on_threshold_c=thr_on,
         engine_off_threshold_c=thr_off, cabin_k_per_j=float(thc[0]),
         cabin_loss_per_s=float(thc[1]), cabin_offset_k_per_s=float(thc[2]),
         fit={"samples": int(len(v)), "logs": len(logs), "rmse_dcoolant_k_per_s": rmse_cl,
              "rmse_dcabin_k_per_s": rmse_cab, "engine_on_accuracy": acc,
              "threshold_source": src, "source": source})
+
+
+def _logit_fit(X: np.ndarray, y: np.ndarray, l2: float = 1e-3, iters: int = 50) -> np.ndarray:
+    """L2-regularized logistic regression by Newton steps (few features, many samples)."""
+    w = np.zeros(X.shape[1])
+    yf = y.astype(float)
+    for _ in range(iters):
+        z = np.clip(X @ w, -30, 30)
+        p = 1.0 / (1.0 + np.exp(-z))
+        g = X.T @ (p - yf) + l2 * w
+        h = (X * (p * (1 - p))[:, None]).T @ X + l2 * np.eye(X.shape[1])
+        step = np.linalg.solve(h, g)
+        w -= step
+        if np.max(np.abs(step)) < 1e-8:
+            break
+    return w

@@ -68,7 +68,8 @@ class MpcSettings:
     w_move_flow: float = 0.3  # smoothing of flow moves (blower noise)
     # predictive mode
     coolant_margin_c: float = 3.0  # above the estimated engine-on threshold
-    w_coolant_slack: float = 200.0  # per C^2 below threshold + margin
+    w_coolant_slack: float = 50.0  # per C^2 below threshold + margin
+    stop_reserve_s: float = 60.0  # preview ends at a standstill: keep heat for this much more stop
     w_energy_parity: float = 0.05  # (sum_i (P_i - P_targ) dt / (p_scale * N dt))^2 * N^2
     comfort_lo_c: float = 19.0  # cabin air comfort band (winter clothing, PMV ~ -0.6 .. +0.3)
     comfort_hi_c: float = 25.0
@@ -76,7 +77,8 @@ class MpcSettings:
     w_cabin_slack: float = 2.0  # per C^2 outside the band
     predictive_use_beta: bool = False
     # solver
-    eps: float = 1e-5
+    eps: float = 1e-5  # paper mode (60 variables): tight, for the 1 % reference agreement
+    eps_predictive: float = 1e-4  # predictive mode (210 variables): cheaper; states are soft
     max_iter: int = 4000
     time_budget_ms: float = 50.0  # 1 Hz loop: anything beyond this is a failure
     stale_after_s: float = 2.0  # t_s older than this vs the last state: stale
@@ -158,6 +160,7 @@ class EcoHeatingMPC:
         self.status = ""
         self.fallback = False
         self.fallback_count = 0
+        self.fallback_reasons: dict[str, int] = {}
         self.reason = ""
         self.coolant_forecast_c: np.ndarray | None = None
         self.cabin_forecast_c: np.ndarray | None = None
@@ -245,8 +248,9 @@ class EcoHeatingMPC:
         self.u = np.full(self.nrows, INF)
         self.q = np.zeros(nx)
         self.solver = osqp.OSQP()
+        eps = s.eps if not pred else s.eps_predictive
         self.solver.setup(self.P, self.q, self.A, self.l, self.u, verbose=False, warm_starting=True,
-                          polishing=False, eps_abs=s.eps, eps_rel=s.eps, max_iter=s.max_iter,
+                          polishing=False, eps_abs=eps, eps_rel=eps, max_iter=s.max_iter,
                           time_limit=s.time_budget_ms / 1000.0, check_termination=5)
 
     def _a_values(self, d_lo: np.ndarray, d_hi: np.ndarray) -> np.ndarray:
@@ -283,6 +287,8 @@ class EcoHeatingMPC:
         self.fallback = True
         self.fallback_count += 1
         self.reason = reason
+        key = reason.split(" (")[0][:60]
+        self.fallback_reasons[key] = self.fallback_reasons.get(key, 0) + 1
         self._prev_m = self.m_base
         self._prev_p = None
         self._last_x = None
@@ -329,6 +335,7 @@ class EcoHeatingMPC:
         self._last_t_s = state.t_s if self._last_t_s is None else max(self._last_t_s, state.t_s)
         tcl0, tamb = float(state.coolant_c), float(state.ambient_c)
         v = self._speeds(state, preview)
+        self._preview_plans = preview.intersections if (preview is not None and preview.valid) else ()
         p_targ = self.p_targ_w(tcl0, tamb)
         beta = np.asarray(self.beta_table.beta_at(v[:n]), dtype=float)
         if self.mode == "predictive" and not s.predictive_use_beta:
@@ -358,18 +365,23 @@ class EcoHeatingMPC:
         rng = np.array([self.inv.d_range(t, tamb) for t in tcl_steps])
         d_lo, d_hi = rng[:, 0], rng[:, 1]
         vals = self._a_values(d_lo, d_hi)[self._perm]
+        t0 = time.perf_counter()  # timed: vector/matrix update + solve
         self.solver.update(q=q, l=l, u=u, Ax=vals)
         if self._last_x is None:  # cold start from the baseline inputs
             x0 = np.zeros(self.nx)
             x0[im], x0[ipw] = self.m_base / s.m_scale_kgps, p_targ / s.p_scale_w
-            if self.mode == "predictive":
-                x0[self.ix["tcl"]], x0[self.ix["tcab"]] = tcl0, state.cabin_c
-            self.solver.warm_start(x=x0)
-        else:
-            self.solver.warm_start(x=self._last_x)
+        else:  # receding: the last plan shifted by one step (last step repeated)
+            x0 = self._last_x.copy()
+            for b, idx in self.ix.items():
+                x0[idx[:-1]] = self._last_x[idx[1:]]
+            if self.mode == "predictive":  # temperature deviations re-referenced to the new now
+                x0[self.ix["tcl"]] = self._last_x[self.ix["tcl"]][np.r_[1:n, n - 1]] - \
+                    self._last_x[self.ix["tcl"]][0]
+                x0[self.ix["tcab"]] = self._last_x[self.ix["tcab"]][np.r_[1:n, n - 1]] - \
+                    self._last_x[self.ix["tcab"]][0]
+        self.solver.warm_start(x=x0)
         self._problem = dict(tgt=tgt.copy(), m_ref=m_ref.copy(), pprev=pprev, mprev=mprev,
                              tcl=tcl_steps.copy(), tamb=tamb)
-        t0 = time.perf_counter()
         res = self._solve_qp()
         self.solve_ms = (time.perf_counter() - t0) * 1e3
         self.iterations = int(res.info.iter)
@@ -396,8 +408,8 @@ class EcoHeatingMPC:
         self.plan_p_w = x[ipw] * s.p_scale_w
         self.plan_m_kgps = x[im] * s.m_scale_kgps
         if self.mode == "predictive":
-            self.coolant_forecast_c = np.r_[tcl0, x[self.ix["tcl"]]]
-            self.cabin_forecast_c = np.r_[state.cabin_c, x[self.ix["tcab"]]]
+            self.coolant_forecast_c = tcl0 + np.r_[0.0, x[self.ix["tcl"]]]
+            self.cabin_forecast_c = state.cabin_c + np.r_[0.0, x[self.ix["tcab"]]]
         self._prev_m = m0
         self._prev_p = self.p_dahp_pred_w / p_targ if abs(p_targ) > 1e-6 else 1.0
         self._last_x = x
@@ -409,7 +421,8 @@ class EcoHeatingMPC:
         s, n, cm = self.s, self.n, self.coolant_model
         dt = s.dt_s
         tcl0, tamb, tcab0 = float(state.coolant_c), float(state.ambient_c), float(state.cabin_c)
-        heat = cm.engine_heat_k_per_s(v, dt)[:n]  # predicted engine heat into the coolant, K/s
+        heat = cm.engine_heat_k_per_s(v, dt, soc=float(state.soc) if _finite(state.soc) else 0.6,
+                                      on0=bool(state.engine_on))[:n]  # predicted engine heat into the coolant, K/s
         # coolant-dependent terms beyond the linear ones (thermostat knee) from the last forecast
         if self.coolant_forecast_c is not None and len(self.coolant_forecast_c) == n + 1:
             guess = np.r_[self.coolant_forecast_c[1:], self.coolant_forecast_c[-1]][:n]
@@ -417,19 +430,33 @@ class EcoHeatingMPC:
         else:
             guess = np.full(n, tcl0)
         extra = -cm.knee_loss_k_per_s(guess)
-        rhs = dt * (heat + extra + cm.loss_per_s * tamb)
-        rhs[0] += (1.0 - cm.loss_per_s * dt) * tcl0
+        # states are deviations from the measurement now (y = T - T(k)): well scaled for OSQP
+        a_cl = 1.0 - cm.loss_per_s * dt
+        rhs = dt * (heat + extra + cm.loss_per_s * tamb) - tcl0 * np.r_[1.0, np.full(n - 1, 1.0 - a_cl)]
+        rhs[0] += a_cl * tcl0
         l[self.r_cl] = rhs
         u[self.r_cl] = rhs
+        a_cb = 1.0 - cm.cabin_loss_per_s * dt
         rhs_c = dt * (cm.cabin_loss_per_s * tamb + cm.cabin_offset_k_per_s) * np.ones(n)
-        rhs_c[0] += (1.0 - cm.cabin_loss_per_s * dt) * tcab0
+        rhs_c -= tcab0 * np.r_[1.0, np.full(n - 1, 1.0 - a_cb)]
+        rhs_c[0] += a_cb * tcab0
         l[self.r_cb] = rhs_c
         u[self.r_cb] = rhs_c
-        l[self.r_clmin] = cm.engine_on_threshold_c + s.coolant_margin_c
+        l[self.r_clmin] = cm.engine_on_threshold_c + s.coolant_margin_c - tcl0
+        if v[-1] < 0.5:  # the preview ends stopped: the stop goes on beyond it, keep a reserve
+            reserve_s = s.stop_reserve_s
+            t_end = state.t_s + n * dt
+            for ip in getattr(self, "_preview_plans", ()):  # green window known beyond the preview
+                if ip.window is not None and ip.window.start_s > t_end:
+                    reserve_s = ip.window.start_s - t_end
+                    break
+            p_min = CP_AIR_J_PER_KGK * self.inv.d_range(tcl0, tamb)[0] * self.m_min
+            drain = cm.heater_k_per_j * max(p_min, 0.0) + cm.loss_per_s * max(tcl0 - tamb, 0.0)
+            l[self.r_clmin[-1]] += reserve_s * drain
         u[self.r_clmin] = INF
         lo = min(s.comfort_lo_c, tcab0 - s.cabin_cool_allow_c)
-        l[self.r_cblo], u[self.r_cblo] = lo, INF
-        l[self.r_cbhi], u[self.r_cbhi] = -INF, max(s.comfort_hi_c, tcab0 + 0.5)
+        l[self.r_cblo], u[self.r_cblo] = lo - tcab0, INF
+        l[self.r_cbhi], u[self.r_cbhi] = -INF, max(s.comfort_hi_c, tcab0 + 0.5) - tcab0
         l[self.r_slack], u[self.r_slack] = 0.0, INF
         # energy parity: w_E (sum_i p_i - sum_i tgt_i)^2 -> q_p += -2 w_E sum(tgt)
         q[self.ix["p"]] += -2.0 * s.w_energy_parity * float(np.sum(tgt))

@@ -1,0 +1,226 @@
+"""Eco-heating experiment (the paper's Phase II) and the MPC bench.
+
+Pairs of trips on the eco-heating speed profile (the eco-trajectory with its third stop extended),
+one per ambient temperature in -11..+7 C: constant heating (23 C / 40 %) vs the paper-mode MPC vs
+the coolant-predictive MPC, same seed (same driver noise) within a pair. Savings are measured on
+the SOC-corrected fuel energy E_eq, as the paper does. Nothing here is tuned to a result.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ecoheat_core.heating.beta import BetaTable, load_beta_table
+from ecoheat_core.heating.coolant_model import CoolantModel, load_coolant_model
+from ecoheat_core.heating.models import HvacModels
+from ecoheat_core.params import ParamError
+
+# 11 pairs spanning the paper's -11..+7 C (the paper had 8 pairs / 16 tests)
+AMBIENTS_C = (-11.0, -9.0, -8.0, -6.0, -4.0, -2.0, 0.0, 2.0, 4.0, 6.0, 7.0)
+THIRD_STOP_EXTRA_S = 60.0  # how much longer the third stop is made (paper: "extended")
+STOP_SPEED_MPS = 0.1
+MODES = ("constant", "eco", "eco-predictive")
+
+
+def group_of(ambient_c: float) -> str:
+    """The paper's grouping: very cold <= -5 C < cold <= 0 C < mild."""
+    if ambient_c <= -5.0:
+        return "le_m5"
+    if ambient_c <= 0.0:
+        return "m5_0"
+    return "gt_0"
+
+
+def find_stops(t_s, v_mps, stop_mps: float = STOP_SPEED_MPS) -> list[tuple[int, int]]:
+    """(first, last) sample index of each standstill after the car first moved."""
+    v = np.asarray(v_mps, dtype=float)
+    moving = np.nonzero(v > stop_mps)[0]
+    if len(moving) == 0:
+        return []
+    stops, i, n = [], int(moving[0]), len(v)
+    while i < n:
+        if v[i] <= stop_mps:
+            j = i
+            while j + 1 < n and v[j + 1] <= stop_mps:
+                j += 1
+            stops.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    return stops
+
+
+def extend_third_stop(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S) -> tuple[np.ndarray, np.ndarray]:
+    """The profile with ``extra_s`` of standstill inserted in the middle of its third stop
+    (the paper's eco-heating profile). Uniform sampling is kept; raises if fewer than 3 stops."""
+    t, v = np.asarray(t_s, dtype=float), np.asarray(v_mps, dtype=float)
+    stops = find_stops(t, v)
+    if len(stops) < 3:
+        raise ValueError(f"profile has {len(stops)} stops; the third stop cannot be extended")
+    dt = float(np.median(np.diff(t)))
+    i0, i1 = stops[2]
+    mid = (i0 + i1) // 2
+    k = int(round(extra_s / dt))
+    v2 = np.r_[v[:mid + 1], np.zeros(k), v[mid + 1:]]
+    return t[0] + dt * np.arange(len(v2)), v2
+
+
+def eco_trajectory_profile() -> tuple[tuple[np.ndarray, np.ndarray], str]:
+    """The corridor eco-trajectory if the eco-driving part provides one, else the built-in
+    city trip (``sim.default_profile``). Returns ((t_s, v_mps), source)."""
+    try:  # the eco-driving helper's corridor trajectory, once it lands
+        from ecoheat_core.driving import corridor_eco_profile  # type: ignore[attr-defined]
+        t, v = corridor_eco_profile()
+        return (np.asarray(t, float), np.asarray(v, float)), "corridor eco-trajectory"
+    except Exception:  # noqa: BLE001 - any absence/failure: the documented stand-in
+        from ecoheat_core.sim import default_profile
+        return default_profile(), "sim.default_profile (stand-in for the corridor eco-trajectory)"
+
+
+def resolve_models(models=None, beta=None, coolant_model=None, *, progress: bool = False):
+    """Identified HVAC models, beta table and coolant model (from their data files; fitted on
+    the fly from identification drives only if a file is absent). Returns them plus notes."""
+    from ecoheat_core.heating.calibrate import fit_coolant_model_from_sim, hvac_models_or_stopgap
+    notes = {}
+    if models is None:
+        models = hvac_models_or_stopgap(progress=progress)
+    notes["hvac_models"] = models.source or "params/tain_model.json"
+    if beta is None:
+        beta = load_beta_table()
+    notes["beta_table"] = {"v_mph": list(beta.v_mph), "beta": list(beta.beta),
+                           "calibrated": "parity_gap_pct" in beta.calibration,
+                           "calibration": beta.calibration}
+    if coolant_model is None:
+        try:
+            coolant_model = load_coolant_model()
+            notes["coolant_model"] = "params/coolant_model.json"
+        except ParamError:
+            coolant_model = fit_coolant_model_from_sim(models, progress=progress)
+            notes["coolant_model"] = "fitted on the fly from identification drives"
+    return models, beta, coolant_model, notes
+
+
+def make_controller(mode: str, models: HvacModels, beta: BetaTable, cm: CoolantModel):
+    from ecoheat_core.heating.constant import ConstantHeating
+    from ecoheat_core.heating.mpc import EcoHeatingMPC
+    if mode == "constant":
+        return ConstantHeating()
+    return EcoHeatingMPC(mode="paper" if mode == "eco" else "predictive", models=models,
+                         beta=beta, coolant_model=cm)
+
+
+def trip_metrics(res, ctl) -> dict:
+    """Per-trip figures from the summary and the trace (fuel in heat-forced engine time)."""
+    s, tr = res.summary, res.trace
+    dt = float(np.median(np.diff(tr["t_s"])))
+    hf = tr["heat_forced"].astype(bool) & tr["engine_on"].astype(bool)
+    out = {k: float(s[k]) for k in ("e_eq_mj", "fuel_g", "e_dahe_mj", "heat_forced_engine_on_s",
+                                    "engine_on_s", "cabin_c_mean", "coolant_c_min", "soc_end")}
+    out["heat_forced_periods"] = int(s["heat_forced_periods"])
+    out["heat_forced_fuel_g"] = float(np.sum(tr["fuel_rate_gps"][hf]) * dt)
+    out["cabin_c_min_after_100s"] = float(np.min(tr["cabin_c"][tr["t_s"] >= 100.0]))
+    if hasattr(ctl, "fallback_count"):
+        ms = np.asarray(ctl.solve_ms_log) if ctl.solve_ms_log else np.array([math.nan])
+        out["fallback_count"] = int(ctl.fallback_count)
+        out["fallback_reasons"] = dict(ctl.fallback_reasons)
+        out["solve_ms_p50"] = float(np.median(ms))
+        out["solve_ms_p99"] = float(np.percentile(ms, 99))
+    return out
+
+
+def _pct(a: float, b: float) -> float:
+    """Change of a relative to b, %."""
+    return (a - b) / b * 100.0 if b else math.nan
+
+
+def run_pair(profile, ambient_c: float, models, beta, cm, *, seed: int = 0,
+             keep: bool = False) -> dict:
+    from ecoheat_core.sim import simulate_profile
+    t, v = profile
+    pair = {"ambient_c": ambient_c, "group": group_of(ambient_c)}
+    raw = {}
+    for mode in MODES:
+        ctl = make_controller(mode, models, beta, cm)
+        res = simulate_profile(t, v, ambient_c=ambient_c, heating=ctl, seed=seed)
+        pair[mode] = trip_metrics(res, ctl)
+        if keep:
+            raw[mode] = res
+    c = pair["constant"]
+    for mode, key in (("eco", ""), ("eco-predictive", "predictive_")):
+        m = pair[mode]
+        pair[f"{key}saving_pct"] = -_pct(m["e_eq_mj"], c["e_eq_mj"])
+        pair[f"{key}fuel_saving_pct"] = -_pct(m["fuel_g"], c["fuel_g"])
+        pair[f"{key}e_dahe_change_pct"] = _pct(m["e_dahe_mj"], c["e_dahe_mj"])
+        pair[f"{key}heat_idle_fuel_avoided_pct"] = (
+            (c["heat_forced_fuel_g"] - m["heat_forced_fuel_g"]) / c["heat_forced_fuel_g"] * 100.0
+            if c["heat_forced_fuel_g"] > 0 else None)
+    if keep:
+        pair["_raw"] = raw
+    return pair
+
+
+def run(*, progress: bool = False, profile=None, ambients: Sequence[float] = AMBIENTS_C,
+        models=None, beta=None, coolant_model=None, seed: int = 0,
+        third_stop_extra_s: float = THIRD_STOP_EXTRA_S) -> dict:
+    """The eco-heating experiment; JSON-serializable result (see the module docstring)."""
+    t0 = time.perf_counter()
+    if profile is None:
+        base, src = eco_trajectory_profile()
+    else:
+        base, src = (np.asarray(profile[0], float), np.asarray(profile[1], float)), "given"
+    prof = extend_third_stop(*base, extra_s=third_stop_extra_s)
+    models, beta, cm, notes = resolve_models(models, beta, coolant_model, progress=progress)
+    pairs = []
+    for amb in ambients:
+        pairs.append(run_pair(prof, float(amb), models, beta, cm, seed=seed))
+        if progress:
+            p = pairs[-1]
+            print(f"{amb:+5.1f} C: eco {p['saving_pct']:+.2f} %, predictive "
+                  f"{p['predictive_saving_pct']:+.2f} %, E_DAHE {p['e_dahe_change_pct']:+.1f} / "
+                  f"{p['predictive_e_dahe_change_pct']:+.1f} %")
+    return summarize(pairs, notes=notes, config={
+        "profile_source": src, "third_stop_extra_s": third_stop_extra_s,
+        "profile_duration_s": float(prof[0][-1]), "ambients_c": [float(a) for a in ambients],
+        "seed": seed, "runtime_s": time.perf_counter() - t0})
+
+
+def summarize(pairs: list[dict], *, notes: dict, config: dict) -> dict:
+    def mean(key, sel=None):
+        vals = [p[key] for p in pairs if (sel is None or p["group"] == sel) and p[key] is not None]
+        return float(np.mean(vals)) if vals else None
+
+    def avoided(mode):
+        bound = sum(p["constant"]["heat_forced_fuel_g"] for p in pairs)
+        left = sum(p[mode]["heat_forced_fuel_g"] for p in pairs)
+        return (bound - left) / bound * 100.0 if bound > 0 else None
+
+    groups = {}
+    for g in ("le_m5", "m5_0", "gt_0"):
+        groups[g] = {"n": sum(p["group"] == g for p in pairs),
+                     "saving_pct_mean": mean("saving_pct", g),
+                     "predictive_saving_pct_mean": mean("predictive_saving_pct", g),
+                     "e_dahe_change_pct_mean": mean("e_dahe_change_pct", g),
+                     "predictive_e_dahe_change_pct_mean": mean("predictive_e_dahe_change_pct", g)}
+    clean = [{k: v for k, v in p.items() if not k.startswith("_")} for p in pairs]
+    return {
+        "pairs": clean,
+        "saving_pct_mean": mean("saving_pct"),
+        "predictive_saving_pct_mean": mean("predictive_saving_pct"),
+        "fuel_saving_pct_mean": mean("fuel_saving_pct"),
+        "predictive_fuel_saving_pct_mean": mean("predictive_fuel_saving_pct"),
+        "e_dahe_change_pct_mean": mean("e_dahe_change_pct"),
+        "predictive_e_dahe_change_pct_mean": mean("predictive_e_dahe_change_pct"),
+        "groups": groups,
+        "heat_idle_fuel_avoided_pct": {"eco": avoided("eco"),
+                                       "eco-predictive": avoided("eco-predictive")},
+        "heat_forced_fuel_g_constant_total": sum(p["constant"]["heat_forced_fuel_g"] for p in pairs),
+        "fallback_count_total": sum(p[m].get("fallback_count", 0) for p in pairs
+                                    for m in ("eco", "eco-predictive")),
+        "models": notes,
+        "config": config,
+    }
