@@ -25,6 +25,7 @@ AMBIENTS_C = (-11.0, -9.0, -8.0, -6.0, -4.0, -2.0, 0.0, 2.0, 4.0, 6.0, 7.0)
 THIRD_STOP_EXTRA_S = 60.0  # how much longer the third stop is made (paper: "extended")
 STOP_SPEED_MPS = 0.1
 MODES = ("constant", "eco", "eco-predictive")
+COST_FLOOR = 1e-3  # bench: cost-gap floor in the QP's normalized units ((P / 1 kW)^2 summed)
 
 
 def group_of(ambient_c: float) -> str:
@@ -224,3 +225,48 @@ def summarize(pairs: list[dict], *, notes: dict, config: dict) -> dict:
         "models": notes,
         "config": config,
     }
+
+
+def bench(*, ambient_c: float = -8.0, reference_every: int = 25, seed: int = 0) -> dict:
+    """MPC solve time (OSQP update + solve, closed loop on the eco-heating trip) and agreement
+    with a reference nonlinear solve (scipy L-BFGS-B over (m_bl, T_sp)) of the same problems."""
+    from ecoheat_core.heating.mpc import reference_solve
+    from ecoheat_core.sim import simulate_profile
+
+    base, src = eco_trajectory_profile()
+    t, v = extend_third_stop(*base)
+    models, beta, cm, _ = resolve_models()
+    out = {}
+    for mode in ("eco", "eco-predictive"):
+        ctl = make_controller(mode, models, beta, cm)
+        refs = []
+
+        def hook(state, preview, cmd, ctl=ctl, refs=refs, mode=mode):
+            k = len(ctl.solve_ms_log)
+            if mode == "eco" and cmd.valid and k % reference_every == 1:
+                refs.append(reference_solve(ctl))
+
+        simulate_profile(t, v, ambient_c=ambient_c, heating=ctl, seed=seed, on_control=hook)
+        ms, it = np.asarray(ctl.solve_ms_log), np.asarray(ctl.iterations_log)
+        key = "" if mode == "eco" else "predictive_"
+        out[f"{key}solve_ms_p50"] = float(np.median(ms))
+        out[f"{key}solve_ms_p99"] = float(np.percentile(ms, 99))
+        out[f"{key}solve_ms_max"] = float(np.max(ms))
+        cpu = np.asarray(ctl.solve_cpu_ms_log)
+        out[f"{key}solve_cpu_ms_p50"] = float(np.median(cpu))
+        out[f"{key}solve_cpu_ms_p99"] = float(np.percentile(cpu, 99))
+        out[f"{key}iterations_mean"] = float(np.mean(it))
+        out[f"{key}n_solves"] = int(len(ms))
+        out[f"{key}fallback_count"] = int(ctl.fallback_count)
+        if refs:
+            # relative to the optimum plus a floor (1e-3 normalized = ~30 W rms per step), since
+            # many optima are ~0 (target met exactly) where a pure ratio means nothing
+            gaps = [(r["j_qp"] - r["j_ref"]) / (max(r["j_ref"], 0.0) + COST_FLOOR) * 100.0
+                    for r in refs]
+            out["reference_solve_ms_p50"] = float(np.median([r["ref_ms"] for r in refs]))
+            out["cost_gap_pct"] = float(np.mean(gaps))
+            out["cost_gap_pct_max"] = float(np.max(gaps))
+            out["n_reference"] = len(refs)
+    out["profile_source"] = src
+    out["ambient_c"] = ambient_c
+    return out

@@ -70,7 +70,8 @@ class MpcSettings:
     coolant_margin_c: float = 3.0  # above the estimated engine-on threshold
     w_coolant_slack: float = 50.0  # per C^2 below threshold + margin
     stop_reserve_s: float = 60.0  # preview ends at a standstill: keep heat for this much more stop
-    w_energy_parity: float = 0.05  # (sum_i (P_i - P_targ) dt / (p_scale * N dt))^2 * N^2
+    w_energy_parity: float = 0.5  # on (sum_i (P_i - P_targ) / p_scale)^2: a uniform horizon deficit
+    # costs ~15x the per-step tracking, so heat is shifted in time rather than dropped
     comfort_lo_c: float = 19.0  # cabin air comfort band (winter clothing, PMV ~ -0.6 .. +0.3)
     comfort_hi_c: float = 25.0
     cabin_cool_allow_c: float = 1.0  # below the band: may cool at most this much under current
@@ -165,6 +166,8 @@ class EcoHeatingMPC:
         self.coolant_forecast_c: np.ndarray | None = None
         self.cabin_forecast_c: np.ndarray | None = None
         self.solve_ms_log: list[float] = []
+        self.solve_cpu_ms_log: list[float] = []  # CPU time: excludes preemption on a busy machine
+        self.solve_cpu_ms = float("nan")
         self.iterations_log: list[int] = []
         self._last_t_s: float | None = None
         self._build()
@@ -365,7 +368,8 @@ class EcoHeatingMPC:
         rng = np.array([self.inv.d_range(t, tamb) for t in tcl_steps])
         d_lo, d_hi = rng[:, 0], rng[:, 1]
         vals = self._a_values(d_lo, d_hi)[self._perm]
-        t0 = time.perf_counter()  # timed: vector/matrix update + solve
+        t0 = time.perf_counter()  # timed: vector/matrix update + solve (wall and thread CPU)
+        c0 = time.thread_time()
         self.solver.update(q=q, l=l, u=u, Ax=vals)
         if self._last_x is None:  # cold start from the baseline inputs
             x0 = np.zeros(self.nx)
@@ -384,6 +388,8 @@ class EcoHeatingMPC:
                              tcl=tcl_steps.copy(), tamb=tamb)
         res = self._solve_qp()
         self.solve_ms = (time.perf_counter() - t0) * 1e3
+        self.solve_cpu_ms = (time.thread_time() - c0) * 1e3
+        self.solve_cpu_ms_log.append(self.solve_cpu_ms)
         self.iterations = int(res.info.iter)
         self.status = str(res.info.status)
         self.solve_ms_log.append(self.solve_ms)
@@ -508,10 +514,11 @@ def reference_solve(mpc: EcoHeatingMPC) -> dict:
     fun = lambda z: paper_cost(mpc, z[:n], z[n:], pr)  # noqa: E731
     t0 = time.perf_counter()
     best = None
-    for m0, t0_c in ((mpc.m_base, BASELINE_TSP_C), (mpc.m_max, s.tsp_max_c), (mpc.m_min, s.tsp_min_c)):
+    starts = ((mpc.m_base, BASELINE_TSP_C), (mpc.m_max, s.tsp_max_c), (mpc.m_min, s.tsp_min_c))
+    for m0, t0_c in starts:
         r = minimize(fun, np.r_[np.full(n, m0), np.full(n, t0_c)], jac=True, method="L-BFGS-B",
                      bounds=bounds, options=dict(maxiter=5000, ftol=1e-15, gtol=1e-10))
         if best is None or r.fun < best.fun:
             best = r
-    ref_ms = (time.perf_counter() - t0) * 1e3 / 3.0
+    ref_ms = (time.perf_counter() - t0) * 1e3 / len(starts)  # per start
     return {"j_qp": j_qp, "j_ref": float(best.fun), "ref_ms": ref_ms}
