@@ -71,14 +71,16 @@ def extend_third_stop(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S) -> tuple[
     return t[0] + dt * np.arange(len(v2)), v2
 
 
-def eco_trajectory_profile() -> tuple[tuple[np.ndarray, np.ndarray], str]:
-    """The corridor eco-trajectory if the eco-driving part provides one, else the built-in
-    city trip (``sim.default_profile``). Returns ((t_s, v_mps), source)."""
-    try:  # the eco-driving helper's corridor trajectory, once it lands
-        from ecoheat_core.driving import corridor_eco_profile  # type: ignore[attr-defined]
-        t, v = corridor_eco_profile()
-        return (np.asarray(t, float), np.asarray(v, float)), "corridor eco-trajectory"
-    except Exception:  # noqa: BLE001 - any absence/failure: the documented stand-in
+def eco_trajectory_profile(seed: int = 0) -> tuple[tuple[np.ndarray, np.ndarray], str]:
+    """The corridor eco-trajectory if the eco-driving part provides one
+    (``experiments.eco_driving.corridor_trip("eco", seed)``), else the built-in city trip
+    (``sim.default_profile``). Returns ((t_s, v_mps), source)."""
+    try:
+        from ecoheat_core.experiments.eco_driving import corridor_trip
+        trip = corridor_trip("eco", seed)
+        return (np.asarray(trip.t_s, float), np.asarray(trip.v_mps, float)), \
+            f"corridor eco-trajectory (seed {seed})"
+    except Exception:  # noqa: BLE001 - absent (ImportError) or SUMO unavailable: the stand-in
         from ecoheat_core.sim import default_profile
         return default_profile(), "sim.default_profile (stand-in for the corridor eco-trajectory)"
 
@@ -187,7 +189,9 @@ def run(*, progress: bool = False, profile=None, ambients: Sequence[float] = AMB
     return summarize(pairs, notes=notes, config={
         "profile_source": src, "third_stop_extra_s": third_stop_extra_s,
         "profile_duration_s": float(prof[0][-1]), "ambients_c": [float(a) for a in ambients],
-        "seed": seed, "runtime_s": time.perf_counter() - t0})
+        "seed": seed, "runtime_s": time.perf_counter() - t0,
+        "base_profile": {"t_s": [round(float(x), 3) for x in base[0]],
+                         "v_mps": [round(float(x), 4) for x in base[1]]}})
 
 
 def summarize(pairs: list[dict], *, notes: dict, config: dict) -> dict:
@@ -270,3 +274,100 @@ def bench(*, ambient_c: float = -8.0, reference_every: int = 25, seed: int = 0) 
     out["profile_source"] = src
     out["ambient_c"] = ambient_c
     return out
+
+
+FIGURE_CASES_C = (-8.0, -11.0, 6.0)  # the paper's three highlighted pairs
+
+
+def write_figures(result: dict, out_dir) -> list[Path]:
+    """Figures like the paper's, re-simulated from the result's config (same profile, models,
+    seed): HVAC inputs, engine speed + coolant at -8 C, SOC + engine speed at -11 C, the +6 C
+    case, savings by group. Returns the PNG paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = result["config"]
+    base = (np.asarray(cfg["base_profile"]["t_s"]), np.asarray(cfg["base_profile"]["v_mps"]))
+    prof = extend_third_stop(*base, extra_s=cfg["third_stop_extra_s"])
+    models, beta, cm, _ = resolve_models()
+    runs = {a: run_pair(prof, a, models, beta, cm, seed=cfg["seed"], keep=True)["_raw"]
+            for a in FIGURE_CASES_C}
+    style = {"constant": ("k", "constant 23 C / 40 %"), "eco": ("tab:blue", "eco (paper MPC)"),
+             "eco-predictive": ("tab:red", "eco-predictive")}
+    paths = []
+
+    def save(fig, name):
+        p = out / name
+        fig.tight_layout()
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+
+    def plot(ax, amb, key, modes=MODES, scale=1.0):
+        for m in modes:
+            tr = runs[amb][m].trace
+            ax.plot(tr["t_s"], tr[key] * scale, color=style[m][0], label=style[m][1], lw=1.0)
+
+    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    tr = runs[-8.0]["constant"].trace
+    ax[0].plot(tr["t_s"], tr["v_target_mps"] / 0.44704, "0.5")
+    ax[0].set_ylabel("speed, mph")
+    plot(ax[1], -8.0, "tsp_c")
+    ax[1].set_ylabel("T_sp, C")
+    plot(ax[2], -8.0, "w_bl_pct")
+    ax[2].set_ylabel("W_bl, %")
+    ax[2].set_xlabel("t, s")
+    ax[1].legend(fontsize=8)
+    ax[0].set_title("HVAC inputs at -8 C (eco-heating profile)")
+    save(fig, "eco_heating_inputs_m8.png")
+
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    plot(ax[0], -8.0, "engine_speed_rpm")
+    ax[0].set_ylabel("engine speed, rpm")
+    plot(ax[1], -8.0, "coolant_c")
+    ax[1].set_ylabel("coolant, C")
+    ax[1].set_xlabel("t, s")
+    ax[0].legend(fontsize=8)
+    ax[0].set_title("-8 C: engine speed and coolant")
+    save(fig, "eco_heating_engine_coolant_m8.png")
+
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    plot(ax[0], -11.0, "soc")
+    ax[0].set_ylabel("SOC")
+    plot(ax[1], -11.0, "engine_speed_rpm")
+    ax[1].set_ylabel("engine speed, rpm")
+    ax[1].set_xlabel("t, s")
+    ax[0].legend(fontsize=8)
+    ax[0].set_title("-11 C: SOC and engine speed")
+    save(fig, "eco_heating_soc_engine_m11.png")
+
+    fig, ax = plt.subplots(4, 1, figsize=(8, 8.5), sharex=True)
+    for a, (key, lab) in zip(ax, (("soc", "SOC"), ("engine_speed_rpm", "engine speed, rpm"),
+                                  ("coolant_c", "coolant, C"), ("cabin_c", "cabin, C"))):
+        plot(a, 6.0, key)
+        a.set_ylabel(lab)
+    ax[-1].set_xlabel("t, s")
+    ax[0].legend(fontsize=8)
+    ax[0].set_title("+6 C pair")
+    save(fig, "eco_heating_p6.png")
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.8))
+    names = {"le_m5": "<= -5 C", "m5_0": "-5..0 C", "gt_0": "> 0 C"}
+    g = result["groups"]
+    x = np.arange(3)
+    for j, (key, lab, col) in enumerate((("saving_pct_mean", "eco", "tab:blue"),
+                                         ("predictive_saving_pct_mean", "eco-predictive", "tab:red"))):
+        ax[0].bar(x + 0.35 * j, [g[k][key] or 0.0 for k in names], 0.35, color=col, label=lab)
+        ekey = key.replace("saving_pct_mean", "e_dahe_change_pct_mean")
+        ax[1].bar(x + 0.35 * j, [g[k][ekey] or 0.0 for k in names], 0.35, color=col, label=lab)
+    for a, lab in zip(ax, ("E_eq saving vs constant, %", "E_DAHE change vs constant, %")):
+        a.set_xticks(x + 0.175, list(names.values()))
+        a.set_ylabel(lab)
+        a.axhline(0, color="k", lw=0.6)
+    ax[0].legend(fontsize=8)
+    save(fig, "eco_heating_savings_by_group.png")
+    return paths

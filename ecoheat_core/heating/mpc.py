@@ -77,6 +77,8 @@ class MpcSettings:
     cabin_cool_allow_c: float = 1.0  # below the band: may cool at most this much under current
     w_cabin_slack: float = 2.0  # per C^2 outside the band
     predictive_use_beta: bool = False
+    repay_energy_debt: bool = True  # predictive: owe the cabin the heat held back (E_DAHE parity)
+    debt_repay_share: float = 0.3  # at most this share of the horizon's baseline heat per plan
     # solver
     eps: float = 1e-5  # paper mode (60 variables): tight, for the 1 % reference agreement
     eps_predictive: float = 1e-4  # predictive mode (210 variables): cheaper; states are soft
@@ -276,6 +278,8 @@ class EcoHeatingMPC:
         """Forget the receding state (start of a trip)."""
         self._prev_m = self.m_base
         self._prev_p = None  # previous P / P_targ (None: 1)
+        self._energy_debt_j = 0.0
+        self.energy_debt_mj = 0.0
         self._last_t_s = None
         self._last_x = None
         self.coolant_forecast_c = None
@@ -418,6 +422,7 @@ class EcoHeatingMPC:
             self.cabin_forecast_c = state.cabin_c + np.r_[0.0, x[self.ix["tcab"]]]
         self._prev_m = m0
         self._prev_p = self.p_dahp_pred_w / p_targ if abs(p_targ) > 1e-6 else 1.0
+        self._energy_debt_j += (p_targ - self.p_dahp_pred_w) * s.dt_s  # by the identified model
         self._last_x = x
         return HvacCommand(t_s=state.t_s, tsp_c=tsp, w_bl_pct=w_bl,
                            mode="eco" if self.mode == "paper" else "eco-predictive")
@@ -464,8 +469,16 @@ class EcoHeatingMPC:
         l[self.r_cblo], u[self.r_cblo] = lo - tcab0, INF
         l[self.r_cbhi], u[self.r_cbhi] = -INF, max(s.comfort_hi_c, tcab0 + 0.5) - tcab0
         l[self.r_slack], u[self.r_slack] = 0.0, INF
-        # energy parity: w_E (sum_i p_i - sum_i tgt_i)^2 -> q_p += -2 w_E sum(tgt)
-        q[self.ix["p"]] += -2.0 * s.w_energy_parity * float(np.sum(tgt))
+        # energy parity: w_E (sum_i p_i - sum_i tgt_i - debt)^2 -> q_p += -2 w_E (sum(tgt) + debt),
+        # debt = heat owed to the cabin so far vs the baseline (trip-level E_DAHE parity), capped
+        # at what the horizon could repay
+        debt = 0.0
+        p_targ = self.p_targ_w(tcl0, tamb)
+        if s.repay_energy_debt:
+            debt = min(max(self._energy_debt_j, 0.0) / (s.p_scale_w * dt),
+                       s.debt_repay_share * n * p_targ / s.p_scale_w)
+        self.energy_debt_mj = self._energy_debt_j * 1e-6
+        q[self.ix["p"]] += -2.0 * s.w_energy_parity * (float(np.sum(tgt)) + debt)
         return guess
 
 
