@@ -231,7 +231,7 @@ def summarize(pairs: list[dict], *, notes: dict, config: dict) -> dict:
     }
 
 
-def bench(*, ambient_c: float = -8.0, reference_every: int = 25, seed: int = 0) -> dict:
+def bench(*, ambient_c: float = -8.0, reference_every: int = 40, seed: int = 0) -> dict:
     """MPC solve time (OSQP update + solve, closed loop on the eco-heating trip) and agreement
     with a reference nonlinear solve (scipy L-BFGS-B over (m_bl, T_sp)) of the same problems."""
     from ecoheat_core.heating.mpc import reference_solve

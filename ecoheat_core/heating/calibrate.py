@@ -163,11 +163,13 @@ def calibrate_beta(profile=None, *, ambients: Sequence[float] = CALIBRATION_AMBI
     ``beta_high`` is a design choice (how hard to pre-heat at speed), bounded by what the
     actuators can deliver (24 C / 70 % is about 1.6-1.7 x the baseline power). Raises ValueError
     if parity is not reachable with a stop value below 1 (the paper's shape then fails)."""
+    from ecoheat_core.experiments.eco_heating import eco_trajectory_profile
     from ecoheat_core.heating.constant import ConstantHeating
     from ecoheat_core.heating.mpc import EcoHeatingMPC
-    from ecoheat_core.sim import default_profile
 
-    profile = profile if profile is not None else default_profile()
+    src = "given"
+    if profile is None:  # the corridor eco-trajectory (stand-in: sim.default_profile), unextended
+        profile, src = eco_trajectory_profile()
     models = models if models is not None else hvac_models_or_stopgap()
     target = e_dahe_mean_mj(profile, ambients, ConstantHeating, seed=seed)
 
@@ -194,10 +196,23 @@ def calibrate_beta(profile=None, *, ambients: Sequence[float] = CALIBRATION_AMBI
     table = BetaTable.shaped(beta_high, mid, calibration={
         "target": "mean E_DAHE of eco == constant heating over the corridor (paper's parity)",
         "calibrated_value": "beta at standstill", "beta_high_fixed": beta_high,
-        "profile_s": float(profile[0][-1]), "ambients_c": list(ambients), "seed": seed,
+        "profile": src, "profile_s": float(profile[0][-1]), "ambients_c": list(ambients),
+        "seed": seed,
         "e_dahe_constant_mj": target, "parity_gap_pct": g_mid, "hvac_models": models.source})
     table.check_paper_shape()
     if save:
         from ecoheat_core.heating.beta import save_beta_table
         save_beta_table(table)
     return table
+
+
+def calibrate_all(*, progress: bool = False, save: bool = True) -> dict:
+    """What the lead's CLI runs after ``ecoheat sysid``: identify the coolant model, then
+    calibrate beta for E_DAHE parity (both saved as data when ``save``). Returns a summary."""
+    models = load_hvac_models()
+    cm = fit_coolant_model_from_sim(models, progress=progress, save=save)
+    table = calibrate_beta(models=models, progress=progress, save=save)
+    return {"coolant_model": {"engine_on_threshold_c": cm.engine_on_threshold_c,
+                              "engine_off_threshold_c": cm.engine_off_threshold_c, **cm.fit},
+            "beta_table": {"v_mph": list(table.v_mph), "beta": list(table.beta),
+                           **table.calibration}}
