@@ -139,3 +139,27 @@ def test_bad_preview_degrades_without_fallback():
     pv = SpeedPreview(t0_s=0.0, dt_s=1.0, v_mps=(math.nan,) * 31)
     cmd = mpc.command(state(0, v=12.0), pv)
     assert cmd.valid and mpc.beta == pytest.approx(1.3)
+
+
+def test_garbage_state_never_raises():
+    mpc = EcoHeatingMPC(models=MODELS, beta=BetaTable.shaped(1.3))
+    cmd = mpc.command(None, None)  # type: ignore[arg-type]
+    assert not cmd.valid and cmd.mode == "fallback" and "internal error" in cmd.reason
+    cmd = mpc.command(state(0, coolant_c="hot"), None)  # type: ignore[arg-type]
+    assert not cmd.valid
+    assert mpc.command(state(1)).valid
+
+
+def test_time_limit_status_falls_back(monkeypatch):
+    import osqp
+    mpc = EcoHeatingMPC(models=MODELS, beta=BetaTable.shaped(1.3))
+    real = mpc._solve_qp
+
+    def slow():
+        r = real()
+        return SimpleNamespace(info=SimpleNamespace(
+            iter=r.info.iter, status="run time limit reached",
+            status_val=osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED), x=r.x)
+    monkeypatch.setattr(mpc, "_solve_qp", slow)
+    cmd = mpc.command(state(0))
+    assert not cmd.valid and "time limit" in cmd.reason and mpc.fallback_count == 1

@@ -152,3 +152,18 @@ def test_predictive_never_raises_heat_forced_time(coolant_model, ambient):
     # the comfort price stays bounded (the trade-off is reported by the experiment)
     assert r["pred"]["e_mj"] > 0.7 * r["constant"]["e_mj"]
     assert r["pred"]["cabin"] > r["constant"]["cabin"] - 2.0
+
+
+def test_predictive_fallback_on_nan_cabin(coolant_model):
+    mpc = EcoHeatingMPC(mode="predictive", models=MODELS, beta=BetaTable.unity(),
+                        coolant_model=coolant_model)
+    st = VehicleState(t_s=0.0, speed_mps=10.0, engine_speed_rpm=0.0, engine_on=False, maf_gps=0.0,
+                      lambda_ratio=1.0, coolant_c=80.0, cabin_c=math.nan, t_ain_c=40.0,
+                      ambient_c=-8.0, soc=0.6, tsp_c=23.0, w_bl_pct=40.0)
+    cmd = mpc.command(st, None)
+    assert not cmd.valid and cmd.mode == "fallback" and mpc.fallback_count == 1
+    from dataclasses import replace
+    cmd = mpc.command(replace(st, t_s=1.0, cabin_c=15.0), None)
+    assert cmd.valid and cmd.mode == "eco-predictive"
+    assert 18.0 <= cmd.tsp_c <= 24.0 and 10.0 <= cmd.w_bl_pct <= 70.0
+    assert mpc.coolant_forecast_c is not None and len(mpc.coolant_forecast_c) == 31

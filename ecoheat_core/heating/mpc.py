@@ -515,6 +515,8 @@ def reference_solve(mpc: EcoHeatingMPC) -> dict:
     (m_bl, T_sp) boxes, analytic gradient, several starts); compare with the QP's solution."""
     from scipy.optimize import minimize
 
+    if mpc.mode != "paper" or mpc._last_x is None:
+        raise ValueError("reference_solve: needs a paper-mode MPC after a successful command")
     n, s = mpc.n, mpc.s
     pr = mpc._problem
     x = mpc._last_x
