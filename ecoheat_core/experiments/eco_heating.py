@@ -243,14 +243,17 @@ def bench(*, ambient_c: float = -8.0, reference_every: int = 40, seed: int = 0) 
     out = {}
     for mode in ("eco", "eco-predictive"):
         ctl = make_controller(mode, models, beta, cm)
-        refs = []
+        snaps = []
 
-        def hook(state, preview, cmd, ctl=ctl, refs=refs, mode=mode):
+        def hook(state, preview, cmd, ctl=ctl, snaps=snaps, mode=mode):
             k = len(ctl.solve_ms_log)
             if mode == "eco" and cmd.valid and k % reference_every == 1:
-                refs.append(reference_solve(ctl))
+                snaps.append((dict(ctl._problem), ctl._last_x.copy()))
 
+        # timing pass first; the reference solves run afterwards (scipy's BLAS threads would
+        # otherwise compete with OSQP for the 2 cores and spoil the wall-clock figures)
         simulate_profile(t, v, ambient_c=ambient_c, heating=ctl, seed=seed, on_control=hook)
+        refs = [reference_solve(ctl, snap) for snap in snaps]
         ms, it = np.asarray(ctl.solve_ms_log), np.asarray(ctl.iterations_log)
         key = "" if mode == "eco" else "predictive_"
         out[f"{key}solve_ms_p50"] = float(np.median(ms))

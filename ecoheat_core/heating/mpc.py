@@ -510,16 +510,16 @@ def paper_cost(mpc: EcoHeatingMPC, m_kgps: np.ndarray, tsp_c: np.ndarray,
     return float(J), np.r_[grad_m, grad_t]
 
 
-def reference_solve(mpc: EcoHeatingMPC) -> dict:
-    """Solve the last paper-mode problem as the nonlinear program it is (scipy L-BFGS-B over
-    (m_bl, T_sp) boxes, analytic gradient, several starts); compare with the QP's solution."""
+def reference_solve(mpc: EcoHeatingMPC, snapshot: tuple[dict, np.ndarray] | None = None) -> dict:
+    """Solve the last paper-mode problem (or a ``(problem, x)`` snapshot of one) as the nonlinear
+    program it is (scipy L-BFGS-B over (m_bl, T_sp) boxes, analytic gradient, several starts);
+    compare with the QP's solution."""
     from scipy.optimize import minimize
 
-    if mpc.mode != "paper" or mpc._last_x is None:
+    if mpc.mode != "paper" or (snapshot is None and mpc._last_x is None):
         raise ValueError("reference_solve: needs a paper-mode MPC after a successful command")
     n, s = mpc.n, mpc.s
-    pr = mpc._problem
-    x = mpc._last_x
+    pr, x = snapshot if snapshot is not None else (mpc._problem, mpc._last_x)
     m_qp = np.clip(x[mpc.ix["m"]] * s.m_scale_kgps, mpc.m_min, mpc.m_max)
     p_qp = x[mpc.ix["p"]] * s.p_scale_w
     t_qp = np.array([mpc.inv.tsp_for(p / (CP_AIR_J_PER_KGK * m), tc, pr["tamb"])
@@ -532,7 +532,7 @@ def reference_solve(mpc: EcoHeatingMPC) -> dict:
     starts = ((mpc.m_base, BASELINE_TSP_C), (mpc.m_max, s.tsp_max_c), (mpc.m_min, s.tsp_min_c))
     for m0, t0_c in starts:
         r = minimize(fun, np.r_[np.full(n, m0), np.full(n, t0_c)], jac=True, method="L-BFGS-B",
-                     bounds=bounds, options=dict(maxiter=5000, ftol=1e-15, gtol=1e-10))
+                     bounds=bounds, options=dict(maxiter=5000, ftol=1e-13, gtol=1e-9))
         if best is None or r.fun < best.fun:
             best = r
     ref_ms = (time.perf_counter() - t0) * 1e3 / len(starts)  # per start
