@@ -84,3 +84,12 @@ def test_e_dahe_parity_after_calibration(setup):
     e_const = tab.calibration["e_dahe_constant_mj"]
     assert e_eco == pytest.approx(e_const, rel=0.003)
     assert tab.beta_at(0.0) < 1.0 < tab.beta_at(9.0)  # 9 m/s ~ 20 mph
+
+
+def test_stop_extension_with_few_stops():
+    t = np.arange(60.0)
+    v = np.r_[np.linspace(0, 10, 10), np.full(20, 10.0), np.linspace(10, 0, 10), np.zeros(20)]
+    (t2, v2), note = eh.eco_heating_profile(t, v, extra_s=30.0)
+    assert "last one" in note and len(v2) == len(v) + 30
+    (t3, v3), note = eh.eco_heating_profile(t, np.full(60, 5.0))
+    assert "unchanged" in note and len(v3) == 60

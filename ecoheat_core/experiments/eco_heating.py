@@ -56,19 +56,35 @@ def find_stops(t_s, v_mps, stop_mps: float = STOP_SPEED_MPS) -> list[tuple[int, 
     return stops
 
 
-def extend_third_stop(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S) -> tuple[np.ndarray, np.ndarray]:
-    """The profile with ``extra_s`` of standstill inserted in the middle of its third stop
-    (the paper's eco-heating profile). Uniform sampling is kept; raises if fewer than 3 stops."""
+def extend_stop(t_s, v_mps, index: int, extra_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The profile with ``extra_s`` of standstill inserted in the middle of stop ``index``
+    (0-based, see ``find_stops``); uniform sampling kept. Raises ValueError if there is no such
+    stop."""
     t, v = np.asarray(t_s, dtype=float), np.asarray(v_mps, dtype=float)
     stops = find_stops(t, v)
-    if len(stops) < 3:
-        raise ValueError(f"profile has {len(stops)} stops; the third stop cannot be extended")
+    if not 0 <= index < len(stops):
+        raise ValueError(f"profile has {len(stops)} stops; stop {index + 1} cannot be extended")
     dt = float(np.median(np.diff(t)))
-    i0, i1 = stops[2]
+    i0, i1 = stops[index]
     mid = (i0 + i1) // 2
     k = int(round(extra_s / dt))
     v2 = np.r_[v[:mid + 1], np.zeros(k), v[mid + 1:]]
     return t[0] + dt * np.arange(len(v2)), v2
+
+
+def extend_third_stop(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's eco-heating profile: the third stop made ``extra_s`` longer."""
+    return extend_stop(t_s, v_mps, 2, extra_s)
+
+
+def eco_heating_profile(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S):
+    """Third stop extended; with fewer than 3 stops the last one (none: unchanged), and a note."""
+    n = len(find_stops(t_s, v_mps))
+    if n >= 3:
+        return extend_third_stop(t_s, v_mps, extra_s), "third stop extended"
+    if n >= 1:
+        return extend_stop(t_s, v_mps, n - 1, extra_s), f"only {n} stop(s): the last one extended"
+    return (np.asarray(t_s, float), np.asarray(v_mps, float)), "no stop: profile unchanged"
 
 
 def eco_trajectory_profile(seed: int = 0) -> tuple[tuple[np.ndarray, np.ndarray], str]:
@@ -176,7 +192,7 @@ def run(*, progress: bool = False, profile=None, ambients: Sequence[float] = AMB
         base, src = eco_trajectory_profile()
     else:
         base, src = (np.asarray(profile[0], float), np.asarray(profile[1], float)), "given"
-    prof = extend_third_stop(*base, extra_s=third_stop_extra_s)
+    prof, ext_note = eco_heating_profile(*base, extra_s=third_stop_extra_s)
     models, beta, cm, notes = resolve_models(models, beta, coolant_model, progress=progress)
     pairs = []
     for amb in ambients:
@@ -187,7 +203,7 @@ def run(*, progress: bool = False, profile=None, ambients: Sequence[float] = AMB
                   f"{p['predictive_saving_pct']:+.2f} %, E_DAHE {p['e_dahe_change_pct']:+.1f} / "
                   f"{p['predictive_e_dahe_change_pct']:+.1f} %")
     return summarize(pairs, notes=notes, config={
-        "profile_source": src, "third_stop_extra_s": third_stop_extra_s,
+        "profile_source": src, "third_stop_extra_s": third_stop_extra_s, "stop_extension": ext_note,
         "profile_duration_s": float(prof[0][-1]), "ambients_c": [float(a) for a in ambients],
         "seed": seed, "runtime_s": time.perf_counter() - t0,
         "base_profile": {"t_s": [round(float(x), 3) for x in base[0]],
@@ -238,7 +254,7 @@ def bench(*, ambient_c: float = -8.0, reference_every: int = 40, seed: int = 0) 
     from ecoheat_core.sim import simulate_profile
 
     base, src = eco_trajectory_profile()
-    t, v = extend_third_stop(*base)
+    (t, v), _ = eco_heating_profile(*base)
     models, beta, cm, _ = resolve_models()
     out = {}
     for mode in ("eco", "eco-predictive"):
@@ -295,7 +311,7 @@ def write_figures(result: dict, out_dir) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     cfg = result["config"]
     base = (np.asarray(cfg["base_profile"]["t_s"]), np.asarray(cfg["base_profile"]["v_mps"]))
-    prof = extend_third_stop(*base, extra_s=cfg["third_stop_extra_s"])
+    prof, _ = eco_heating_profile(*base, extra_s=cfg["third_stop_extra_s"])
     models, beta, cm, _ = resolve_models()
     runs = {a: run_pair(prof, a, models, beta, cm, seed=cfg["seed"], keep=True)["_raw"]
             for a in FIGURE_CASES_C}
