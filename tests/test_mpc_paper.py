@@ -163,3 +163,15 @@ def test_time_limit_status_falls_back(monkeypatch):
     monkeypatch.setattr(mpc, "_solve_qp", slow)
     cmd = mpc.command(state(0))
     assert not cmd.valid and "time limit" in cmd.reason and mpc.fallback_count == 1
+
+
+def test_diagnostics_json_ready():
+    import json
+    mpc = EcoHeatingMPC(models=MODELS, beta=BetaTable.shaped(1.3))
+    mpc.command(state(0, v=12.0))
+    d = mpc.diagnostics()
+    json.dumps(d)
+    assert d["beta"] == pytest.approx(1.3) and d["fallback"] is False and d["iterations"] > 0
+    mpc.command(state(1, coolant_c=math.nan))
+    d = mpc.diagnostics()
+    assert d["fallback"] is True and d["fallback_count"] == 1 and d["reason"]

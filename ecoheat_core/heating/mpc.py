@@ -284,6 +284,20 @@ class EcoHeatingMPC:
         self._last_x = None
         self.coolant_forecast_c = None
 
+    def diagnostics(self) -> dict:
+        """The last tick's figures, JSON-ready (for TickOutput.diagnostics / logging)."""
+        d = {"mode": self.name, "beta": self.beta, "p_dahp_targ_w": self.p_dahp_targ_w,
+             "p_dahp_pred_w": self.p_dahp_pred_w, "solve_ms": self.solve_ms,
+             "solve_cpu_ms": self.solve_cpu_ms, "iterations": self.iterations,
+             "status": self.status, "fallback": self.fallback,
+             "fallback_count": self.fallback_count, "reason": self.reason}
+        if self.mode == "predictive":
+            d["energy_debt_mj"] = self.energy_debt_mj
+            if self.coolant_forecast_c is not None:
+                d["coolant_forecast_end_c"] = float(self.coolant_forecast_c[-1])
+                d["coolant_forecast_min_c"] = float(np.min(self.coolant_forecast_c))
+        return {k: (float(v) if isinstance(v, (np.floating,)) else v) for k, v in d.items()}
+
     # ------------------------------------------------------------------ helpers
     def p_targ_w(self, coolant_c: float, ambient_c: float) -> float:
         """What the constant baseline (23 C, 40 %) delivers at this coolant/ambient, W."""
