@@ -313,6 +313,7 @@ class EcoHeatingMPC:
         self._prev_m = self.m_base
         self._prev_p = None
         self._last_x = None
+        self.coolant_forecast_c = None
         return HvacCommand(t_s=t_s if _finite(t_s) else 0.0, tsp_c=BASELINE_TSP_C,
                            w_bl_pct=BASELINE_W_BL_PCT, mode="fallback", valid=False, reason=reason)
 
