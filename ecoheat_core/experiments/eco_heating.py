@@ -28,6 +28,9 @@ MODES = ("constant", "eco", "eco-predictive")
 COST_FLOOR = 1e-3  # bench: cost-gap floor in the QP's normalized units ((P / 1 kW)^2 summed)
 
 
+GROUP_LABELS = {"le_m5": "T <= -5 C", "m5_0": "-5 < T <= 0 C", "gt_0": "T > 0 C"}
+
+
 def group_of(ambient_c: float) -> str:
     """The paper's grouping: very cold <= -5 C < cold <= 0 C < mild."""
     if ambient_c <= -5.0:
@@ -222,7 +225,7 @@ def summarize(pairs: list[dict], *, notes: dict, config: dict) -> dict:
 
     groups = {}
     for g in ("le_m5", "m5_0", "gt_0"):
-        groups[g] = {"n": sum(p["group"] == g for p in pairs),
+        groups[g] = {"label": GROUP_LABELS[g], "n": sum(p["group"] == g for p in pairs),
                      "saving_pct_mean": mean("saving_pct", g),
                      "predictive_saving_pct_mean": mean("predictive_saving_pct", g),
                      "e_dahe_change_pct_mean": mean("e_dahe_change_pct", g),
