@@ -93,3 +93,14 @@ def test_stop_extension_with_few_stops():
     assert "last one" in note and len(v2) == len(v) + 30
     (t3, v3), note = eh.eco_heating_profile(t, np.full(60, 5.0))
     assert "unchanged" in note and len(v3) == 60
+
+
+def test_parity_calibration_on_a_trip_with_few_stops(setup):
+    """Mostly driving: even a near-zero stop value over-delivers, so beta_high is calibrated."""
+    from ecoheat_core.profiles import city_profile
+    models = setup[0]
+    prof = city_profile([(16.0, 120.0, 8.0), (17.0, 120.0, 8.0)])
+    tab = calibrate_beta((prof.t_s, prof.v_mps), ambients=(-8.0,), models=models, tol_pct=0.3)
+    assert "beta at >= 20 mph" in tab.calibration["calibrated_value"]
+    assert 1.0 < tab.beta_at(9.0) <= 1.5 and tab.beta_at(0.0) == pytest.approx(0.5)
+    assert abs(tab.calibration["parity_gap_pct"]) <= 0.3

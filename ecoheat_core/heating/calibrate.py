@@ -18,7 +18,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ecoheat_core.heating.beta import BetaTable
+from ecoheat_core.heating.beta import BETA_STOP_DEFAULT, BetaTable
 from ecoheat_core.heating.coolant_model import CoolantModel, fit_coolant_model
 from ecoheat_core.heating.models import BlowerMap, HvacModels, TainModel, load_hvac_models
 from ecoheat_core.params import ParamError
@@ -156,9 +156,11 @@ def calibrate_beta(profile=None, *, ambients: Sequence[float] = CALIBRATION_AMBI
                    models: HvacModels | None = None, beta_high: float = BETA_HIGH_DEFAULT,
                    seed: int = 0, tol_pct: float = 0.1, max_iter: int = 25,
                    progress: bool = False, save: bool = False) -> BetaTable:
-    """Find the stop value of beta (``beta_high`` at >= 20 mph and the table's shape are fixed)
-    such that the eco MPC's mean E_DAHE over ``profile`` at ``ambients`` equals constant
-    heating's (the paper's parity). E_DAHE grows with the stop value: bisection on [0.02, 1].
+    """Calibrate the table so that the eco MPC's mean E_DAHE over ``profile`` at ``ambients``
+    equals constant heating's (the paper's parity). Stage 1: bisect the stop value on [0.02, 1]
+    with ``beta_high`` fixed. If even a near-zero stop value gives too much heat (a trip with
+    few stops), stage 2: bisect ``beta_high`` on (1, beta_high] with the default stop value 0.5.
+    E_DAHE grows with both.
 
     ``beta_high`` is a design choice (how hard to pre-heat at speed), bounded by what the
     actuators can deliver (24 C / 70 % is about 1.6-1.7 x the baseline power). Raises ValueError
@@ -173,29 +175,48 @@ def calibrate_beta(profile=None, *, ambients: Sequence[float] = CALIBRATION_AMBI
     models = models if models is not None else hvac_models_or_stopgap()
     target = e_dahe_mean_mj(profile, ambients, ConstantHeating, seed=seed)
 
-    def gap(b_stop: float) -> float:
-        tab = BetaTable.shaped(beta_high, b_stop)
+    def gap(b_high: float, b_stop: float) -> float:
+        tab = BetaTable.shaped(b_high, b_stop)
         e = e_dahe_mean_mj(profile, ambients, lambda: EcoHeatingMPC(models=models, beta=tab),
                            seed=seed)
         if progress:
-            print(f"beta_stop {b_stop:.4f}: E_DAHE {e:.4f} MJ vs constant {target:.4f} MJ")
+            print(f"beta_high {b_high:.4f}, beta_stop {b_stop:.4f}: E_DAHE {e:.4f} MJ vs "
+                  f"constant {target:.4f} MJ")
         return (e - target) / target * 100.0
 
+    def bisect(f, lo, hi, g_lo):
+        mid, g_mid = lo, g_lo
+        for _ in range(max_iter):
+            mid = 0.5 * (lo + hi)
+            g_mid = f(mid)
+            if abs(g_mid) <= tol_pct:
+                break
+            lo, hi = (mid, hi) if g_mid < 0 else (lo, mid)
+        return mid, g_mid
+
+    # stage 1: the stop value, beta_high fixed (trips with long stops)
     lo, hi = 0.02, 1.0 - 1e-6
-    g_lo, g_hi = gap(lo), gap(hi)
-    if g_lo > 0 or g_hi < 0:
-        raise ValueError(f"beta calibration: parity not bracketed (gap {g_lo:+.2f} % at stop "
-                         f"value {lo}, {g_hi:+.2f} % at 1)")
-    mid, g_mid = lo, g_lo
-    for _ in range(max_iter):
-        mid = 0.5 * (lo + hi)
-        g_mid = gap(mid)
-        if abs(g_mid) <= tol_pct:
-            break
-        lo, hi = (mid, hi) if g_mid < 0 else (lo, mid)
-    table = BetaTable.shaped(beta_high, mid, calibration={
+    g_lo = gap(beta_high, lo)
+    if g_lo <= 0:
+        g_hi = gap(beta_high, hi)
+        if g_hi < 0:
+            raise ValueError(f"beta calibration: parity not reachable (gap {g_hi:+.2f} % with "
+                             f"beta_high {beta_high} and stop value 1)")
+        b_stop, g_mid = bisect(lambda b: gap(beta_high, b), lo, hi, g_lo)
+        b_high, which = beta_high, "beta at standstill (beta_high fixed)"
+    else:
+        # stage 2: too much heat even with a near-zero stop value (few stops, mostly driving):
+        # calibrate beta_high in (1, beta_high] with the default stop value
+        b_stop = BETA_STOP_DEFAULT
+        g1 = gap(1.0 + 1e-6, b_stop)
+        if g1 > 0:
+            raise ValueError(f"beta calibration: parity not reachable (gap {g1:+.2f} % with "
+                             f"beta_high 1 and stop value {b_stop})")
+        b_high, g_mid = bisect(lambda b: gap(b, b_stop), 1.0 + 1e-6, beta_high, g1)
+        which = f"beta at >= 20 mph (stop value fixed at {b_stop})"
+    table = BetaTable.shaped(b_high, b_stop, calibration={
         "target": "mean E_DAHE of eco == constant heating over the corridor (paper's parity)",
-        "calibrated_value": "beta at standstill", "beta_high_fixed": beta_high,
+        "calibrated_value": which, "beta_high": b_high, "beta_stop": b_stop,
         "profile": src, "profile_s": float(profile[0][-1]), "ambients_c": list(ambients),
         "seed": seed,
         "e_dahe_constant_mj": target, "parity_gap_pct": g_mid, "hvac_models": models.source})
