@@ -70,3 +70,28 @@ def test_readable_summary_default_trip(capsys):
     assert main(["simulate", "--ambient-c", "-11"]) == 0
     out = capsys.readouterr().out
     assert "forced on for heat" in out and "E_DAHE" in out
+
+
+def test_out_dir_has_a_can_log_and_a_rerun_recording_that_read_back(tmp_path, capsys):
+    import numpy as np
+
+    from ecoheat_server.can import replay_can_log
+    from ecoheat_server.rerun_log import ENTITIES
+    from tests.test_rerun_log import read_rrd
+
+    f = _write(tmp_path, GOOD)
+    out = tmp_path / "o"
+    assert main(["simulate", "--profile", str(f), "--ambient-c", "-8", "--out", str(out)]) == 0
+    trace = {}
+    with (out / "trace.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    trace = {k: np.array([float(r[k]) for r in rows]) for k in ("t_s", "v_mps", "coolant_c", "soc")}
+    can = replay_can_log(out / "drive.blf")
+    assert can.error is None and can.state_stats["dropped"] == dict.fromkeys(can.state_stats["dropped"], 0)
+    last = can.states[-1].state
+    assert last.valid and last.coolant_c == pytest.approx(trace["coolant_c"][-1], abs=0.1)
+    assert last.soc == pytest.approx(trace["soc"][-1], abs=1e-3)
+    rrd = read_rrd(out / "trace.rrd")
+    speed = rrd[ENTITIES["v_mps"].path]
+    assert len(speed["v"]) == len(trace["v_mps"])
+    assert np.allclose(np.ravel(speed["v"]), trace["v_mps"], atol=1e-4)

@@ -18,9 +18,31 @@ def register(subparsers) -> None:
     p.add_argument("--tolerance", type=float, default=1e-9,
                    help="largest allowed |difference| between recorded and replayed outputs")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--rerun", metavar="PATH.rrd", default=None,
+    p.add_argument("--rerun-save", "--rerun", dest="rerun", metavar="PATH.rrd", default=None,
                    help="write a Rerun recording of the replay")
     p.set_defaults(func=run)
+
+
+def trip_summary(log, result) -> dict:
+    """The simulate summary keys, computed from the replayed inputs and outputs (signals only)."""
+    from ecoheat_core.heating.models import load_hvac_models
+    from ecoheat_core.signals import summarize_states
+
+    outs = result.runtime.outputs or []
+    recs = log.ticks[:len(outs)]
+    if len(recs) < 2:
+        return {}
+    dt_s = 1.0 / float(log.header.get("tick_hz") or 10.0)
+    states = [r.input.vehicle for r in recs]
+    targets = [o.preview.speed_at(r.input.t_s) for r, o in zip(recs, outs)]
+    try:
+        s = summarize_states(states, targets, dt_s=dt_s, blower=load_hvac_models().blower)
+    except ValueError:
+        return {}
+    params = log.header.get("params") or {}
+    s.update({"ambient_c": params.get("ambient_c"), "heating": params.get("heating"),
+              "seed": params.get("seed")})
+    return s
 
 
 def run(args) -> int:
@@ -45,9 +67,16 @@ def run(args) -> int:
     except SourceUnavailable as exc:
         raise CliError(f"{args.log}: cannot rebuild the recorded stack: {exc}") from None
     d = result.as_dict()
+    summary = trip_summary(log, result)
     if args.json:
-        print(json.dumps(d, allow_nan=True))
+        print(json.dumps({**summary, "replay": d}, allow_nan=True))
     else:
+        if summary:
+            from ecoheat_server.commands.simulate import SUMMARY_ORDER
+
+            print("trip (from the recorded signals): " + ", ".join(
+                f"{k}={summary[k]:.4g}" if isinstance(summary[k], float) else f"{k}={summary[k]}"
+                for k in SUMMARY_ORDER if k in summary))
         print(f"replayed {d['ticks']} ticks of {args.log} (mode {log.header.get('mode')}, "
               f"params {json.dumps(log.header.get('params'))})")
         same = "identical" if d["max_abs_diff"] == 0 else f"max |diff| {d['max_abs_diff']:.3g} at {d['where']}"

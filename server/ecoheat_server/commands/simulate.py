@@ -45,7 +45,42 @@ def corridor_profile(driving: str, seed: int) -> tuple[np.ndarray, np.ndarray, d
         "travel_time_s": float(trip.travel_time_s), "corridor_stops": int(trip.stops)}
 
 
+def trace_states(trace: dict, ambient_c: float):
+    """The ``VehicleState`` a car would have reported at each trace sample."""
+    from ecoheat_core.types import VehicleState
+
+    for i in range(len(trace["t_s"])):
+        yield VehicleState(
+            t_s=float(trace["t_s"][i]), speed_mps=float(trace["v_mps"][i]),
+            engine_speed_rpm=float(trace["engine_speed_rpm"][i]), engine_on=bool(trace["engine_on"][i]),
+            maf_gps=float(trace["maf_gps"][i]), lambda_ratio=float(trace["lambda_ratio"][i]),
+            coolant_c=float(trace["coolant_c"][i]), cabin_c=float(trace["cabin_c"][i]),
+            t_ain_c=float(trace["t_ain_c"][i]), ambient_c=ambient_c, soc=float(trace["soc"][i]),
+            tsp_c=float(trace["tsp_c"][i]), w_bl_pct=float(trace["w_bl_pct"][i]),
+            position_m=float(trace["position_m"][i]))
+
+
+def write_can_log(path: Path, trace: dict, ambient_c: float) -> int:
+    """The drive as the car's bus would have carried it (vehicle frames every 0.1 s, the HVAC
+    command in force every 1 s), written with the project's DBC. Returns the frame count."""
+    from ecoheat_core.types import HvacCommand
+    from ecoheat_server.can import CanLogWriter, encode_hvac_command, encode_vehicle_state
+
+    with CanLogWriter(path) as w:
+        for k, state in enumerate(trace_states(trace, ambient_c)):
+            for msg in encode_vehicle_state(state, counter=k):
+                w.log(msg, state.t_s)
+            if k % 10 == 0:
+                cmd = HvacCommand(t_s=state.t_s, tsp_c=state.tsp_c, w_bl_pct=state.w_bl_pct)
+                w.log(encode_hvac_command(cmd, counter=k // 10), state.t_s, is_rx=False)
+        if w.errors:
+            raise OSError(w.last_error)
+        return w.count
+
+
 def write_outputs(out: Path, result: SimResult, t_s: np.ndarray, v_mps: np.ndarray) -> None:
+    from ecoheat_server.rerun_log import RerunError, log_trace
+
     try:
         out.mkdir(parents=True, exist_ok=True)
         with (out / "trace.csv").open("w", newline="") as fh:
@@ -56,7 +91,9 @@ def write_outputs(out: Path, result: SimResult, t_s: np.ndarray, v_mps: np.ndarr
                 w.writerow([f"{x:.6g}" if isinstance(x, (float, np.floating)) else int(x) for x in row])
         (out / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
         write_profile(out / "profile.csv", t_s, v_mps)
-    except OSError as exc:
+        write_can_log(out / "drive.blf", result.trace, result.summary["ambient_c"])
+        log_trace(result.trace, out / "trace.rrd")
+    except (OSError, RerunError) as exc:
         raise CliError(f"cannot write to {out}: {exc}") from None
 
 
@@ -98,5 +135,5 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_summary(result.summary))
         if args.out is not None:
-            print(f"  wrote {args.out}/trace.csv, summary.json, profile.csv")
+            print(f"  wrote {args.out}/trace.csv, summary.json, profile.csv, drive.blf, trace.rrd")
     return 0
