@@ -72,14 +72,15 @@ class BodyLimit:
 
 def create_app(settings: Settings | None = None, *, params: RunParams | None = None,
                replay_log: TickLog | None = None, autostart: bool = True,
-               log_path=None, rerun: bool = False, rerun_connect: str | None = None) -> FastAPI:
+               log_path=None, rerun: bool = False, rerun_connect: str | None = None,
+               rerun_save=None) -> FastAPI:
     """Build the app. ``autostart``: start the run when the server starts (``ecoheat serve``)."""
     settings = settings or Settings.from_env()
     params = params or RunParams()
     broadcaster = Broadcaster(send_timeout_s=settings.send_timeout_s)
     sess = Session(params=params, broadcaster=broadcaster, runs_dir=settings.runs_dir,
                    replay_log=replay_log, log_path=log_path, rerun=rerun,
-                   rerun_connect=rerun_connect)
+                   rerun_connect=rerun_connect, rerun_save=rerun_save)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):

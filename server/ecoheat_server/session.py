@@ -27,9 +27,10 @@ def default_log_path(runs_dir: Path, mode: str) -> Path:
 class Session:
     def __init__(self, *, params: RunParams, broadcaster: Broadcaster, runs_dir: Path,
                  replay_log: TickLog | None = None, log_path: Path | None = None,
-                 rerun: bool = False, rerun_connect: str | None = None) -> None:
-        """``rerun``: write an .rrd next to each run's tick log; ``rerun_connect``: stream to a
-        Rerun viewer at ``host:port``."""
+                 rerun: bool = False, rerun_connect: str | None = None,
+                 rerun_save: Path | None = None) -> None:
+        """``rerun``: write an .rrd next to each run's tick log (the first run's at
+        ``rerun_save`` when given); ``rerun_connect``: stream to a Rerun viewer at ``host:port``."""
         self.params = params
         self.broadcaster = broadcaster
         self.runs_dir = Path(runs_dir)
@@ -37,6 +38,7 @@ class Session:
         self._first_log_path = log_path
         self.rerun = rerun
         self.rerun_connect = rerun_connect
+        self._first_rrd_path = rerun_save
         self.runtime: Runtime | None = None
         self._lock = threading.Lock()
 
@@ -56,14 +58,15 @@ class Session:
         sinks = []
         if self.rerun or self.rerun_connect:
             try:
-                sinks.append(RerunSink(log_path.with_suffix(".rrd") if self.rerun else None,
-                                       self.rerun_connect))
+                rrd = Path(self._first_rrd_path or log_path.with_suffix(".rrd"))
+                sinks.append(RerunSink(rrd if self.rerun else None, self.rerun_connect))
             except SinkUnavailable as exc:
                 close = getattr(source, "close", None)
                 if close is not None:
                     close(0.0)
                 raise SourceUnavailable(f"Rerun: {exc}") from None
         self._first_log_path = None
+        self._first_rrd_path = None
         return Runtime(params=run_params, stack=stack, source=source,
                        clock=PacedClock(params.speedup), log_path=log_path,
                        on_frame=self.broadcaster.publish, tick_hz=TICK_HZ, sinks=tuple(sinks))

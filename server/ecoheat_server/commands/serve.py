@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import errno
 import socket
 import sys
@@ -37,8 +38,11 @@ def add_arguments(p) -> None:
     p.add_argument("--can-channel", default="can0", help="live mode: CAN channel (default can0)")
     p.add_argument("--log", default=None, help="tick log path (default runs/<time>-<mode>.jsonl)")
     p.add_argument("--runs-dir", default="runs", help="directory of tick logs")
-    p.add_argument("--rerun", action="store_true",
-                   help="also write a Rerun recording (.rrd) next to each tick log")
+    p.add_argument("--no-rerun", dest="rerun", action="store_false",
+                   help="do not write the Rerun recording (.rrd) that each run writes next to its tick log")
+    p.add_argument("--rerun", dest="rerun", action="store_true", default=True, help=argparse.SUPPRESS)
+    p.add_argument("--rerun-save", metavar="FILE.rrd", default=None,
+                   help="the first run's Rerun recording goes here (default: next to its tick log)")
     p.add_argument("--rerun-connect", metavar="HOST:PORT", default=None,
                    help="stream the Rerun recording to a viewer")
     p.add_argument("--no-start", action="store_true",
@@ -125,13 +129,15 @@ def build(args):
 
         try:  # the first run's .rrd goes next to its tick log: refuse an unusable place now
             Path(args.runs_dir).mkdir(parents=True, exist_ok=True)
-            check_rrd_path(Path(args.log).with_suffix(".rrd") if args.log
+            check_rrd_path(Path(args.rerun_save) if args.rerun_save
+                           else Path(args.log).with_suffix(".rrd") if args.log
                            else Path(args.runs_dir) / "check.rrd")
         except (RerunError, OSError) as exc:
             raise CliError(f"--rerun: {exc}") from None
     app = create_app(settings, params=params, replay_log=replay_log,
                      autostart=not args.no_start, log_path=args.log, rerun=args.rerun,
-                     rerun_connect=args.rerun_connect)
+                     rerun_connect=args.rerun_connect,
+                     rerun_save=Path(args.rerun_save) if args.rerun_save else None)
     return app, settings
 
 
