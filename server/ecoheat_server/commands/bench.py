@@ -8,12 +8,17 @@ import json
 import resource
 import sys
 import time
+from pathlib import Path
 
 # (section, module, function): each returns a dict of figures. Later components add a line here.
 SECTIONS = (
     ("plant", "ecoheat_server.commands.bench", "bench_plant"),
     ("planner", "ecoheat_core.experiments.eco_driving", "bench"),
+    ("can", "ecoheat_server.commands.bench", "bench_can"),
+    ("rerun", "ecoheat_server.commands.bench", "bench_rerun"),
+    ("replay", "ecoheat_server.commands.bench", "bench_replay"),
 )
+SCRIPTS_DIR = Path(__file__).resolve().parents[3] / "scripts"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,6 +44,76 @@ def bench_plant(repeats: int = 3) -> dict:
     rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"trip_600s_wall_s": round(min(walls), 4), "trip_600s_wall_s_median": round(sorted(walls)[len(walls) // 2], 4),
             "steps": 6000, "peak_rss_mb": round(rss_kb / 1024.0, 1)}
+
+
+def _script(name: str):
+    """A benchmark script of the repository's scripts/ folder, as a module."""
+    import importlib.util
+
+    path = SCRIPTS_DIR / f"{name}.py"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} (benchmarks run from a source checkout)")
+    spec = importlib.util.spec_from_file_location(f"ecoheat_bench_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def bench_can() -> dict:
+    r = _script("bench_can").bench(6000)
+    keep = ("decode_frames_per_s", "decode_us_per_frame", "encode_frames_per_s", "sim_tick_over_virtual_bus_us_median",
+            "replay_drive_s", "replay_s_wall")
+    return {k: r[k] for k in keep if k in r}
+
+
+def bench_rerun() -> dict:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        r = _script("bench_rerun").bench_recorder(6000, None, Path(d) / "b.rrd")
+    tick = bench_tick_ms()
+    return {"mean_us_per_tick": r["mean_us_per_tick"], "cpu_us_per_tick": r["cpu_us_per_tick"],
+            "stack_tick_ms_median": tick, "fraction_of_stack_tick": round(r["mean_us_per_tick"] / (tick * 1e3), 4)}
+
+
+def bench_tick_ms() -> float:
+    """Median wall time of one tick of the sim loop (plant + stack + frame), ms."""
+    from ecoheat_server.runtime import FreeClock, Runtime, make_source, make_stack
+    from ecoheat_server.sources import RunParams
+
+    params = RunParams(mode="sim", scenario="default", heating="constant")
+    stack, scen = make_stack(params)
+    rt = Runtime(params=params, stack=stack, source=make_source(params, scenario=scen), clock=FreeClock(),
+                 log_path=None, max_ticks=3000)
+    t0 = time.perf_counter()
+    rt.run()
+    return round((time.perf_counter() - t0) / 3000 * 1e3, 4)
+
+
+def bench_replay() -> dict:
+    """Record a 600 s sim drive (headless), then replay its tick log through the stack."""
+    import tempfile
+
+    from ecoheat_server.runtime import FreeClock, Runtime, make_source, make_stack, replay_ticklog
+    from ecoheat_server.sources import RunParams
+    from ecoheat_server.ticklog import read_ticklog
+
+    params = RunParams(mode="sim", scenario="default", heating="constant")
+    with tempfile.TemporaryDirectory() as d:
+        log = Path(d) / "drive.jsonl"
+        stack, scen = make_stack(params)
+        src = make_source(params, scenario=scen)
+        src.end_s = 600.0  # the built-in trip is ~524 s: the car then waits at the end
+        rt = Runtime(params=params, stack=stack, source=src, clock=FreeClock(), log_path=log, max_ticks=6001)
+        t0 = time.perf_counter()
+        rt.run()
+        record_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = replay_ticklog(read_ticklog(log))
+        replay_s = time.perf_counter() - t0
+        return {"drive_s": 600.0, "ticks": res.ticks, "record_wall_s": round(record_s, 3),
+                "replay_wall_s": round(replay_s, 3), "max_abs_diff": res.max_diff,
+                "log_mb": round(log.stat().st_size / 1e6, 2)}
 
 
 def run(args: argparse.Namespace) -> int:
