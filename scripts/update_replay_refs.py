@@ -1,0 +1,64 @@
+#!/usr/bin/env python3
+"""Re-record the replay regression references in tests/replay_refs/ ON PURPOSE.
+
+Run this only when a change of the stack's behaviour is intended (planner, MPC, stack logic),
+then review `git diff tests/replay_refs/expected.json` and commit the new references with the
+change that explains them. The test (tests/test_replay_regression.py) replays every reference
+log through the current stack and compares against these files under explicit tolerances.
+
+    .venv/bin/python scripts/update_replay_refs.py
+"""
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "server")]
+
+from ecoheat_server.commands.replay import trip_summary  # noqa: E402
+from ecoheat_server.runtime import FreeClock, Runtime, make_source, make_stack, replay_ticklog  # noqa: E402
+from ecoheat_server.sources import RunParams  # noqa: E402
+from ecoheat_server.ticklog import read_ticklog  # noqa: E402
+
+REFS_DIR = ROOT / "tests" / "replay_refs"
+# name -> (run parameters, simulated seconds)
+REFERENCES = {
+    "default_constant": (RunParams(mode="sim", scenario="default", heating="constant", ambient_c=-8.0, seed=0), 30.0),
+    "default_eco": (RunParams(mode="sim", scenario="default", heating="eco", ambient_c=-8.0, seed=1), 30.0),
+    "corridor_ead": (RunParams(mode="sim", scenario="corridor", driving="ead", heating="constant", ambient_c=-5.0,
+                               seed=0), 12.0),
+}
+
+
+def record(name: str, params: RunParams, seconds: float) -> dict:
+    log = REFS_DIR / f"{name}.jsonl"
+    stack, scen = make_stack(params)
+    rt = Runtime(params=params, stack=stack, source=make_source(params, scenario=scen), clock=FreeClock(),
+                 log_path=log, max_ticks=int(round(seconds * 10)) + 1)
+    rt.run()
+    if rt.error:
+        raise SystemExit(f"{name}: run failed: {rt.error}")
+    res = replay_ticklog(read_ticklog(log))
+    if res.max_diff != 0.0:
+        raise SystemExit(f"{name}: not deterministic ({res.max_diff} at {res.where})")
+    return trip_summary(read_ticklog(log), res)
+
+
+def main() -> int:
+    REFS_DIR.mkdir(parents=True, exist_ok=True)
+    expected = {}
+    for name, (params, seconds) in REFERENCES.items():
+        try:
+            expected[name] = {"params": dataclasses.asdict(params), "summary": record(name, params, seconds)}
+        except Exception as exc:  # e.g. a part not in this build
+            print(f"{name}: skipped ({exc})", file=sys.stderr)
+            continue
+        print(f"{name}: {expected[name]['summary']['e_eq_mj']:.4f} MJ over {seconds:.0f} s")
+    (REFS_DIR / "expected.json").write_text(json.dumps(expected, indent=2, sort_keys=True) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
