@@ -14,6 +14,7 @@ from pathlib import Path
 SECTIONS = (
     ("plant", "ecoheat_server.commands.bench", "bench_plant"),
     ("planner", "ecoheat_core.experiments.eco_driving", "bench"),
+    ("mpc", "ecoheat_core.experiments.eco_heating", "bench"),
     ("can", "ecoheat_server.commands.bench", "bench_can"),
     ("rerun", "ecoheat_server.commands.bench", "bench_rerun"),
     ("replay", "ecoheat_server.commands.bench", "bench_replay"),

@@ -15,9 +15,11 @@ from ecoheat_server.errors import CliError
 # write_figures(result, out_dir) -> list[Path].
 EXPERIMENTS = {
     "eco-driving": ("ecoheat_core.experiments.eco_driving", "normal vs eco-driving corridor trips (paper: 14.5 %)"),
+    "eco-heating": ("ecoheat_core.experiments.eco_heating", "constant vs eco vs eco-predictive heating pairs, -11..+7 C (paper: 4.7 %)"),
+    "combined": ("ecoheat_core.experiments.combined", "normal + constant vs eco-driving + eco-heating (paper: > 19 %)"),
     "queue-error": ("ecoheat_core.traffic.queue", "queue estimator error vs SUMO truth at 10/25/50/100 % penetration"),
 }
-BULKY_KEYS = ("figure_data",)  # traces kept for the figures, not printed
+BULKY_KEYS = ("figure_data", "traces")  # traces kept for the figures, not printed
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -49,6 +51,10 @@ def _call(name: str, args: argparse.Namespace) -> dict:
     if name == "queue-error":
         return mod.queue_error_by_penetration(seed=args.seed)
     kw = {"seed": args.seed, "progress": progress}
+    if name == "eco-heating":
+        if args.runs is not None:
+            raise CliError("eco-heating takes no --runs (its pairs are the ambient temperatures)")
+        return mod.run(**kw)
     if args.runs is not None:
         if args.runs < 1:
             raise CliError("--runs must be >= 1")
@@ -63,6 +69,17 @@ def _summary_lines(name: str, r: dict) -> list[str]:
                 f"  E_eq normal {r['normal_e_eq_mj_mean']:.2f} MJ, eco {r['eco_e_eq_mj_mean']:.2f} MJ",
                 f"  saving {r['saving_pct_mean']:.1f} +/- {r['saving_pct_std']:.1f} %  (paper: 14.5 % measured, 13-18 % simulated)",
                 f"  optimal (DP) saving {r['optimal_saving_pct']:.1f} %; planner reaches {r['share_of_optimal']:.2f} of it"]
+    if name == "eco-heating":
+        lines = [f"eco-heating over {len(r['pairs'])} pairs (constant vs eco vs eco-predictive), eco-trajectory with a stop extended:"]
+        for p in r["pairs"]:
+            lines.append(f"  {p['ambient_c']:+5.1f} C [{p['group']:>8}]: eco {p['saving_pct']:+5.2f} % (E_DAHE {p['e_dahe_change_pct']:+5.1f} %), "
+                         f"predictive {p['predictive_saving_pct']:+5.2f} % (E_DAHE {p['predictive_e_dahe_change_pct']:+5.1f} %)")
+        lines.append(f"  mean saving: eco {r['saving_pct_mean']:.2f} %, predictive {r['predictive_saving_pct_mean']:.2f} % (paper: 4.7 %)")
+        if "heat_idle_fuel_avoided_pct" in r:
+            lines.append(f"  heat-forced idle fuel avoided: {r['heat_idle_fuel_avoided_pct']}")
+        return lines
+    if name == "combined":
+        return [f"combined (normal + constant vs eco-driving + eco-heating): saving {r['saving_pct']:.1f} % (paper: > 19 %)"]
     if "saving_pct" in r:
         return [f"{name}: saving {r['saving_pct']:.1f} %"]
     if "saving_pct_mean" in r:

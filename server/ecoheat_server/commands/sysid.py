@@ -15,6 +15,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=TAIN_MODEL_PATH, help=f"model file (default {TAIN_MODEL_PATH.name})")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--calibrate", action="store_true",
+                   help="then re-identify the MPC's coolant model and recalibrate beta for E_DAHE parity (minutes)")
     p.set_defaults(func=run)
 
 
@@ -30,4 +32,11 @@ def run(args: argparse.Namespace) -> int:
               f"held-out RMSE {report['rmse_holdout_c']:.2f} C on {report['samples_holdout']}")
         print(f"  blower map {list(models.blower.w_bl_pct)} % -> {list(models.blower.m_bl_kgps)} kg/s")
         print(f"  wrote {args.out}")
+    if args.calibrate:
+        from ecoheat_core.heating.calibrate import calibrate_all
+
+        cal = calibrate_all(progress=not args.json, save=True)
+        print(json.dumps(cal) if args.json else
+              f"  coolant model: engine-on threshold {cal['coolant_model']['engine_on_threshold_c']:.2f} C; "
+              f"beta table {cal['beta_table']['beta']} at {cal['beta_table']['v_mph']} mph")
     return 0
