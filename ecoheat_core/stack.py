@@ -185,6 +185,20 @@ class AdvisoryStack:
         self._hvac: HvacCommand | None = None
         self._plan_reasons: list[str] = []
         self._timing_s: dict[str, float] = {}
+        self._heating_diag: dict = {}
+
+    # the heating controller's internals worth recording (deterministic ones: no wall time)
+    HEATING_DIAG_KEYS = ("beta", "p_dahp_targ_w", "p_dahp_pred_w", "iterations", "status", "fallback")
+
+    def _controller_internals(self) -> dict:
+        diag = getattr(self.heating, "diagnostics", None)
+        if diag is None:
+            return {}
+        try:
+            d = diag()
+            return {k: d[k] for k in self.HEATING_DIAG_KEYS if k in d}
+        except Exception:  # diagnostics must never cost the tick
+            return {}
 
     def _due(self, t_s: float) -> bool:
         if self._plan_t_s is None or not _finite(t_s):
@@ -221,6 +235,7 @@ class AdvisoryStack:
                 hvac = fallback_hvac(t, why)
             if tick:
                 self._timing_s = {"preview": t1 - t0, "heating": tick() - t1}
+        self._heating_diag = self._controller_internals()
         self._plan_t_s, self._preview, self._hvac = t, preview, hvac
         self._plan_reasons = reasons
 
@@ -244,6 +259,8 @@ class AdvisoryStack:
         assert self._preview is not None and self._hvac is not None
         valid = not reasons and self._preview.valid and self._hvac.valid
         diagnostics = {"replanned": due, "plan_t_s": self._plan_t_s, "reasons": reasons}
+        if due and self._heating_diag:
+            diagnostics["heating"] = self._heating_diag
         if due and self.timer is not None:
             diagnostics["timing_s"] = dict(self._timing_s)
         return TickOutput(t_s=inp.t_s, preview=self._preview, hvac=self._hvac, valid=valid,

@@ -39,6 +39,13 @@ class RerunSink:
             timing = out.diagnostics.get("timing_s") if isinstance(out.diagnostics, dict) else None
             if timing and "heating" in timing:
                 row["solve_ms"] = 1e3 * timing["heating"]
+            heat = out.diagnostics.get("heating") if isinstance(out.diagnostics, dict) else None
+            if heat:
+                for key in ("beta", "p_dahp_targ_w", "p_dahp_pred_w"):
+                    if isinstance(heat.get(key), (int, float)):
+                        row[key] = heat[key]
+            if out.diagnostics.get("replanned"):
+                row["strategy"] = out.preview.strategy
             self.recorder.log_row(inp.t_s, row)
             if out.diagnostics.get("replanned"):
                 self.recorder.log_preview(inp.t_s, out.preview)
