@@ -1,5 +1,5 @@
-"""The corridor scenario in the tick loop: the EAD planner advises live from the SPaT of the
-corridor's fixed-time plans, the simulated driver and Prius follow; frames carry the signals."""
+"""The corridor scenario in the tick loop: SUMO traffic in the loop, the EAD planner advises live
+from V2I, the simulated driver and Prius follow; frames carry the signals."""
 
 from __future__ import annotations
 
@@ -58,8 +58,9 @@ def test_ead_run_replays_exactly(ead, tmp_path):
     assert result.ticks == rt.ticks and result.max_diff == 0.0, result.where
 
 
-def test_baseline_follows_the_sumo_human_trip_with_its_signals(tmp_path):
+def test_baseline_is_driven_by_sumo_traffic_without_advice(tmp_path):
     rt, scen, frames = run(tmp_path, driving="baseline", seed=0)
-    assert rt.state == "finished" and len(scen.signals) >= 3
-    assert scen.profile is not None and frames[-1]["t_s"] == pytest.approx(scen.end_s, abs=0.1)
+    assert rt.state == "finished" and rt.error is None and scen.traffic is not None
+    assert frames[-1]["position_m"] >= scen.end_position_m - 1.0  # reached the corridor's end
     assert any(f["signals"] for f in frames) and all(f["valid"] for f in frames)
+    assert {f["strategy"] for f in frames} == {"none"}  # the human model gets no advice
