@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/ecoheat simulate --ambient-c -8
+	$(VENV)/bin/ecoheat serve --scenario corridor --driving eco --heating eco --ambient-c -8
 
 test: $(STAMP) chromium
 	$(VENV)/bin/python -m pytest

@@ -27,7 +27,7 @@ REFS_DIR = ROOT / "tests" / "replay_refs"
 REFERENCES = {
     "default_constant": (RunParams(mode="sim", scenario="default", heating="constant", ambient_c=-8.0, seed=0), 30.0),
     "default_eco": (RunParams(mode="sim", scenario="default", heating="eco", ambient_c=-8.0, seed=1), 30.0),
-    "corridor_ead": (RunParams(mode="sim", scenario="corridor", driving="ead", heating="constant", ambient_c=-5.0,
+    "corridor_ead": (RunParams(mode="sim", scenario="corridor", driving="eco", heating="constant", ambient_c=-5.0,
                                seed=0), 12.0),
 }
 

@@ -41,7 +41,7 @@ def server(tmp_path_factory):
         [str(root), str(root / "server"), os.environ.get("PYTHONPATH", "")])}
     # the signalized corridor, advised live by the EAD planner, at 2x: the car launches from rest
     proc = subprocess.Popen([sys.executable, "-m", "ecoheat_server.commands.serve", "--port",
-                             str(port), "--scenario", "corridor", "--driving", "ead",
+                             str(port), "--scenario", "corridor", "--driving", "eco",
                              "--speedup", "2", "--runs-dir", str(tmp / "runs")],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     base = f"http://127.0.0.1:{port}"
@@ -123,7 +123,7 @@ def test_tablet_page_in_chromium(server):
             assert count1 != count0, (count0, count1)
             assert count0.endswith(" s") and count1.endswith(" s")
             assert 1 <= page.locator(".lamp").count() <= 3
-            assert page.inner_text("#hvmode").lower() == "constant"
+            assert page.inner_text("#hvmode").lower() == "eco"  # the server default: the eco-heating MPC
             assert "°C" in page.inner_text("#tsp")
 
             # night contrast

@@ -23,7 +23,7 @@ def run(tmp_path, **kw):
 
 @pytest.fixture(scope="module")
 def ead(tmp_path_factory):
-    return run(tmp_path_factory.mktemp("ead"), driving="ead", seed=0)
+    return run(tmp_path_factory.mktemp("eco"), driving="eco", seed=0)
 
 
 def test_ead_trip_arrives_and_never_crosses_a_stop_line_on_red(ead):
@@ -59,7 +59,7 @@ def test_ead_run_replays_exactly(ead, tmp_path):
 
 
 def test_baseline_is_driven_by_sumo_traffic_without_advice(tmp_path):
-    rt, scen, frames = run(tmp_path, driving="baseline", seed=0)
+    rt, scen, frames = run(tmp_path, driving="normal", seed=0)
     assert rt.state == "finished" and rt.error is None and scen.traffic is not None
     assert frames[-1]["position_m"] >= scen.end_position_m - 1.0  # reached the corridor's end
     assert any(f["signals"] for f in frames) and all(f["valid"] for f in frames)

@@ -134,8 +134,8 @@ def test_paced_run_in_its_thread_stops_on_request(tmp_path):
 def test_unavailable_modes_say_what_they_need():
     with pytest.raises(SourceUnavailable, match="live mode: cannot open CAN bus"):
         make_source(RunParams(mode="live", can_channel="nocan-ecoheat-test"))
-    with pytest.raises(SourceUnavailable, match="scenario corridor"):
-        make_stack(RunParams(driving="ead"))
+    with pytest.raises(SourceUnavailable, match="unknown driving"):
+        make_stack(RunParams(driving="autopilot"))
     with pytest.raises(SourceUnavailable, match="unknown scenario"):
         make_stack(RunParams(scenario="nowhere"))
 

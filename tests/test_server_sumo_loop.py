@@ -30,7 +30,7 @@ class Recorder:
         pass
 
 
-def build(driving="ead", seed=0, hook=None, max_ticks=None, **kw):
+def build(driving="eco", seed=0, hook=None, max_ticks=None, **kw):
     params = RunParams(scenario="corridor", driving=driving, seed=seed, **kw)
     stack, scen = make_stack(params)
     src = make_source(params, scenario=scen)
@@ -42,7 +42,7 @@ def build(driving="ead", seed=0, hook=None, max_ticks=None, **kw):
 
 @pytest.fixture(scope="module")
 def ead():
-    rt, stack, scen, src, rec = build("ead", seed=0)
+    rt, stack, scen, src, rec = build("eco", seed=0)
     est = stack.preview_source.planner.estimator
     queues = []
     rec.hook = lambda k: queues.append(max(est.current_queue_m(s.id) for s in scen.signals))
@@ -99,7 +99,7 @@ def test_plant_stays_with_the_sumo_car(ead):
 
 
 def test_baseline_is_sumo_human_driving_with_no_advice():
-    rt, _, _, src, rec = build("baseline", seed=1, max_ticks=600)
+    rt, _, _, src, rec = build("normal", seed=1, max_ticks=600)
     rt.run()
     assert rt.state == "finished" and rt.error is None
     assert not cs._SUMO_LOCK.locked()
@@ -124,7 +124,7 @@ def test_stop_and_start_twice_in_one_process():
     and started fresh (same seed -> the same traffic) by the next run."""
     seen = []
     for _ in range(3):
-        rt, _, _, _, rec = build("ead", seed=3)
+        rt, _, _, _, rec = build("eco", seed=3)
         rt.start()
         _wait(lambda: rt.ticks > 40 or not rt.alive)
         rt.stop()
@@ -137,10 +137,10 @@ def test_stop_and_start_twice_in_one_process():
 
 
 def test_a_second_sumo_run_is_refused_clearly_while_one_runs():
-    rt_a, _, _, src_a, _ = build("ead", seed=0)
+    rt_a, _, _, src_a, _ = build("eco", seed=0)
     src_a.read(0, 0.0, None)  # SUMO runs for A
     try:
-        rt_b, *_ = build("baseline", seed=0)
+        rt_b, *_ = build("normal", seed=0)
         rt_b.run()
         assert rt_b.state == "failed" and "another SUMO simulation" in rt_b.error
     finally:
@@ -155,17 +155,17 @@ def test_sumo_dying_ends_the_run_flagged_and_the_next_run_works():
         if k == 50:
             libsumo.close()  # SUMO goes away under the source
 
-    rt, *_ = build("ead", seed=0, hook=kill)
+    rt, *_ = build("eco", seed=0, hook=kill)
     rt.run()
     assert rt.state == "failed" and "SUMO failed" in rt.error, rt.error
     assert not cs._SUMO_LOCK.locked()
-    rt2, *_, rec2 = build("ead", seed=0, max_ticks=30)
+    rt2, *_, rec2 = build("eco", seed=0, max_ticks=30)
     rt2.run()
     assert rt2.state == "finished" and len(rec2.inputs) == 30
 
 
 def test_can_sim_passes_the_corridor_car_through_the_can_codec():
-    rt, _, _, src, rec = build("ead", seed=0, can_sim=True, max_ticks=150)
+    rt, _, _, src, rec = build("eco", seed=0, can_sim=True, max_ticks=150)
     rt.run()
     assert rt.state == "finished" and rt.error is None and src.bridge is not None
     assert all(i.vehicle.valid for i in rec.inputs[5:])
@@ -179,7 +179,7 @@ def test_session_stop_start_reset_runs_sumo_afresh_each_time(tmp_path):
     from ecoheat_server.broadcast import Broadcaster
     from ecoheat_server.session import Session
 
-    sess = Session(params=RunParams(scenario="corridor", driving="ead", seed=0, speedup=20.0),
+    sess = Session(params=RunParams(scenario="corridor", driving="eco", seed=0, speedup=20.0),
                    broadcaster=Broadcaster(), runs_dir=tmp_path)
     for action in ("start", "stop", "start", "reset", "stop"):
         if action == "stop":
@@ -187,10 +187,10 @@ def test_session_stop_start_reset_runs_sumo_afresh_each_time(tmp_path):
             assert st["state"] == "stopped" and st["error"] is None, st
             assert not cs._SUMO_LOCK.locked()
             continue
-        (sess.start if action == "start" else sess.reset)(driving="baseline"
-                                                          if action == "reset" else "ead")
+        (sess.start if action == "start" else sess.reset)(driving="normal"
+                                                          if action == "reset" else "eco")
         _wait(lambda: sess.runtime.ticks > 30 or not sess.runtime.alive)
         st = sess.status()["run"]
         assert st["state"] == "running" and st["error"] is None, st
         assert cs._SUMO_LOCK.locked()  # this run holds SUMO
-    assert sess.params.driving == "baseline"
+    assert sess.params.driving == "normal"

@@ -10,7 +10,7 @@ at the start of the corridor. The coupling, per 10 Hz tick ``t`` (trip clock,
 - SUMO runs at its calibrated 0.5 s step (the traffic was calibrated at 0.5 s; Krauss dawdling
   depends on the step length) and leads the plant by up to one step: in ``apply`` after the
   stack's step at a tick on the 0.5 s grid, the ego's SUMO speed is set to the advice in force
-  (``driving="ead"``: ``preview.speed_at(t + 0.5)``, like trip.py's eco ego; ``"baseline"``: SUMO's
+  (``driving="eco"``: ``preview.speed_at(t + 0.5)``, like trip.py's eco ego; ``"normal"``: SUMO's
   human driver model, no command) and SUMO steps to ``t + 0.5``.
 - The Prius plant (``ecoheat_core.vehicle.plant.Prius``) is driven by the ``DriverModel`` whose
   target is the SUMO ego's motion: its speed, interpolated over the step SUMO has already made
@@ -134,15 +134,15 @@ def shift_frame(frame: V2IFrame, t0_s: float, plans: dict) -> V2IFrame:
 class CorridorSource(SimSource):
     """Sim source of the corridor with SUMO in the loop (see the module docstring).
 
-    ``params.driving``: ``"ead"`` (the SUMO ego is commanded to the advice in force) or
-    ``"baseline"`` (SUMO's human driver model). The plant, driver model, HVAC in force and the
+    ``params.driving``: ``"eco"`` (the SUMO ego is commanded to the advice in force) or
+    ``"normal"`` (SUMO's human driver model). The plant, driver model, HVAC in force and the
     ``--can-sim`` bridge are ``SimSource``'s."""
 
     def __init__(self, params: RunParams, traffic: CorridorTraffic, *, dt_s: float,
                  max_trip_s: float = MAX_TRIP_S) -> None:
         super().__init__(params, dt_s=dt_s, end_s=max_trip_s,
                          end_position_m=float(traffic.corridor.length_m))
-        if params.driving not in ("ead", "baseline"):
+        if params.driving not in ("eco", "normal"):
             raise SourceUnavailable(f"corridor: unknown driving {params.driving!r}")
         try:
             import libsumo  # noqa: F401
@@ -162,7 +162,7 @@ class CorridorSource(SimSource):
             feedforward=1.0))
         self.traffic = traffic
         self.t0_s = float(traffic.depart_s)
-        self.eco = params.driving == "ead"
+        self.eco = params.driving == "eco"
         self._plans = {i.id: i.plan for i in trip_intersections(traffic)}
         self.sim = None
         self._locked = False
@@ -378,7 +378,7 @@ def bench(seed: int = 0, *, seconds: float | None = None) -> dict:
     from ecoheat_server.runtime import TICK_HZ, FreeClock, Runtime, make_source, make_stack
 
     out = {}
-    for driving in ("ead", "baseline"):
+    for driving in ("eco", "normal"):
         params = RunParams(scenario="corridor", driving=driving, seed=seed)
         w0 = time.perf_counter()
         stack, scen = make_stack(params)

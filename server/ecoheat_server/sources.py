@@ -29,7 +29,7 @@ class RunParams:
     scenario: str = "default"
     ambient_c: float = -5.0
     heating: str = "constant"  # constant | eco | eco-predictive
-    driving: str = "baseline"  # baseline (follow the nominal profile) | ead (eco-approach planner)
+    driving: str = "eco"  # eco (the EAD planner advises) | normal (no advice: the human model or the profile)
     seed: int = 0
     speedup: float = 1.0  # wall-clock pacing; ignored by headless replay
     soc0: float | None = None  # None: the plant's calibrated initial state
@@ -40,7 +40,7 @@ class RunParams:
 
 
 SCENARIOS = ("default", "corridor")
-DRIVING_MODES = ("baseline", "ead")
+DRIVING_MODES = ("normal", "eco")
 CORRIDOR_MAX_TRIP_S = 900.0  # give up a corridor trip after this (the car would be stuck)
 
 
@@ -63,7 +63,7 @@ class Scenario:
     signals: tuple[Signal, ...] = ()
     end_s: float | None = None
     end_position_m: float | None = None
-    planner_factory: object = None  # () -> planner with plan(t, x, v, v2i) (driving "ead")
+    planner_factory: object = None  # () -> planner with plan(t, x, v, v2i) (driving "eco")
     traffic: object = None  # corridor_source.CorridorTraffic: SUMO in the loop (sim mode)
 
 
@@ -80,9 +80,7 @@ def load_scenario(params: RunParams) -> Scenario:
     if params.driving not in DRIVING_MODES:
         raise SourceUnavailable(f"unknown driving {params.driving!r} "
                                 f"(known: {', '.join(DRIVING_MODES)})")
-    if params.scenario == "default":
-        if params.driving == "ead":
-            raise SourceUnavailable("driving 'ead' needs signals: use --scenario corridor")
+    if params.scenario == "default":  # the built-in trip's profile is the advice (driving ignored)
         try:
             from ecoheat_core.sim import default_profile
         except ImportError as exc:
@@ -104,7 +102,7 @@ def load_scenario(params: RunParams) -> Scenario:
         penetration=getattr(params, "penetration", cs.DEFAULT_PENETRATION))
     signals = tuple(Signal(id=i.id, position_m=float(i.position_m), plan=i.plan)
                     for i in cs.trip_intersections(traffic))  # plans on the trip clock
-    factory = (lambda: cs.make_planner(traffic)) if params.driving == "ead" \
+    factory = (lambda: cs.make_planner(traffic)) if params.driving == "eco" \
         else cs.HeldSpeedPlanner
     return Scenario(name="corridor", profile=None, signals=signals, end_s=cs.MAX_TRIP_S,
                     end_position_m=float(corr.length_m), planner_factory=factory,

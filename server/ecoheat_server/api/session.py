@@ -21,7 +21,7 @@ class SessionRequest(BaseModel):
     scenario: Literal["default", "corridor"] | None = None
     ambient_c: float | None = Field(default=None, ge=-40.0, le=40.0)
     heating: Literal["constant", "eco", "eco-predictive"] | None = None
-    driving: Literal["baseline", "ead"] | None = None
+    driving: Literal["normal", "eco"] | None = None
     seed: int | None = Field(default=None, ge=0, le=2**31 - 1)
     speedup: float | None = Field(default=None, gt=0.0, le=100.0)
 

@@ -25,11 +25,13 @@ def add_arguments(p) -> None:
                    help="sim (default), replay (needs --replay LOG), live (the car over CAN)")
     p.add_argument("--speedup", type=float, default=1.0, help="sim/replay time per wall time")
     p.add_argument("--ambient-c", type=float, default=-5.0, help="ambient temperature, C")
-    p.add_argument("--heating", choices=("constant", "eco", "eco-predictive"), default="constant")
-    p.add_argument("--driving", choices=("baseline", "ead"), default="baseline")
+    p.add_argument("--heating", choices=("constant", "eco", "eco-predictive"), default="eco",
+                   help="cabin heating: constant baseline (23 C, 40 %%) or the eco-heating MPC (default eco)")
+    p.add_argument("--driving", choices=("eco", "normal"), default="eco",
+                   help="eco: the EAD planner advises (default); normal: no advice (SUMO's human driver model)")
     p.add_argument("--seed", type=int, default=0, help="driver model (and corridor traffic) seed")
-    p.add_argument("--scenario", choices=("default", "corridor"), default="default",
-                   help="default: the built-in city trip; corridor: the signalized SUMO corridor")
+    p.add_argument("--scenario", choices=("corridor", "default"), default="corridor",
+                   help="corridor: the signalized SUMO corridor with traffic (default); default: the built-in city trip")
     p.add_argument("--replay", metavar="LOG", default=None, help="serve a recorded tick log")
     p.add_argument("--can-sim", action="store_true",
                    help="sim: pass the car's signals and the HVAC commands through the CAN codec")
