@@ -196,13 +196,14 @@ def test_replay_can_write_a_rerun_recording(recorded, tmp_path):
         replay_cmd.run(bad)
 
 
-def test_session_writes_rerun_next_to_the_tick_log(tmp_path):
+def test_session_writes_rerun_and_can_logs_next_to_the_tick_log(tmp_path):
     import time
 
     from ecoheat_server.broadcast import Broadcaster
+    from ecoheat_server.can import replay_can_log
     from ecoheat_server.session import Session
 
-    sess = Session(params=RunParams(speedup=50.0), broadcaster=Broadcaster(), runs_dir=tmp_path,
+    sess = Session(params=RunParams(speedup=50.0, can_sim=True), broadcaster=Broadcaster(), runs_dir=tmp_path,
                    rerun=True)
     sess.start()
     while sess.runtime.ticks < 20:
@@ -212,6 +213,12 @@ def test_session_writes_rerun_next_to_the_tick_log(tmp_path):
     assert read_ticklog(log_path).complete
     assert log_path.with_suffix(".rrd").stat().st_size > 1000
     assert sess.runtime.stats()["sink_errors"] == {}
+    # the bus log holds what the stack received: the same signals as the tick log
+    ticks = read_ticklog(log_path).ticks
+    bus = replay_can_log(log_path.with_suffix(".blf"))
+    assert bus.error is None and len(bus.states) >= len(ticks) - 1
+    last_bus = bus.states[len(ticks) - 1].state
+    assert last_bus.speed_mps == pytest.approx(ticks[-1].input.vehicle.speed_mps, abs=0.02)
 
 
 @pytest.mark.parametrize("heating", ["eco", "eco-predictive"])

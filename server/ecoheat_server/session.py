@@ -55,6 +55,13 @@ class Session:
         source = make_source(run_params, replay_log=self.replay_log,
                              scenario=scenario if params.mode == "sim" else None)
         log_path = Path(self._first_log_path or default_log_path(self.runs_dir, params.mode))
+        attach = getattr(source, "attach_can_log", None)
+        if attach is not None:  # sim over the CAN codec: the drive's bus log beside its tick log
+            try:
+                log_path.parent.mkdir(parents=True, exist_ok=True)
+                attach(log_path.with_suffix(".blf"))
+            except (OSError, ValueError) as exc:
+                raise SourceUnavailable(f"CAN log: {exc}") from None
         sinks = []
         if self.rerun or self.rerun_connect:
             try:

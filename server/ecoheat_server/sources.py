@@ -154,6 +154,14 @@ class SimSource:
             self.bridge = CanSimBridge()
             self._own_hvac = ConstantHeating()  # the car's own HVAC setting, without override
 
+    def attach_can_log(self, path) -> None:
+        """Record the stack side of the simulated bus (Rx vehicle frames, Tx HVAC commands) to
+        an ASC/BLF file, like a logger on the car's bus would."""
+        if self.bridge is not None and self.bridge.stack.log is None:
+            from ecoheat_server.can import CanLogWriter
+
+            self.bridge.stack.log = CanLogWriter(path)
+
     def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
         if self.end_s is not None and t_s > self.end_s + 1e-9:
             return None

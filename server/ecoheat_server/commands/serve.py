@@ -33,8 +33,10 @@ def add_arguments(p) -> None:
     p.add_argument("--scenario", choices=("corridor", "default"), default="corridor",
                    help="corridor: the signalized SUMO corridor with traffic (default); default: the built-in city trip")
     p.add_argument("--replay", metavar="LOG", default=None, help="serve a recorded tick log")
-    p.add_argument("--can-sim", action="store_true",
-                   help="sim: pass the car's signals and the HVAC commands through the CAN codec")
+    p.add_argument("--no-can-sim", dest="can_sim", action="store_false",
+                   help="sim: hand the car's signals to the stack directly instead of through the CAN "
+                        "codec on a virtual bus (the default, logged to a .blf next to the tick log)")
+    p.add_argument("--can-sim", dest="can_sim", action="store_true", default=True, help=argparse.SUPPRESS)
     p.add_argument("--can-interface", default="socketcan",
                    help="live mode: python-can interface (default socketcan)")
     p.add_argument("--can-channel", default="can0", help="live mode: CAN channel (default can0)")
