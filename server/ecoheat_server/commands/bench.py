@@ -74,21 +74,29 @@ def bench_rerun() -> dict:
         r = _script("bench_rerun").bench_recorder(6000, None, Path(d) / "b.rrd")
     tick = bench_tick_ms()
     return {"mean_us_per_tick": r["mean_us_per_tick"], "cpu_us_per_tick": r["cpu_us_per_tick"],
-            "stack_tick_ms_median": tick, "fraction_of_stack_tick": round(r["mean_us_per_tick"] / (tick * 1e3), 4)}
+            "product_tick_ms_mean": tick, "fraction_of_product_tick": round(r["mean_us_per_tick"] / (tick * 1e3), 4)}
 
 
-def bench_tick_ms() -> float:
-    """Median wall time of one tick of the sim loop (plant + stack + frame), ms."""
+def bench_tick_ms(scenario: str = "corridor", heating: str = "eco") -> float:
+    """Mean wall time of one tick of the product's sim loop (SUMO corridor, plant, CAN codec,
+    EAD planner, eco-heating MPC, tick log), ms, after the first tick (SUMO start + warm-up)."""
+    import tempfile
+
     from ecoheat_server.runtime import FreeClock, Runtime, make_source, make_stack
     from ecoheat_server.sources import RunParams
 
-    params = RunParams(mode="sim", scenario="default", heating="constant")
+    params = RunParams(mode="sim", scenario=scenario, driving="eco", heating=heating, can_sim=True)
     stack, scen = make_stack(params)
-    rt = Runtime(params=params, stack=stack, source=make_source(params, scenario=scen), clock=FreeClock(),
-                 log_path=None, max_ticks=3000)
-    t0 = time.perf_counter()
-    rt.run()
-    return round((time.perf_counter() - t0) / 3000 * 1e3, 4)
+    marks = []
+    with tempfile.TemporaryDirectory() as d:
+        rt = Runtime(params=params, stack=stack, source=make_source(params, scenario=scen), clock=FreeClock(),
+                     log_path=Path(d) / "t.jsonl", max_ticks=2001,
+                     on_frame=lambda f: marks.append(time.perf_counter()) if len(marks) < 2 else None)
+        t0 = time.perf_counter()
+        rt.run()
+        t_end = time.perf_counter()
+    start = marks[0] if marks else t0
+    return round((t_end - start) / max(rt.ticks - 1, 1) * 1e3, 4)
 
 
 def bench_replay() -> dict:
