@@ -3,7 +3,6 @@ controller at 1 Hz seeing only the car's signals and the speed preview."""
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -13,6 +12,7 @@ import numpy as np
 from ecoheat_core import energy
 from ecoheat_core.heating.constant import ConstantHeating
 from ecoheat_core.heating.registry import make_heating
+from ecoheat_core.lookup import interp_held
 from ecoheat_core.profiles import Profile, default_profile as _default_profile, validate
 from ecoheat_core.types import HvacCommand, SpeedPreview, VehicleState
 from ecoheat_core.units import mps_to_mph
@@ -44,13 +44,7 @@ class ProfileTarget:
         self.v = [float(x) for x in v_mps]
 
     def __call__(self, t_s: float) -> float:
-        t, v = self.t, self.v
-        if t_s <= t[0]:
-            return v[0]
-        if t_s >= t[-1]:
-            return v[-1]
-        i = bisect.bisect_right(t, t_s) - 1
-        return v[i] + (t_s - t[i]) / (t[i + 1] - t[i]) * (v[i + 1] - v[i])
+        return interp_held(t_s, self.t, self.v)
 
 
 def preview_from_profile(t_s, v_mps, t_now_s: float, horizon_s: float = PREVIEW_HORIZON_S,

@@ -3,12 +3,12 @@ blower airflow map. Both are fitted from measurements (``ecoheat sysid``) and st
 
 from __future__ import annotations
 
-import bisect
 import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from ecoheat_core.lookup import interp_held
 from ecoheat_core.params import PARAMS_DIR, ParamError
 
 TAIN_MODEL_PATH = PARAMS_DIR / "tain_model.json"
@@ -48,21 +48,11 @@ class BlowerMap:
             if any(not math.isfinite(x) for x in seq) or any(b <= a for a, b in zip(seq, seq[1:])):
                 raise ParamError(f"BlowerMap.{name}: must be finite and strictly increasing")
 
-    @staticmethod
-    def _interp(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> float:
-        if x <= xs[0]:
-            return ys[0]
-        if x >= xs[-1]:
-            return ys[-1]
-        i = bisect.bisect_right(xs, x) - 1
-        f = (x - xs[i]) / (xs[i + 1] - xs[i])
-        return ys[i] + f * (ys[i + 1] - ys[i])
-
     def flow_kgps(self, w_bl_pct: float) -> float:
-        return self._interp(w_bl_pct, self.w_bl_pct, self.m_bl_kgps)
+        return interp_held(w_bl_pct, self.w_bl_pct, self.m_bl_kgps)
 
     def pwm_pct(self, m_bl_kgps: float) -> float:
-        return self._interp(m_bl_kgps, self.m_bl_kgps, self.w_bl_pct)
+        return interp_held(m_bl_kgps, self.m_bl_kgps, self.w_bl_pct)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import bisect
 import math
 
+from ecoheat_core.lookup import interp_held
 from ecoheat_core.units import RPM_TO_RADPS, c_to_k
 from ecoheat_core.vehicle.params import BodyParams, PowertrainParams, ThermalParams
 
@@ -55,18 +55,9 @@ def bsfc_g_per_kwh(speed_rpm: float, torque_nm: float, pt: PowertrainParams, coo
     return fuel_gps * 3.6e6 / p_e
 
 
-def interp(x: float, xs: tuple, ys: tuple) -> float:
-    if x <= xs[0]:
-        return ys[0]
-    if x >= xs[-1]:
-        return ys[-1]
-    i = bisect.bisect_right(xs, x) - 1
-    return ys[i] + (x - xs[i]) / (xs[i + 1] - xs[i]) * (ys[i + 1] - ys[i])
-
-
 def blower_flow_kgps(w_bl_pct: float, v_mps: float, th: ThermalParams) -> float:
     """True air mass flow of the blower in fresh-air mode (fan curve + intake ram effect)."""
-    return interp(w_bl_pct, th.blower_pwm_pct, th.blower_flow_kgps) * (1.0 + th.blower_ram_gain_per_mps * v_mps)
+    return interp_held(w_bl_pct, th.blower_pwm_pct, th.blower_flow_kgps) * (1.0 + th.blower_ram_gain_per_mps * v_mps)
 
 
 def blend_target(tsp_c: float, th: ThermalParams) -> float:
