@@ -37,6 +37,7 @@ class RunParams:
     can_sim: bool = False  # sim: the stack sees the car through the CAN codec (CanSimBridge)
     can_interface: str = "socketcan"  # live mode: python-can interface ("virtual" for tests)
     can_channel: str = "can0"
+    v2i_feed: str | None = None  # live mode: UDP HOST:PORT of the V2I feed (JSON V2IFrame datagrams)
 
 
 SCENARIOS = ("default", "corridor")
@@ -222,9 +223,11 @@ class LiveSource:
     """The car: vehicle signals from CAN (``ecoheat_server.can.CanStackLink``), HVAC commands back
     over CAN after every step. A stale or never-received signal gives ``valid=False`` (the stack
     then falls back); an invalid HVAC command releases the override, so the car's own HVAC
-    setting is in force. No V2I feed yet (``v2i=None``)."""
+    setting is in force. V2I comes from a UDP feed (``v2i_feed``, ``ecoheat_server.v2i_feed``)
+    when one is configured; a tick without news carries ``v2i=None`` (the planner keeps the last
+    SPaT and judges its age)."""
 
-    def __init__(self, params: RunParams, *, link=None) -> None:
+    def __init__(self, params: RunParams, *, link=None, v2i_feed=None) -> None:
         try:
             from ecoheat_server.can import CanBusError, CanStackLink
         except ImportError:
@@ -239,10 +242,20 @@ class LiveSource:
         self.link = link
         self.commands_sent = 0
         self.send_failures = 0
+        if v2i_feed is None and params.v2i_feed:
+            from ecoheat_server.v2i_feed import UdpV2IFeed, V2IFeedError
+
+            try:
+                v2i_feed = UdpV2IFeed(params.v2i_feed)
+            except V2IFeedError as exc:
+                link.close()
+                raise SourceUnavailable(str(exc)) from None
+        self.v2i_feed = v2i_feed
 
     def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
         snap = self.link.poll(t_s)
-        return TickInput(t_s=t_s, vehicle=snap.state, v2i=None)
+        v2i = self.v2i_feed.poll(t_s) if self.v2i_feed is not None else None
+        return TickInput(t_s=t_s, vehicle=snap.state, v2i=v2i)
 
     def apply(self, out: TickOutput, t_s: float) -> None:
         ok = self.link.send_command(out.hvac, t_s, override=out.hvac.valid)
@@ -254,3 +267,5 @@ class LiveSource:
             self.link.release(t_s)  # hand the HVAC back to the car
         finally:
             self.link.close()
+            if self.v2i_feed is not None:
+                self.v2i_feed.close()

@@ -40,6 +40,8 @@ def add_arguments(p) -> None:
     p.add_argument("--can-interface", default="socketcan",
                    help="live mode: python-can interface (default socketcan)")
     p.add_argument("--can-channel", default="can0", help="live mode: CAN channel (default can0)")
+    p.add_argument("--v2i-feed", metavar="HOST:PORT", default=None,
+                   help="live mode: receive V2I (SPaT, BSMs, loop events) as JSON datagrams on this UDP address")
     p.add_argument("--log", default=None, help="tick log path (default runs/<time>-<mode>.jsonl)")
     p.add_argument("--runs-dir", default="runs", help="directory of tick logs")
     p.add_argument("--no-rerun", dest="rerun", action="store_false",
@@ -108,7 +110,7 @@ def build(args):
                        heating=args.heating,
                        driving=args.driving, seed=args.seed, speedup=args.speedup,
                        can_interface=args.can_interface, can_channel=args.can_channel,
-                       can_sim=args.can_sim)
+                       can_sim=args.can_sim, v2i_feed=args.v2i_feed)
     try:
         if replay_log is None and args.replay:
             replay_log = read_ticklog(args.replay)
