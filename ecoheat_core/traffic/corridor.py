@@ -202,9 +202,17 @@ def _write_plain(corr: Corridor, d: Path) -> tuple[Path, Path]:
     nodes.append('</nodes>')
     edges.append('</edges>')
     nod, edg = d / "corridor.nod.xml", d / "corridor.edg.xml"
-    nod.write_text("\n".join(nodes) + "\n")
-    edg.write_text("\n".join(edges) + "\n")
+    _atomic_write(nod, "\n".join(nodes) + "\n")
+    _atomic_write(edg, "\n".join(edges) + "\n")
     return nod, edg
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    """Write by rename, so another process building the same cached net (CI beside a developer,
+    parallel runs) never reads a half-written file."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def _write_additional(corr: Corridor, net_path: Path, d: Path):
@@ -263,7 +271,7 @@ def _write_additional(corr: Corridor, net_path: Path, d: Path):
                 dets.append((did, tls_id, kind, x_stop - (L - pos)))
     out.append('</additional>')
     add = d / "corridor.add.xml"
-    add.write_text("\n".join(out) + "\n")
+    _atomic_write(add, "\n".join(out) + "\n")
     return add, tuple(stop_x), tuple(dets), tuple(ego_links)
 
 
