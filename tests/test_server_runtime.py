@@ -223,7 +223,6 @@ def test_session_writes_rerun_and_can_logs_next_to_the_tick_log(tmp_path):
 
 @pytest.mark.parametrize("heating", ["eco", "eco-predictive"])
 def test_eco_heating_runs_in_the_loop_when_the_mpc_is_in_the_build(tmp_path, heating):
-    pytest.importorskip("ecoheat_core.heating.mpc", reason="eco-heating MPC not in this build")
     rt, frames = sim_run(tmp_path / "eco.jsonl", ticks=300, heating=heating, ambient_c=-8.0)
     assert rt.state == "finished", rt.error
     modes = {f["hvac"]["mode"] for f in frames}

@@ -12,9 +12,7 @@ def make_heating(name: str):
     if name == "constant":
         return ConstantHeating()
     if name in ("eco", "eco-predictive"):
-        try:
-            from ecoheat_core.heating.mpc import EcoHeatingMPC
-        except ImportError as exc:  # pragma: no cover - until the MPC lands
-            raise ValueError(f"heating mode {name!r} is not available: {exc}") from None
+        from ecoheat_core.heating.mpc import EcoHeatingMPC
+
         return EcoHeatingMPC(mode="paper" if name == "eco" else "predictive")
     raise ValueError(f"unknown heating mode {name!r} (choose from {', '.join(HEATING_MODES)})")

@@ -129,7 +129,7 @@ def make_stack(params: RunParams) -> tuple[AdvisoryStack, Scenario]:
 
     try:
         heating = make_heating(params.heating)
-    except ValueError as exc:  # e.g. the eco-heating MPC is not in this build
+    except ValueError as exc:  # an unknown heating mode
         raise SourceUnavailable(f"{exc}; use --heating constant") from None
     return AdvisoryStack(preview_source=preview_source, heating=heating,
                          timer=time.perf_counter), scenario
