@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from ecoheat_core.types import HvacCommand
-from ecoheat_core.units import RPM_TO_RADPS
 from ecoheat_core.vehicle import components as comp
 from ecoheat_core.vehicle.params import load_vehicle_params
 from ecoheat_core.vehicle.plant import Prius
@@ -93,10 +92,13 @@ def test_planetary_kinematics_and_regeneration():
     for r in on:
         w_ring = r["mg2_speed_rpm"] / P.powertrain.mg2_reduction_ratio
         assert r["mg1_speed_rpm"] == pytest.approx((1 + rho) * r["engine_speed_rpm"] - rho * w_ring, rel=1e-6, abs=1e-6)
-    soc_before = car.soc
-    _hold(car, 6.0, accel=-1.5, hvac=OFF)  # braking from ~15 m/s
+    soc_before, ke_before, fric_before = car.soc, car.kinetic_energy_j(), car.ledger.friction_brake_j
+    _hold(car, 6.0, accel=-1.5, hvac=OFF)  # moderate braking from ~15 m/s
+    ke_drop = ke_before - car.kinetic_energy_j()
+    stored = (car.soc - soc_before) * P.powertrain.battery_capacity_wh * 3600.0
     assert car.soc > soc_before  # regeneration charged the battery
-    assert car.ledger.friction_brake_j < car.ledger.mg_loss_j + car.ledger.battery_chem_j * -1 + 1e9
+    assert 0.4 * ke_drop < stored < ke_drop  # most of the kinetic energy comes back, never more
+    assert car.ledger.friction_brake_j - fric_before < 0.2 * ke_drop  # friction brakes do little
 
 
 def test_bad_hvac_command_is_rejected_and_counted():

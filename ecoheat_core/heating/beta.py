@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ecoheat_core.params import PARAMS_DIR, ParamError
+from ecoheat_core.params import PARAMS_DIR, ParamError, load_json
 from ecoheat_core.units import MPH_TO_MPS
 
 BETA_TABLE_PATH = PARAMS_DIR / "beta_table.json"
@@ -80,12 +80,7 @@ def save_beta_table(table: BetaTable, path: Path = BETA_TABLE_PATH) -> None:
 
 def load_beta_table(path: Path = BETA_TABLE_PATH) -> BetaTable:
     """Strict load: unknown keys, missing keys, wrong shape or non-finite values are refused."""
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ParamError(f"{path}: beta table not found (run the beta calibration)") from None
-    except ValueError as exc:
-        raise ParamError(f"{path}: not valid JSON ({exc})") from None
+    doc = load_json(path, "beta table", "run the beta calibration")
     if not isinstance(doc, dict):
         raise ParamError(f"{path}: expected an object")
     unknown = sorted(set(doc) - {"v_mph", "beta", "calibration"})

@@ -27,7 +27,7 @@ import numpy as np
 
 from ecoheat_core.heating.dahp import CP_AIR_J_PER_KGK
 from ecoheat_core.heating.models import BlowerMap
-from ecoheat_core.params import PARAMS_DIR, ParamError
+from ecoheat_core.params import PARAMS_DIR, ParamError, load_json
 
 COOLANT_MODEL_PATH = PARAMS_DIR / "coolant_model.json"
 PRIOR_ON_THRESHOLD_C = 62.0  # only if the logs show no heat-forced start (REFERENCE.md section 3)
@@ -114,12 +114,7 @@ def save_coolant_model(model: CoolantModel, path: Path = COOLANT_MODEL_PATH) -> 
 
 def load_coolant_model(path: Path = COOLANT_MODEL_PATH) -> CoolantModel:
     """Strict load: unknown, missing or non-finite keys are refused with the key named."""
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ParamError(f"{path}: coolant model not found (run the coolant identification)") from None
-    except ValueError as exc:
-        raise ParamError(f"{path}: not valid JSON ({exc})") from None
+    doc = load_json(path, "coolant model", "run the coolant identification")
     names = {f.name for f in fields(CoolantModel)}
     unknown = sorted(set(doc) - names)
     if unknown:

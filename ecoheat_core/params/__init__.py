@@ -7,6 +7,7 @@ wrong type or a value outside the range declared on the field is refused with th
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -87,6 +88,18 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ParamError(f"{path}: parameter file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ParamError(f"{path}: not valid TOML ({exc})") from None
+
+
+def load_json(path: str | Path, what: str, hint: str) -> Any:
+    """A JSON data file, or ``ParamError`` naming the file: ``what`` not found (``hint`` says how
+    to make it) or not valid JSON."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ParamError(f"{path}: {what} not found ({hint})") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ParamError(f"{path}: not valid JSON ({exc})") from None
 
 
 def load_section(cls: type[T], path: str | Path, section: str) -> T:

@@ -9,7 +9,7 @@ Every energy flow is integrated in ``ledger`` so tests can close the balances.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from ecoheat_core.types import HvacCommand, VehicleState
 from ecoheat_core.units import RPM_TO_RADPS

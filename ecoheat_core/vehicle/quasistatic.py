@@ -19,7 +19,7 @@ _CACHE: dict[int, dict] = {}
 def _constants(p: VehicleParams) -> dict:
     key = id(p)
     if key not in _CACHE:
-        pt, sp = p.powertrain, p.supervisor
+        pt = p.powertrain
         # battery energy is valued at the fuel that charging costs at a typical operating point
         p_ref = 20e3
         w_ref = comp.engine_speed_for_power_radps(p_ref, pt)

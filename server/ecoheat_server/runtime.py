@@ -17,10 +17,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from ecoheat_core.heating.registry import HEATING_MODES
 from ecoheat_core.stack import AdvisoryStack, PlannerPreview, ProfilePreview
 from ecoheat_core.types import TickInput, TickOutput
 
-from ecoheat_server.sources import (HEATING_MODES, LiveSource, ReplaySource, RunParams, Scenario,
+from ecoheat_server.sources import (LiveSource, ReplaySource, RunParams, Scenario,
                                     SimSource, SourceUnavailable, load_scenario)
 from ecoheat_server.ticklog import TickLog, TickLogWriter, to_jsonable
 

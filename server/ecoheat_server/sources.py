@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from ecoheat_core.heating.registry import HEATING_MODES  # one registry of heating modes
 from ecoheat_core.types import SignalPlan, Spat, TickInput, TickOutput, V2IFrame, VehicleState
 
 from ecoheat_server.ticklog import TickLog
