@@ -29,6 +29,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", type=Path, help="write result.json and the figures (PNG) here")
+    p.add_argument("--profile", metavar="FILE.csv|city",
+                   help="eco-heating: drive this profile (t_s,v_mps) or the built-in city trip instead of the "
+                        "corridor eco-trajectory (its third stop is extended all the same); beta is then "
+                        "calibrated to E_DAHE parity on that profile first")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=run)
 
@@ -54,7 +58,21 @@ def _call(name: str, args: argparse.Namespace) -> dict:
     if name == "eco-heating":
         if args.runs is not None:
             raise CliError("eco-heating takes no --runs (its pairs are the ambient temperatures)")
+        if args.profile:
+            from ecoheat_core.profiles import ProfileError, default_profile, read_profile
+
+            try:
+                prof = default_profile() if args.profile == "city" else read_profile(args.profile)
+            except ProfileError as exc:
+                raise CliError(str(exc)) from None
+            kw["profile"] = (prof.t_s, prof.v_mps)
+            # the paper's rule on any trip: beta calibrated to E_DAHE parity on that trip
+            from ecoheat_core.heating.calibrate import calibrate_beta
+
+            kw["beta"] = calibrate_beta(profile=kw["profile"], progress=False, save=False)
         return mod.run(**kw)
+    if args.profile:
+        raise CliError("--profile applies to eco-heating only")
     if args.runs is not None:
         if args.runs < 1:
             raise CliError("--runs must be >= 1")
