@@ -196,3 +196,30 @@ def test_live_source_hands_the_feed_to_the_stack():
     finally:
         tx.close()
         src.close(3.2)
+
+
+def test_live_drive_is_logged_to_blf(tmp_path):
+    from ecoheat_server.can import read_can_log
+
+    channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
+    params = RunParams(mode="live", can_interface="virtual", can_channel=channel)
+    car = CanVehicleLink.open("virtual", channel)
+    src = LiveSource(params)
+    src.attach_can_log(tmp_path / "live.blf")
+    plant = Prius(ambient_c=-5.0)
+    stack, _ = make_stack(params)
+    try:
+        last = None
+        for k in range(20):
+            t = round(k * 0.1, 10)
+            car.publish(dataclasses.replace(plant.sensors(), t_s=t))
+            last = stack.step(src.read(k, t, last))
+            src.apply(last, t)
+    finally:
+        src.close(2.0)
+        car.close()
+    log = read_can_log(tmp_path / "live.blf")
+    assert log.complete
+    ids = {m.arbitration_id for m in log.messages}
+    assert len(ids) >= 3  # vehicle frames received and HVAC commands sent
+    assert any(not m.is_rx for m in log.messages)

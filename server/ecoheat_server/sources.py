@@ -251,6 +251,13 @@ class LiveSource:
                 raise SourceUnavailable(str(exc)) from None
         self.v2i_feed = v2i_feed
 
+    def attach_can_log(self, path) -> None:
+        """Log the drive's bus traffic the stack sees and sends (ASC/BLF by suffix)."""
+        if self.link.log is None:
+            from ecoheat_server.can import CanLogWriter
+
+            self.link.log = CanLogWriter(path)
+
     def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
         snap = self.link.poll(t_s)
         v2i = self.v2i_feed.poll(t_s) if self.v2i_feed is not None else None
