@@ -87,6 +87,10 @@ def test_unauthenticated_bad_body_gets_401_not_schema_details(client):
     {"action": "reset", "ambient_c": 500.0},
     {"action": "reset", "seed": 1.5},
     {"action": "stop", "ambient_c": 1.0},
+    {"action": "reset", "soak_min": -1.0},
+    {"action": "reset", "soak_min": 1e9},
+    {"action": "reset", "cold_start": True, "soak_min": 30.0},
+    {"action": "reset", "cold_start": "yes"},
     [1, 2, 3],
 ])
 def test_bad_bodies_are_422(client, body):
@@ -125,6 +129,13 @@ def test_start_stop_reset_cycle(client):
     assert r.status_code == 200 and r.json()["run"]["state"] == "running"
     with client.websocket_connect(WS_URL) as ws:
         assert ws.receive_json()["ambient_c"] == 2.0
+    # a start condition replaces the other one
+    r = client.post("/api/session", json={"action": "reset", "soak_min": 30.0}, headers=AUTH)
+    assert r.status_code == 200
+    assert r.json()["params"]["soak_min"] == 30.0 and r.json()["params"]["cold_start"] is False
+    r = client.post("/api/session", json={"action": "reset", "cold_start": True}, headers=AUTH)
+    assert r.status_code == 200
+    assert r.json()["params"]["cold_start"] is True and r.json()["params"]["soak_min"] is None
 
 
 @pytest.mark.parametrize("send, code, word", [

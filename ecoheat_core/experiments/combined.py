@@ -29,26 +29,28 @@ KEPT = ("e_eq_mj", "fuel_g", "e_dahe_mj", "heat_forced_engine_on_s", "cabin_c_me
 HEATING_OF = {"eco_eco": "", "eco_predictive": "predictive_"}  # case -> key prefix
 
 
-def _trip(driving: str, heating: str, seed: int, ambient_c: float, trips, out_dir):
+def _trip(driving: str, heating: str, seed: int, ambient_c: float, trips, out_dir, *,
+          penetration: float = 0.3, start: dict | None = None):
     from ecoheat_core.experiments.trips import corridor_params, run_keyed
     from ecoheat_core.loop.run import profile_params
 
+    start = start or {}
     if trips is None:
-        params = corridor_params(driving, seed, ambient_c=ambient_c, heating=heating)
+        params = corridor_params(driving, seed, ambient_c=ambient_c, heating=heating,
+                                 penetration=penetration, **start)
     else:
         t, v = trips(driving, seed)
         params = profile_params(t, v, ambient_c=ambient_c, heating=heating, seed=seed,
-                                label=f"given-{driving}")
+                                label=f"given-{driving}", **start)
     return run_keyed(params, out_dir=out_dir, record_trace=True)
 
 
-def _case_figures(run) -> dict:
-    """The kept summary figures, comfort after the warm-up (warm start: 100 s) with the plant's
+def _case_figures(run, comfort_from_s: float | None) -> dict:
+    """The kept summary figures, comfort after the warm-up (``comfort_from_s``) with the plant's
     interior node as MRT, standstill heat-forced fuel."""
     from ecoheat_core.experiments.eco_heating import trip_metrics
-    from ecoheat_core.heating.comfort import default_params
 
-    m = trip_metrics(run, comfort_from_s=default_params().warm_start_warmup_s)
+    m = trip_metrics(run, comfort_from_s=comfort_from_s)
     out = {k: float(run.summary[k]) for k in KEPT}
     out.update({k: m[k] for k in ("heat_idle_fuel_g", "heat_idle_s", "comfort", "heat_balance")})
     out["tick_log"] = run.summary.get("tick_log")
@@ -58,13 +60,23 @@ def _case_figures(run) -> dict:
     return out
 
 
-def run_case_set(seed: int, ambient_c: float, trips=None, out_dir=None) -> dict:
-    """The four cases of one seed and ambient (one row; ``error`` instead if a trip fails)."""
-    from ecoheat_core.heating.comfort import parity
+def run_case_set(seed: int, ambient_c: float, trips=None, out_dir=None, *,
+                 penetration: float = 0.3, start: dict | None = None) -> dict:
+    """The four cases of one seed and ambient (one row; ``error`` instead if a trip fails).
+    Comfort counts after the warm-up: 100 s from a warm start; from a cold start or a partial
+    soak, once eco + constant heating's cabin first reaches the floor
+    (``heating.comfort.warmup_end_s``)."""
+    from ecoheat_core.heating.comfort import parity, warmup_end_s
 
+    start = start or {}
     try:
-        e = {key: _case_figures(_trip(driving, heating, seed, ambient_c, trips, out_dir))
-             for key, (driving, heating) in CASES.items()}
+        runs = {key: _trip(driving, heating, seed, ambient_c, trips, out_dir,
+                           penetration=penetration, start=start)
+                for key, (driving, heating) in CASES.items()}
+        ref = runs["eco_constant"].trace
+        t_from = warmup_end_s(bool(start.get("cold_start")) or start.get("soak_min") is not None,
+                              ref["t_s"], ref["cabin_c"])
+        e = {key: _case_figures(r, t_from) for key, r in runs.items()}
     except Exception as exc:  # one broken seed must not lose the experiment
         return {"seed": seed, "ambient_c": ambient_c, "error": f"{type(exc).__name__}: {exc}"}
 
@@ -90,17 +102,18 @@ def run_case_set(seed: int, ambient_c: float, trips=None, out_dir=None) -> dict:
 
 
 class _Case:
-    def __init__(self, trips, out_dir) -> None:
-        self.trips, self.out_dir = trips, out_dir
+    def __init__(self, trips, out_dir, **kw) -> None:
+        self.trips, self.out_dir, self.kw = trips, out_dir, kw
 
     def __call__(self, item) -> dict:
-        return run_case_set(item[0], item[1], self.trips, self.out_dir)
+        return run_case_set(item[0], item[1], self.trips, self.out_dir, **self.kw)
 
 
 def run(*, runs: int = 10, seed: int = 0, progress: bool = False,
         trips: Callable[[str, int], tuple] | None = None, out_dir=None,
         workers: int | None = None, ambient_c: float = AMBIENT_C,
-        ambient_span_c: tuple[float, float] | None = None) -> dict:
+        ambient_span_c: tuple[float, float] | None = None, penetration: float = 0.3,
+        cold_start: bool = False, soak_min: float | None = None) -> dict:
     """``runs`` seeds at ``ambient_c`` (or spread over ``ambient_span_c``). ``trips(driving,
     seed) -> (t_s, v_mps)``: profiles instead of the corridor (then serial: a function is not
     sent to worker processes)."""
@@ -117,7 +130,9 @@ def run(*, runs: int = 10, seed: int = 0, progress: bool = False,
         ambients = np.full(runs, float(ambient_c))
     items = [(seed + i, float(ambients[i])) for i in range(runs)]
     workers = 1 if trips is not None else (workers or min(os.cpu_count() or 1, runs))
-    results = pool_map(_Case(trips, None if out_dir is None else str(out_dir)), items, workers,
+    start = {"cold_start": cold_start, "soak_min": soak_min}
+    results = pool_map(_Case(trips, None if out_dir is None else str(out_dir),
+                             penetration=penetration, start=start), items, workers,
                        progress=progress, desc="combined", unit="run")
     rows = [r for r in results if "error" not in r]
     failed = [r for r in results if "error" in r]
@@ -159,4 +174,5 @@ def run(*, runs: int = 10, seed: int = 0, progress: bool = False,
                               for m, k in (("eco", ""), ("eco-predictive", "predictive_"))},
             "target_pct": 19.0,
             "config": {"runs": runs, "seed": seed, "scenario": "given" if trips else "corridor",
-                       "ambients_c": [float(a) for a in ambients], "workers": workers}}
+                       "ambients_c": [float(a) for a in ambients], "workers": workers,
+                       "penetration": penetration, "start": start}}

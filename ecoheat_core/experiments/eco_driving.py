@@ -118,15 +118,17 @@ def _figure_data(seed: int, trips: dict, dps: dict) -> dict:
 
 
 def run_pair(seed: int, *, ambient_c: float, penetration: float, out_dir=None,
-             figure: bool = False, heating: str = HEATING) -> dict:
+             figure: bool = False, heating: str = HEATING, cold_start: bool = False,
+             soak_min: float | None = None) -> dict:
     """One seed: the normal and the eco corridor trip through the loop, then the drivable and
     the unconstrained DP optimum of the eco trip, each driven as a profile. Returns its rows
     (or ``error``), never raises."""
+    start = {"cold_start": cold_start, "soak_min": soak_min}  # every trip of the pair alike
     try:
         trips, rows = {}, []
         for driving in ("normal", "eco"):
             tr = run_keyed(corridor_params(driving, seed, ambient_c=ambient_c, heating=heating,
-                                           penetration=penetration),
+                                           penetration=penetration, **start),
                            out_dir=out_dir, record_trace=True)
             trips[driving] = tr
             rows.append(_row(driving, seed, tr))
@@ -137,7 +139,8 @@ def run_pair(seed: int, *, ambient_c: float, penetration: float, out_dir=None,
             if dp.feasible and dp.t_s.size >= 2:
                 opt = run_keyed(profile_params(dp.t_s, dp.v_mps, ambient_c=ambient_c,
                                                heating=heating, seed=seed,
-                                               label=f"dp-{name.replace('_', '-')}-seed{seed}"),
+                                               label=f"dp-{name.replace('_', '-')}-seed{seed}",
+                                               **start),
                                 out_dir=out_dir, key=f"{name}-seed{seed}")
                 rows.append(_profile_row(name, seed, dp, note, opt))
         return {"seed": seed, "rows": rows, "note": notes["optimal"],
@@ -203,7 +206,8 @@ def _mean_of(by: list[dict], driving: str, key: str) -> float:
 
 def run(*, runs: int = 30, seed: int = 0, ambient_c: float = AMBIENT_C, progress: bool = False,
         penetration: float = 0.3, out_dir: str | Path | None = None,
-        workers: int | None = None, heating: str = HEATING) -> dict:
+        workers: int | None = None, heating: str = HEATING, cold_start: bool = False,
+        soak_min: float | None = None) -> dict:
     """``runs`` seeded pairs (seeds ``seed .. seed + runs - 1``), in ``workers`` processes (one
     per core by default); returns the JSON-ready result. ``figure_data`` holds the first pair's
     traces for ``write_figures``. A pair whose simulation fails is listed under ``failed`` with
@@ -224,7 +228,8 @@ def run(*, runs: int = 30, seed: int = 0, ambient_c: float = AMBIENT_C, progress
     t_wall = time.perf_counter()
     seeds = [seed + i for i in range(runs)]
     fn = _Pair(seeds[0], ambient_c=ambient_c, penetration=penetration, heating=heating,
-               out_dir=str(out_dir) if out_dir is not None else None)
+               out_dir=str(out_dir) if out_dir is not None else None, cold_start=cold_start,
+               soak_min=soak_min)
     pairs = pool_map(fn, seeds, workers, progress=progress, desc="eco-driving", unit="pair")
     failed = [{"seed": p["seed"], "error": p["error"]} for p in pairs if "error" in p]
     good = [p for p in pairs if "error" not in p]
@@ -286,6 +291,7 @@ def run(*, runs: int = 30, seed: int = 0, ambient_c: float = AMBIENT_C, progress
         "dp_windows": [p["note"] for p in good],
         "dp_windows_unconstrained": [p["note_unconstrained"] for p in good],
         "penetration": penetration,
+        "start": {"cold_start": cold_start, "soak_min": soak_min},
         "failed": failed,
         "workers": workers,
         "wall_s": time.perf_counter() - t_wall,
@@ -294,82 +300,13 @@ def run(*, runs: int = 30, seed: int = 0, ambient_c: float = AMBIENT_C, progress
 
 
 def write_figures(result: dict, out_dir: Path) -> list[Path]:
-    """PNG figures: eco vs normal speed profile with signals (time-space + speed), and the
-    savings bar chart with standard deviations."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The figures of a result (``experiments.figures.eco_driving``), each as a 300 dpi PNG and
+    an SVG: the speed profiles over time and over distance with the signal phases at the stop
+    lines (``figure_data``), and E_eq per trip and the savings with 95 % CIs (``runs``).
+    Returns every file written."""
+    from ecoheat_core.experiments import figures
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    fd = result.get("figure_data")
-    if fd:
-        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True)
-        t_end = max(fd["normal"]["t_s"][-1], fd["eco"]["t_s"][-1])
-        for sg in fd["signals"]:
-            c, g, y, off = sg["cycle_s"], sg["green_s"], sg["yellow_s"], sg["offset_s"]
-            n0 = math.floor((0 - off) / c) - 1
-            for n in range(n0, n0 + int(t_end / c) + 3):
-                t_g = off + n * c
-                for a, b, col in ((t_g, t_g + g, "#2ca02c"), (t_g + g, t_g + g + y, "#ffbf00"),
-                                  (t_g + g + y, t_g + c, "#d62728")):
-                    a, b = max(a, 0.0), min(b, t_end)
-                    if b > a:
-                        ax1.plot([a, b], [sg["position_m"]] * 2, color=col, lw=4, solid_capstyle="butt")
-        ax1.plot(fd["normal"]["t_s"], fd["normal"]["x_m"], color="#7f7f7f", label="normal (SUMO human model)")
-        ax1.plot(fd["eco"]["t_s"], fd["eco"]["x_m"], color="#1f77b4", label="eco (EAD planner)")
-        ax1.set_ylabel("position along corridor (m)")
-        ax1.legend(loc="upper left")
-        ax1.set_title(f"Corridor trip, seed {fd['seed']}: signals (green/yellow/red bars at stop lines)")
-        ax2.plot(fd["normal"]["t_s"], np.asarray(fd["normal"]["v_mps"]) * 2.23694, color="#7f7f7f", label="normal")
-        ax2.plot(fd["eco"]["t_s"], np.asarray(fd["eco"]["v_mps"]) * 2.23694, color="#1f77b4", label="eco")
-        if "optimal" in fd:
-            ax2.plot(fd["optimal"]["t_s"], np.asarray(fd["optimal"]["v_mps"]) * 2.23694, color="#9467bd",
-                     ls="--", lw=1.2, label="DP optimum, drivable")
-        if "optimal_unconstrained" in fd:
-            ax2.plot(fd["optimal_unconstrained"]["t_s"],
-                     np.asarray(fd["optimal_unconstrained"]["v_mps"]) * 2.23694, color="#8c564b",
-                     ls=":", lw=0.8, label="DP optimum, unconstrained")
-        ax2.set_xlabel("time (s)")
-        ax2.set_ylabel("speed (mph)")
-        ax2.legend(loc="upper right")
-        fig.tight_layout()
-        p = out_dir / "eco_driving_speed_profile.png"
-        fig.savefig(p, dpi=120)
-        plt.close(fig)
-        paths.append(p)
-    rows = result.get("runs", [])
-    kinds = ("normal", "eco", "optimal", "optimal_unconstrained")
-    colors = dict(zip(kinds, ("#7f7f7f", "#1f77b4", "#9467bd", "#8c564b")))
-    e = {d: [r["e_eq_mj"] for r in rows if r["driving"] == d] for d in kinds}
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    names = [d for d in kinds if e[d]]
-    ax1.bar([n.replace("optimal_unconstrained", "DP unconstr.").replace("optimal", "DP drivable")
-             for n in names], [np.mean(e[d]) for d in names],
-            yerr=[np.std(e[d], ddof=1) if len(e[d]) > 1 else 0.0 for d in names],
-            color=[colors[d] for d in names], capsize=6)
-    ax1.set_ylabel("E_eq per trip (MJ)")
-    ax1.set_title("Energy per trip (mean +- std)")
-    labels = ["eco-driving", "DP drivable"]
-    vals = [result["saving_pct_mean"], result["optimal_saving_pct"]]
-    errs = [result["saving_pct_std"], result.get("optimal_saving_pct_std", 0.0)]
-    cols = ["#1f77b4", "#9467bd"]
-    if "unconstrained_saving_pct" in result:
-        labels.append("DP unconstr.")
-        vals.append(result["unconstrained_saving_pct"])
-        errs.append(result.get("unconstrained_saving_pct_std", 0.0))
-        cols.append("#8c564b")
-    ax2.bar(labels, vals, yerr=errs, color=cols, capsize=6)
-    ax2.axhline(0, color="k", lw=0.8)
-    ax2.set_ylabel("saving vs normal (%)")
-    ax2.set_title(f"Savings over {len(e['normal'])} trip pairs")
-    fig.tight_layout()
-    p = out_dir / "eco_driving_savings.png"
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    paths.append(p)
-    return paths
+    return figures.eco_driving(result, out_dir)
 
 
 def bench(*, runs: int = 2) -> dict:

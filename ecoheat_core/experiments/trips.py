@@ -37,9 +37,11 @@ def run_keyed(params: RunParams, *, out_dir: str | Path | None = None, key: str 
 
 
 def corridor_params(driving: str, seed: int, *, ambient_c: float = -5.0,
-                    heating: str = "constant", penetration: float = RunParams.penetration) -> RunParams:
+                    heating: str = "constant", penetration: float = RunParams.penetration,
+                    cold_start: bool = False, soak_min: float | None = None) -> RunParams:
     return RunParams(scenario="corridor", driving=driving, seed=seed, ambient_c=ambient_c,
-                     heating=heating, penetration=penetration)
+                     heating=heating, penetration=penetration, cold_start=cold_start,
+                     soak_min=soak_min)
 
 
 def trace_1hz(trace: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -4,10 +4,11 @@ import math
 from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, status
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from ecoheat_core.heating.registry import HEATING_MODES, STRATEGIES
 from ecoheat_core.loop.scenarios import DRIVING_MODES, NAMED_SCENARIOS, SCENARIOS
+from ecoheat_core.vehicle.plant import SOAK_MAX_MIN
 from ecoheat_server.deps import SessionDep, TokenDep
 from ecoheat_server.session import SessionError
 from ecoheat_server.sources import SourceUnavailable
@@ -37,8 +38,29 @@ class SessionRequest(BaseModel):
     driving: DrivingName | None = Field(default=None, description=_listing(DRIVING_MODES, DRIVING_MODES.get))
     seed: int | None = Field(default=None, ge=0, le=2**31 - 1)
     speedup: float | None = Field(default=None, gt=0.0, le=100.0)
+    cold_start: bool | None = Field(
+        default=None, description="sim: start cold (coolant, engine and cabin at ambient); "
+                                  "clears soak_min")
+    soak_min: float | None = Field(
+        default=None, ge=0.0, le=SOAK_MAX_MIN,
+        description="sim: start after this many minutes parked from warm; clears cold_start")
 
-    @field_validator("ambient_c", "speedup")
+    @model_validator(mode="after")
+    def _one_start(self):
+        if self.cold_start and self.soak_min is not None:
+            raise ValueError("cold_start and soak_min exclude each other")
+        return self
+
+    def run_changes(self) -> dict:
+        """The run parameters this request changes (a start condition replaces the other)."""
+        changes = self.model_dump(exclude={"action"}, exclude_none=True)
+        if "soak_min" in changes:
+            changes["cold_start"] = False
+        elif changes.get("cold_start"):
+            changes["soak_min"] = None
+        return changes
+
+    @field_validator("ambient_c", "speedup", "soak_min")
     @classmethod
     def _finite(cls, v: float | None) -> float | None:
         if v is not None and not math.isfinite(v):
@@ -60,7 +82,7 @@ class SessionResponse(BaseModel):
                         413: {"description": "body too large"}})
 def post_session(req: SessionRequest, session: SessionDep, _: TokenDep) -> SessionResponse:
     """Start, stop or reset the run (bearer token required)."""
-    changes = req.model_dump(exclude={"action"}, exclude_none=True)
+    changes = req.run_changes()
     if req.action == "stop" and changes:
         raise HTTPException(422,
                             detail="stop takes no run parameters")

@@ -148,6 +148,31 @@ def load_profile(spec: str):
         raise CliError(f"--profile {spec}: {exc}") from None
 
 
+# ---------------------------------------------------------------- --cold-start / --soak-min
+COLD_START_HELP = ("start cold: coolant, engine and cabin at ambient (a car parked overnight); "
+                   "default: warm (the plant's calibrated warm state)")
+SOAK_MIN_HELP = ("start after M minutes parked from the warm state (Newton cooling of the coolant "
+                 "through the block loss, docs/calibration.md); 0 = warm")
+ColdStart = typing.Annotated[bool, typer.Option("--cold-start", help=COLD_START_HELP)]
+SoakMin = typing.Annotated[float | None, typer.Option(
+    "--soak-min", metavar="M", show_default=False, help=SOAK_MIN_HELP)]
+
+
+def start_conditions(cold_start: bool = False, soak_min: float | None = None) -> dict:
+    """The run parameters of ``--cold-start`` / ``--soak-min`` (``RunParams.cold_start``,
+    ``RunParams.soak_min``); ``CliError`` naming the flag on a bad value."""
+    from ecoheat_core.vehicle.plant import SOAK_MAX_MIN
+
+    if soak_min is not None:
+        if cold_start:
+            raise CliError("--cold-start and --soak-min exclude each other (a cold start is a "
+                           "full soak)")
+        if not (soak_min >= 0.0 and soak_min <= SOAK_MAX_MIN):  # NaN fails both
+            raise CliError(f"--soak-min {soak_min:g} outside 0..{SOAK_MAX_MIN:.0f} minutes "
+                           "(a week parked is a cold start)")
+    return {"cold_start": bool(cold_start), "soak_min": None if soak_min is None else float(soak_min)}
+
+
 # ---------------------------------------------------------------- progress
 QUIET_HELP = "no progress bar (there is none either when stderr is not a terminal)"
 

@@ -39,6 +39,16 @@ def command(
         "--runs", show_default=False,
         help="number of seeded trips (pairs) where the experiment takes it")] = None,
     seed: Annotated[int, typer.Option("--seed", help="first seed")] = 0,
+    penetration: Annotated[float | None, typer.Option(
+        "--penetration", show_default=False,
+        help="eco-driving, combined: connected share of the corridor's traffic, (0, 1] "
+             "[default: 0.3]")] = None,
+    cold_start: Annotated[bool, typer.Option(
+        "--cold-start", help=common.COLD_START_HELP + "; eco-heating: its cold-start trip set "
+                             "(or the --profile trip) only")] = False,
+    soak_min: Annotated[float | None, typer.Option(
+        "--soak-min", metavar="M", show_default=False,
+        help=common.SOAK_MIN_HELP + " (eco-driving, combined)")] = None,
     json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
     out: Annotated[Path | None, typer.Option(
         "--out", metavar="DIR", show_default=False,
@@ -80,13 +90,33 @@ def _progress(args) -> bool:
 def _call(name: str, args) -> dict:
     mod = importlib.import_module(EXPERIMENTS[name][0])
     progress = _progress(args)
+    if args.seed < 0:
+        raise CliError(f"--seed {args.seed} must be >= 0")
+    penetration = getattr(args, "penetration", None)
+    if penetration is not None:
+        if not (0.0 < penetration <= 1.0):  # NaN fails too
+            raise CliError(f"--penetration {penetration:g} outside (0, 1]")
+        if name not in ("eco-driving", "combined"):
+            raise CliError(f"--penetration applies to eco-driving and combined, not {name}")
+    start = common.start_conditions(getattr(args, "cold_start", False),
+                                    getattr(args, "soak_min", None))
     if name == "queue-error":
+        if start["cold_start"] or start["soak_min"] is not None:
+            raise CliError("--cold-start/--soak-min do not apply to queue-error (no plant)")
         return mod.run(seed=args.seed, progress=progress)
     # with --out, every trip writes its tick log under OUT/ticks/ (each replays with `ecoheat replay`)
     kw = {"seed": args.seed, "progress": progress, "out_dir": args.out}
     if name == "eco-heating":
         if args.runs is not None:
             raise CliError("eco-heating takes no --runs (its pairs are the ambient temperatures)")
+        if start["soak_min"] is not None:
+            raise CliError("eco-heating takes no --soak-min: its comfort warm-up is defined for a "
+                           "warm start (100 s) and a cold start (until constant heating's cabin "
+                           "reaches 18 C); use --cold-start")
+        if start["cold_start"]:
+            kw["cold_start"] = True
+            if not args.profile:
+                kw["sets"] = ("cold-start",)
         if args.profile:
             prof = common.load_profile(args.profile)  # the same choices and errors as simulate's
             kw["profile"] = (prof.t_s, prof.v_mps)
@@ -100,8 +130,11 @@ def _call(name: str, args) -> dict:
         raise CliError("--profile applies to eco-heating only")
     if args.runs is not None:
         if args.runs < 1:
-            raise CliError("--runs must be >= 1")
+            raise CliError(f"--runs {args.runs} must be >= 1")
         kw["runs"] = args.runs
+    if penetration is not None:
+        kw["penetration"] = penetration
+    kw.update(start)
     return mod.run(**kw)
 
 

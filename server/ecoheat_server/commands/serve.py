@@ -53,6 +53,8 @@ def command(
     driving: Annotated[Driving, typer.Option(
         "--driving", help="driving: " + _listing(DRIVING_MODES, DRIVING_MODES.get))] = "eco",
     seed: Annotated[int, typer.Option("--seed", help="driver model (and corridor traffic) seed")] = 0,
+    cold_start: common.ColdStart = False,
+    soak_min: common.SoakMin = None,
     scenario: Annotated[Scenario, typer.Option(
         "--scenario", help="scenario: " + _listing(
             NAMED_SCENARIOS, lambda n: SCENARIOS[n][1]))] = "corridor",
@@ -154,6 +156,13 @@ def build(args):
         raise CliError("--speedup must be in (0, 100]")
     if not (-40 <= args.ambient_c <= 40):
         raise CliError("--ambient-c must be within -40..40 C")
+    if args.seed < 0:
+        raise CliError(f"--seed {args.seed} must be >= 0")
+    start = common.start_conditions(getattr(args, "cold_start", False),
+                                    getattr(args, "soak_min", None))
+    if mode != "sim" and (start["cold_start"] or start["soak_min"] is not None):
+        raise CliError("--cold-start/--soak-min apply to --mode sim (a replay starts where its "
+                       "log did; a live car where it is)")
     replay_log = None
     if mode == "live" and args.speedup != 1.0:
         raise CliError("--speedup applies to sim and replay only (live runs in real time)")
@@ -161,7 +170,7 @@ def build(args):
                        heating=args.heating,
                        driving=args.driving, seed=args.seed, speedup=args.speedup,
                        can_interface=args.can_interface, can_channel=args.can_channel,
-                       can_sim=args.can_sim, v2i_feed=args.v2i_feed)
+                       can_sim=args.can_sim, v2i_feed=args.v2i_feed, **start)
     try:
         if args.replay:
             replay_log = read_ticklog(args.replay)

@@ -48,6 +48,8 @@ def command(
             f"{n}: {STRATEGIES[n].description}" for n in HEATING_MODES))] = "constant",
     ambient_c: Annotated[float, typer.Option("--ambient-c", help="ambient temperature, C")] = -8.0,
     seed: Annotated[int, typer.Option("--seed", help="driver (and traffic) seed")] = 0,
+    cold_start: common.ColdStart = False,
+    soak_min: common.SoakMin = None,
     json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
     out: Annotated[Path | None, typer.Option(
         "--out", metavar="DIR", show_default=False,
@@ -67,11 +69,11 @@ def register(sub) -> None:
     common.argparse_register(sub, NAME, command, SHORT_HELP, run)
 
 
-def _profile_params(args, prof, label):
+def _profile_params(args, prof, label, start):
     from ecoheat_core.loop.run import profile_params
 
     return profile_params(prof.t_s, prof.v_mps, ambient_c=args.ambient_c, heating=args.heating,
-                          seed=args.seed, label=label, can_sim=args.can)
+                          seed=args.seed, label=label, can_sim=args.can, **start)
 
 
 def build_params(args):
@@ -80,15 +82,19 @@ def build_params(args):
 
     if not math.isfinite(args.ambient_c) or not -40 <= args.ambient_c <= 45:
         raise CliError(f"--ambient-c {args.ambient_c} outside -40..45 C")
+    if args.seed < 0:
+        raise CliError(f"--seed {args.seed} must be >= 0")
+    start = common.start_conditions(getattr(args, "cold_start", False),
+                                    getattr(args, "soak_min", None))
     if args.driving is not None and args.profile is not None:
         raise CliError("--profile and --driving cannot be used together (--driving is a corridor "
                        "trip)")
     if args.driving is not None:
         return RunParams(scenario="corridor", driving=args.driving, ambient_c=args.ambient_c,
-                         heating=args.heating, seed=args.seed, can_sim=args.can), None
+                         heating=args.heating, seed=args.seed, can_sim=args.can, **start), None
     spec = args.profile or "city"
     prof = common.load_profile(spec)
-    return _profile_params(args, prof, str(spec)), prof
+    return _profile_params(args, prof, str(spec), start), prof
 
 
 def write_trace_csv(path: Path, trace: dict) -> None:
@@ -105,6 +111,10 @@ def format_summary(s: dict) -> str:
     truth = s.get("plant_truth") or {}
     lines = [f"trip: {s['distance_m'] / 1000:.2f} km in {s['duration_s']:.0f} s at {s['ambient_c']:+.1f} C, "
              f"heating {s['heating']}"]
+    init = s.get("initial_state")
+    if init:
+        lines.append(f"  start           {init['start']:>8}   (coolant {init['coolant_c']:.1f} C, "
+                     f"cabin {init['cabin_c']:.1f} C, SOC {init['soc']:.3f})")
     lines.append(f"  fuel            {s['fuel_g']:8.1f} g   ({s['l_per_100km']:.2f} L/100 km, {s['fuel_mj']:.2f} MJ)")
     lines.append(f"  E_eq            {s['e_eq_mj']:8.2f} MJ  (SOC {s['soc_start']:.3f} -> {s['soc_end']:.3f})")
     lines.append(f"  E_DAHE          {s['e_dahe_mj']:8.2f} MJ")
@@ -161,6 +171,9 @@ def run(args) -> int:
             raise CliError(str(exc)) from None
     s = trip.summary
     s["profile"] = params.profile if params.scenario == "profile" else f"corridor-{params.driving}"
+    initial = getattr(trip.source, "initial_state", None)
+    if callable(initial):  # as in the tick log's header
+        s["initial_state"] = initial()
     if out is not None:
         try:
             (out / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
