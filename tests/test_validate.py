@@ -262,10 +262,51 @@ def test_quick_validation_meets_the_paper_cases(quick):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known gap: the plant's warm city driving is too efficient: FTP 84.6 mpg "
-                   "(+9.4 %) with the driver model's smoothed wander and position keeping (79.2 before them), "
-                   "so the cold/warm ratio is 1.60; a powertrain matter, outside the thermal calibration "
-                   "(docs/calibration.md)")
+@pytest.mark.xfail(strict=True, reason="known gap: the plant's warm city driving is too efficient: FTP 85.0 mpg "
+                   "(+10 %) with a dynamometer driver inside the EPA speed tolerance (86.1 on the exact "
+                   "trace), so the cold/warm ratio is 1.60; the earlier 77-79 mpg came from the engine "
+                   "forced on for heat with the HVAC off and from a driver outside the tolerance; a "
+                   "powertrain matter, outside the thermal calibration (docs/calibration.md)")
 def test_quick_validation_meets_the_warm_ftp_and_ratio_targets(quick):
     assert quick["ftp_mpg"] == pytest.approx(77.3, rel=0.05)
     assert quick["cold_warm_fuel_ratio"] == pytest.approx(77.3 / 55.4, abs=0.07)
+
+
+# ---------------------------------------------------------------- the dynamometer driver
+def _ramp_schedule():
+    t = np.arange(0.0, 61.0)
+    return validate(t, np.minimum(t * 0.5, 20.0), source="ramp")
+
+
+@pytest.mark.parametrize("excursion_s, within", [(1.5, True), (2.5, False)])
+def test_speed_tolerance_allows_excursions_shorter_than_2_s(excursion_s, within):
+    """40 CFR 86.115: 2 mph beyond the schedule's extremes within 1 s; excursions of less than
+    2 s allowed. A trace 1 m/s (2.24 mph) above a 20 m/s cruise is outside the band, so it is
+    within tolerance only when it lasts less than 2 s."""
+    sched = _ramp_schedule()
+    t = np.arange(0.1, 60.0 + 1e-9, 0.1)
+    v = np.interp(t, sched.t_s, sched.v_mps)
+    bump = (t > 50.0) & (t <= 50.0 + excursion_s + 1e-9)
+    v = np.where(bump, v + 1.0, v)
+    r = V.trace_tolerance({"t_s": t, "v_mps": v}, sched)
+    assert r["longest_excursion_s"] == pytest.approx(excursion_s, abs=0.11)
+    assert r["within"] is within
+    assert r["max_abs_error_mph"] == pytest.approx(1.0 / 0.44704, rel=1e-6)
+    # 1.5 mph above the schedule is inside the band however long it lasts
+    r2 = V.trace_tolerance({"t_s": t, "v_mps": np.interp(t, sched.t_s, sched.v_mps) + 1.5 * 0.44704}, sched)
+    assert r2["share_outside"] == 0.0 and r2["within"] is True
+
+
+def test_epa_tests_are_driven_within_the_speed_tolerance_and_the_advice_driver_is_not():
+    """The EPA tests' dynamometer driver stays inside the procedure's band on the UDDS; the
+    loop's default driver (the paper's advice follower, with its personal wander) leaves it for
+    seconds at a time, which would void a dynamometer test."""
+    udds = profile_by_name_or_path("udds")
+    dyno = V._trip(udds, 24.0, OFF, seed=0, cold_start=True)
+    tol = V.trace_tolerance(dyno.trace, udds)
+    assert tol["within"] and tol["mean_abs_error_mph"] < 0.5
+    assert dyno.trace["position_m"][-1] == pytest.approx(udds.distance_m(), rel=0.005)
+    rp = profile_params(udds.t_s, udds.v_mps, ambient_c=24.0, heating="constant", seed=0, cold_start=True)
+    advice = run_trip(rp, heating=OFF, record_trace=True)
+    tol_advice = V.trace_tolerance(advice.trace, udds)
+    assert not tol_advice["within"] and tol_advice["share_outside"] > 0.1

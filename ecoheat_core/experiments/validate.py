@@ -47,7 +47,8 @@ import numpy as np
 from ecoheat_core import energy
 from ecoheat_core.heating.constant import ConstantHeating
 from ecoheat_core.loop import TICK_S
-from ecoheat_core.loop.run import profile_params, run_trip
+from ecoheat_core.loop.run import TickLoop, TripFailed, make_sim_source, make_stack, profile_params, run_trip
+from ecoheat_core.loop.summary import plant_truth
 from ecoheat_core.profiles import (CITY_FAMILY_SIZE, FTP_BAG1_END_S, FTP_SOAK_S, Profile, standstills,
                                    city_family, profile_by_name_or_path, validate)
 from ecoheat_core.units import MILE_M, mpg
@@ -67,6 +68,19 @@ WARM_AMBIENT_C = 24.0  # 75 F: the FTP's and HWFET's nominal test temperature (2
 COLD_AMBIENT_C = -6.7  # 20 F
 FTP_BAG_WEIGHTS = (0.43, 0.57)  # cold-start (bags 1+2), hot-start (bags 3+2)
 FUEL_ECONOMY_SEED = 0  # driver seed of the EPA tests (a dynamometer driver follows the trace)
+# The EPA tests' driver: a dynamometer driver, who follows the schedule within the procedure's
+# speed tolerance (40 CFR 86.115, cited from memory: within 2 mph of the highest / lowest point
+# of the trace within 1 s of the given time; excursions beyond it allowed for less than 2 s
+# each). The loop's default driver (the paper's advice follower, ``driver.ADVICE``, with its
+# personal speed wander) is outside that tolerance on the UDDS 30 % of the time (1.46 mph mean
+# absolute error, 7.5 mph worst, seed 0) and would void the test. Here: the same driver model
+# without the personal wander, closing the speed error faster (gain 2 /s) on a shorter look-ahead
+# (0.5 s): on the UDDS 0.32 mph mean absolute error, 2.2 mph worst, no excursion beyond the
+# tolerance band of 2 s or more (``trace_tolerance`` reports it per test).
+SPEED_TOLERANCE_MPH = 2.0
+SPEED_TOLERANCE_WINDOW_S = 1.0
+SPEED_EXCURSION_MAX_S = 2.0
+DYNO_DRIVER = {"wander_std_mps": 0.0, "gain_per_s": 2.0, "lookahead_s": 0.5}
 
 # HVAC off (the FTP's and HWFET's condition): blower off, setpoint at LO. Passed to the loop as a
 # controller object (its commands carry mode "constant"): such a trip is not replayable from its
@@ -167,11 +181,65 @@ def _density(vehicle_params) -> float:
     return (vehicle_params or load_vehicle_params()).powertrain.fuel_density_kg_per_l
 
 
+@dataclass
+class _TestRun:
+    """A dynamometer test phase: its summary (with the plant's truth) and the plant's trace."""
+
+    summary: dict
+    trace: dict
+
+
+def dyno_driver(seed: int = FUEL_ECONOMY_SEED):
+    """The dynamometer driver of the EPA tests (``DYNO_DRIVER``)."""
+    import dataclasses
+
+    from ecoheat_core.vehicle.driver import ADVICE, DriverModel
+
+    return DriverModel(seed=seed, params=dataclasses.replace(ADVICE, **DYNO_DRIVER))
+
+
 def _trip(profile: Profile, ambient_c: float, hvac, *, seed: int, vehicle_params=None, **start):
-    """One trip of a test through the loop, with the plant's trace."""
+    """One phase of a test through the product loop (the stack, the simulated car's source, the
+    tick loop), the car driven by the dynamometer driver; with the plant's trace."""
     rp = profile_params(profile.t_s, profile.v_mps, ambient_c=ambient_c, heating="constant",
                         seed=seed, label=profile.name, **start)
-    return run_trip(rp, heating=hvac, vehicle_params=vehicle_params, record_trace=True)
+    stack, scenario = make_stack(rp, heating=hvac)
+    source = make_sim_source(rp, scenario, vehicle_params=vehicle_params, record_trace=True)
+    source.driver = dyno_driver(seed)
+    loop = TickLoop(params=rp, stack=stack, source=source)
+    loop.run()
+    if loop.state == "failed":
+        raise TripFailed(loop.error)
+    summary = loop.trip.summary()
+    summary["plant_truth"] = plant_truth(source.trace, TICK_S)
+    return _TestRun(summary=summary, trace=source.trace)
+
+
+def trace_tolerance(trace: dict, profile: Profile) -> dict:
+    """The driven speed against the schedule's tolerance band (40 CFR 86.115, cited from memory:
+    2 mph above the highest and below the lowest point of the schedule within 1 s of the given
+    time). Returns the mean absolute and the worst speed error against the schedule (mph), the
+    share of time outside the band and the longest excursion beyond it (s; the procedure allows
+    excursions of less than 2 s)."""
+    t = np.asarray(trace["t_s"], float)
+    v = np.asarray(trace["v_mps"], float)
+    tt = np.arange(0.0, float(profile.t_s[-1]) + 1e-9, TICK_S)
+    vv = np.interp(tt, profile.t_s, profile.v_mps)
+    k = int(round(SPEED_TOLERANCE_WINDOW_S / TICK_S))
+    pad = np.pad(vv, k, mode="edge")
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * k + 1)
+    tol = SPEED_TOLERANCE_MPH * MILE_M / 3600.0
+    hi = np.interp(t, tt, win.max(axis=1)) + tol
+    lo = np.interp(t, tt, win.min(axis=1)) - tol
+    out = (v > hi + 1e-9) | (v < lo - 1e-9)
+    longest = run = 0
+    for o in out:
+        run = run + 1 if o else 0
+        longest = max(longest, run)
+    err = (v - np.interp(t, profile.t_s, profile.v_mps)) * 3600.0 / MILE_M
+    return {"mean_abs_error_mph": float(np.mean(np.abs(err))), "max_abs_error_mph": float(np.max(np.abs(err))),
+            "share_outside": float(np.mean(out)), "longest_excursion_s": longest * TICK_S,
+            "within": bool(longest * TICK_S < SPEED_EXCURSION_MAX_S)}
 
 
 def _last(trace: dict, col: str) -> float:
@@ -210,6 +278,7 @@ def ftp(ambient_c: float, hvac, *, seed: int = FUEL_ECONOMY_SEED, vehicle_params
     hot = _trip(bag3_profile, ambient_c, hvac, seed=seed, vehicle_params=vehicle_params,
                 coolant0_c=coolant_soak, cabin0_c=cabin_soak, soc0=_last(tr, "soc"))
     bag3 = _whole(hot.trace, hot.summary["soc_start"])
+    tolerance = {"bags_1_2": trace_tolerance(tr, udds), "bag_3": trace_tolerance(hot.trace, bag3_profile)}
     rho = _density(vehicle_params)
     d = (bag1.distance_m, bag2.distance_m, bag3.distance_m)
     raw = _weighted_mpg(bag1.fuel_g, bag2.fuel_g, bag3.fuel_g, *d, rho)
@@ -226,6 +295,7 @@ def ftp(ambient_c: float, hvac, *, seed: int = FUEL_ECONOMY_SEED, vehicle_params
                  "cabin_after_c": cabin_soak},
         "heat_forced_engine_on_s": pt_c["heat_forced_engine_on_s"] + pt_h["heat_forced_engine_on_s"],
         "engine_on_s": cold.summary["engine_on_s"] + hot.summary["engine_on_s"],
+        "speed_tolerance": tolerance,
     }
 
 
@@ -243,7 +313,7 @@ def hwfet(ambient_c: float, hvac, *, seed: int = FUEL_ECONOMY_SEED, vehicle_para
     return {"mpg": _mpg(ph.corrected_fuel_g, ph.distance_m, rho),
             "mpg_uncorrected": _mpg(ph.fuel_g, ph.distance_m, rho), "nec_share": ph.nec_share,
             "ambient_c": ambient_c, "hvac": {"tsp_c": hvac.tsp_c, "w_bl_pct": hvac.w_bl_pct},
-            "test": ph.as_dict(),
+            "test": ph.as_dict(), "speed_tolerance": trace_tolerance(test.trace, cycle),
             "heat_forced_engine_on_s": test.summary["plant_truth"]["heat_forced_engine_on_s"]}
 
 
