@@ -16,7 +16,8 @@ from ecoheat_server.settings import MIN_TOKEN_CHARS, Settings, SettingsError
 
 FIELDS = ("host", "port", "token", "max_body_bytes", "send_timeout_s", "ws_max_message_bytes",
           "max_clients", "runs_dir", "web_dir", "allowed_hosts", "ws_connects_per_s",
-          "ws_connect_burst")
+          "ws_connect_burst", "max_clients_per_addr", "ws_idle_timeout_s", "loop_process",
+          "v2i_allow", "v2i_key")
 
 
 @pytest.fixture(autouse=True)

@@ -1,8 +1,9 @@
-"""The churn benchmark (slow): a real server (uvicorn, in a subprocess) with the paced loop; 200
-clients connecting and disconnecting as fast as they are let, 2 that never read, and one
-healthy tablet whose frames are measured. Prints the figures; asserts only what holds on any
-machine (the timing targets are benchmark figures, not timed tests: on a 2-core box the load
-generator itself takes a core)."""
+"""The churn benchmark (slow): a real server (uvicorn as ``ecoheat serve`` configures it, in a
+subprocess; the tick loop in its own process) with the paced loop; 200 clients connecting and
+disconnecting as fast as they are let, 2 that never read, and one healthy tablet whose frames
+are measured. Prints the figures; asserts only what holds on any machine (the timing targets
+are benchmark figures, not timed tests: on a 2-core box the load generator itself takes a
+core). ``scripts/bench_faults.py`` runs ``churn_benchmark`` for its figures."""
 
 from __future__ import annotations
 
@@ -55,18 +56,28 @@ print(json.dumps(counts))
 """
 
 
-def churn_benchmark(tmp_path, *, duration_s=10.0, churners=200, rate=None, burst=None) -> dict:
+ADMIT_ALL = {"max_clients": 1000, "max_clients_per_addr": 1000, "ws_connects_per_s": 100000.0,
+             "ws_connect_burst": 100000}  # caps high enough to admit every client
+
+
+def churn_benchmark(tmp_path, *, duration_s=10.0, churners=200, limits: dict | None = None,
+                    warmup_s: float = 1.5) -> dict:
+    """Run the benchmark; ``limits``: Settings overrides (``ADMIT_ALL``; ``None``: the
+    defaults). The jitter figures are the server's window (the last 60 s of ticks): a run of
+    >= 60 s measures the churn alone."""
     port = _free_port()
-    limits = "" if rate is None else f", ws_connects_per_s={rate}, ws_connect_burst={burst}"
+    overrides = repr(dict(limits or {}))
     code = f"""
 import sys; sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'server')!r}]
 import uvicorn
 from ecoheat_server.app import create_app
+from ecoheat_server.commands import serve
 from ecoheat_server.settings import Settings
 from ecoheat_server.sources import RunParams
-app = create_app(Settings(port={port}, runs_dir={str(tmp_path)!r}, max_clients=1000{limits}),
-                 params=RunParams(scenario="default", heating="eco", can_sim=True))
-uvicorn.run(app, host="127.0.0.1", port={port}, log_level="error", ws_max_size=65536)
+settings = Settings(port={port}, runs_dir={str(tmp_path)!r}, **{overrides})
+app = create_app(settings, params=RunParams(scenario="default", heating="eco", can_sim=True))
+sock = serve.listen_socket("127.0.0.1", {port})
+uvicorn.Server(serve.uvicorn_config(app, settings, level="error")).run(sockets=[sock])
 """
     srv = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE)
     base, url = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}/ws/advisory"
@@ -90,7 +101,7 @@ uvicorn.run(app, host="127.0.0.1", port={port}, log_level="error", ws_max_size=6
 
         h = threading.Thread(target=healthy, daemon=True)
         h.start()
-        time.sleep(1.5)
+        time.sleep(warmup_s)
         stalled = []
         for _ in range(2):  # handshake, then never read a byte
             s = socket.create_connection(("127.0.0.1", port))
@@ -124,19 +135,22 @@ uvicorn.run(app, host="127.0.0.1", port={port}, log_level="error", ws_max_size=6
             "healthy_frames": len(mine), "healthy_max_gap_ms": round(1e3 * max(gaps), 1),
             "healthy_skipped": sum(b[1] - a[1] - 1 for a, b in zip(mine, mine[1:])),
             "status_s": round(status_s, 3), "clients": counts, "refused": st["refused"],
-            "duration_s": duration_s}
+            "send_delay_ms_p99": st["broadcast"]["send_delay_ms_p99"],
+            "stalled_dropped": st["broadcast"]["clients_dropped_for_timeout"]
+            + st["refused"].get("ws_idle", 0), "duration_s": duration_s}
 
 
-def test_churn_with_the_default_rate_limit(tmp_path):
+def test_churn_with_the_default_limits(tmp_path):
     r = churn_benchmark(tmp_path)
     print("\nchurn, default limits:", json.dumps(r))
-    assert r["refused"].get("ws_rate", 0) > 0 and r["clients"]["accepted"] > 0
+    # 200 clients from one address: the per-address cap turns most away, the rate limit the rest
+    assert r["refused"].get("ws_per_addr", 0) > 0 and r["clients"]["accepted"] > 0
     assert r["healthy_frames"] >= 0.8 * 10 * r["duration_s"]  # the tablet kept streaming
     assert r["status_s"] < 2.0
 
 
 def test_churn_with_caps_high_enough_to_admit_every_client(tmp_path):
-    r = churn_benchmark(tmp_path, rate=100000.0, burst=100000)
+    r = churn_benchmark(tmp_path, limits=ADMIT_ALL)
     print("\nchurn, every client admitted:", json.dumps(r))
-    assert r["refused"].get("ws_rate", 0) == 0
+    assert r["refused"].get("ws_rate", 0) == 0 and r["refused"].get("ws_per_addr", 0) == 0
     assert r["healthy_frames"] >= 0.5 * 10 * r["duration_s"]

@@ -232,3 +232,68 @@ def test_without_the_assets_package_docs_are_off_and_say_why(tmp_path, monkeypat
         assert r.status_code == 404 and "no CDN" in r.json()["detail"]
         assert c.get("/openapi.json").status_code == 200
         assert c.get("/redoc").status_code == 404
+
+
+# ------------------------------------------------------------------ per-address cap, idle timeout
+def test_connections_per_address_are_capped_and_counted(tmp_path):
+    settings = Settings(runs_dir=tmp_path, max_clients_per_addr=2)
+    with TestClient(create_app(settings, autostart=False), base_url=BASE) as c:
+        with c.websocket_connect(WS_URL), c.websocket_connect(WS_URL):
+            with pytest.raises(WebSocketDenialResponse) as exc:
+                with c.websocket_connect(WS_URL):
+                    pass
+            assert exc.value.status_code == 429
+            assert "Retry-After" in exc.value.headers or "retry-after" in exc.value.headers
+        with c.websocket_connect(WS_URL):  # the address's slots are free again
+            pass
+        refused = c.get("/api/status").json()["refused"]
+        assert refused["ws_per_addr"] == 1 and "ws_rate" not in refused
+
+
+def test_per_address_cap_default_comes_from_the_settings():
+    assert Settings().max_clients_per_addr == 8 and Settings().ws_idle_timeout_s == 20.0
+    assert Settings(max_clients_per_addr=3).max_clients_per_addr == 3
+    with pytest.raises(ValueError):
+        Settings(max_clients_per_addr=0)
+
+
+def test_a_websocket_that_answers_no_ping_is_closed_by_the_idle_timeout(tmp_path):
+    """A client that completes the handshake and then neither reads nor answers the keepalive
+    ping is closed (and counted ``ws_idle``). Bounded wait, no timing assert."""
+    import socket
+    import threading
+
+    import uvicorn
+
+    from ecoheat_server.commands import serve
+
+    sock = serve.listen_socket("127.0.0.1", 0)
+    port = sock.getsockname()[1]
+    settings = Settings(port=port, runs_dir=tmp_path, ws_idle_timeout_s=1.0)
+    app = create_app(settings, autostart=False)
+    server = uvicorn.Server(serve.uvicorn_config(app, settings, level="error"))
+    th = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    th.start()
+    try:
+        for _ in range(100):
+            if server.started:
+                break
+            time.sleep(0.1)
+        s = socket.create_connection(("127.0.0.1", port), timeout=15)
+        s.sendall((f"GET /ws/advisory HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket"
+                   f"\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                   f"Sec-WebSocket-Version: 13\r\n\r\n").encode())
+        got = b""
+        while b"\r\n\r\n" not in got:
+            got += s.recv(1024)
+        assert b" 101 " in got.split(b"\r\n", 1)[0]
+        while True:  # read (a ping arrives) but never answer: the server gives up and closes
+            chunk = s.recv(4096)
+            if not chunk:
+                break
+        s.close()
+        assert app.state.refused["ws_idle"] == 1
+    finally:
+        server.should_exit = True
+        th.join(10)
+        sock.close()

@@ -7,6 +7,8 @@ import dataclasses
 import math
 import uuid
 
+import can
+
 import pytest
 
 from ecoheat_core.heating.constant import ConstantHeating
@@ -24,7 +26,10 @@ class TwoDegreesWarmer(ConstantHeating):
         return HvacCommand(t_s=state.t_s, tsp_c=25.0, w_bl_pct=55.0, mode="eco")
 
 
-def drive(n_ticks: int, *, stack_alive=lambda k: True, heating=None):
+def drive(n_ticks: int, *, stack_alive=lambda k: True, heating=None, publish=None):
+    """The car and the stack over a virtual CAN bus for ``n_ticks``; ``publish(car, state, k)``
+    replaces the car's ``car.publish(state)`` (fault injection: silence, a stale counter, a bad
+    CRC). Returns ``[(input, output)]``, the car's overrides, the plant."""
     channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
     params = RunParams(mode="live", can_interface="virtual", can_channel=channel)
     car = CanVehicleLink.open("virtual", channel)
@@ -42,7 +47,11 @@ def drive(n_ticks: int, *, stack_alive=lambda k: True, heating=None):
             overrides.append(ov)
             if k > 0:
                 plant.step(0.1, 0.5, ov.command if ov.active else own)
-            car.publish(dataclasses.replace(plant.sensors(), t_s=t))
+            state = dataclasses.replace(plant.sensors(), t_s=t)
+            if publish is None:
+                car.publish(state)
+            else:
+                publish(car, state, k)
             if stack_alive(k):
                 inp = src.read(k, t, last)
                 last = stack.step(inp)
@@ -223,3 +232,115 @@ def test_live_drive_is_logged_to_blf(tmp_path):
     ids = {m.arbitration_id for m in log.messages}
     assert len(ids) >= 3  # vehicle frames received and HVAC commands sent
     assert any(not m.is_rx for m in log.messages)
+
+
+# ---------------------------------------------------------------- CAN faults, end to end
+FAULT_TICK = 50  # the fault starts here (5 s of good data before)
+
+
+def faulty_publisher(fault: str, from_k: int = FAULT_TICK):
+    """``drive``'s ``publish`` for a fault from tick ``from_k`` on: ``silence`` (no frames),
+    ``stale_counter`` (each frame's last good copy sent again: its counter repeats),
+    ``bad_crc`` (a data byte flipped, so the CRC-8 no longer matches)."""
+    last: dict[int, can.Message] = {}
+
+    def publish(car, state, k):
+        if k < from_k:
+            if fault == "stale_counter":  # keep the good frames, to repeat them
+                for msg in car.encoder.encode(state, extras={
+                        "hvac_override_active": car.override.active,
+                        "hvac_watchdog_tripped": car.override.watchdog_tripped}):
+                    last[msg.arbitration_id] = msg
+                    car._send(msg, state.t_s)
+                return
+            return car.publish(state)
+        if fault == "silence":
+            return
+        if fault == "stale_counter":
+            for msg in last.values():
+                car._send(msg, state.t_s)
+            return
+        for msg in car.encoder.encode(state):
+            data = bytearray(msg.data)
+            data[0] ^= 0x5A
+            car._send(can.Message(arbitration_id=msg.arbitration_id, data=bytes(data),
+                                  is_extended_id=msg.is_extended_id), state.t_s)
+
+    return publish
+
+
+def fault_response(fault: str, n_ticks: int = 80) -> dict:
+    """Drive with a CAN fault: ticks from its start to the first flagged fallback output, the
+    tablet frame of that tick (``valid``/``reasons``), and whether the car's own HVAC is back."""
+    from ecoheat_server.runtime import build_frame
+
+    outs, overrides, _ = drive(n_ticks, publish=faulty_publisher(fault))
+    first = next((k for k, (inp, out) in enumerate(outs)
+                  if k >= FAULT_TICK and not out.valid), None)
+    frame = None
+    if first is not None:
+        inp, out = outs[first]
+        frame = build_frame(seq=1, mode="live", inp=inp, out=out, extra={}, tick_unix_s=0.0)
+    return {"fault": fault, "fault_tick": FAULT_TICK,
+            "ticks_to_fallback": None if first is None else first - FAULT_TICK,
+            "valid_before": all(out.valid for _, out in outs[FAULT_TICK - 10:FAULT_TICK]),
+            "tablet_valid": None if frame is None else frame["valid"],
+            "tablet_reasons": None if frame is None else frame["reasons"],
+            "hvac_fallback": None if first is None else outs[first][1].hvac.mode,
+            "car_override_at_end": overrides[-1].active}
+
+
+@pytest.mark.parametrize("fault", ["silence", "stale_counter", "bad_crc"])
+def test_can_faults_give_a_flagged_fallback_and_the_car_its_own_hvac(fault):
+    r = fault_response(fault)
+    assert r["valid_before"], r
+    assert r["ticks_to_fallback"] is not None, r  # flagged (how soon: scripts/bench_faults.py)
+    assert r["tablet_valid"] is False and r["tablet_reasons"], r
+    assert r["car_override_at_end"] is False, r  # the override released: the car's own HVAC
+
+
+# ---------------------------------------------------------------- serve --v2i-allow / key file
+def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path):
+    """``serve --v2i-allow CIDR`` (repeatable) and ``--v2i-key-file`` reach the live feed in the
+    loop's process; the key is in no status."""
+    import argparse
+
+    from ecoheat_server.commands import serve
+
+    parser = argparse.ArgumentParser()
+    serve.add_arguments(parser)
+    key = tmp_path / "v2i.key"
+    key.write_text("a-shared-key-for-the-feed\n")
+    args = parser.parse_args(["--mode", "live", "--can-interface", "virtual", "--can-channel",
+                              f"ecoheat-test-{uuid.uuid4().hex[:8]}", "--v2i-feed",
+                              "127.0.0.1:0", "--no-rerun", "--runs-dir", str(tmp_path),
+                              "--no-start", "--v2i-key-file", str(key)])
+    args.v2i_allow = ["10.1.0.0/16", "192.0.2.7"]  # typer's repeatable option gives a list
+    app, settings = serve.build(args)
+    sess = app.state.session
+    assert settings.v2i_allow == ["10.1.0.0/16", "192.0.2.7"]
+    try:
+        sess.start()
+        feed = sess.runtime.source.v2i_feed
+        st = feed.stats()
+        assert st["allow"] == ["10.1.0.0/16", "192.0.2.7/32"] and st["authenticated"] is True
+        assert "a-shared-key" not in repr(sess.status()) and "a-shared-key" not in repr(st)
+    finally:
+        sess.close()
+
+
+def test_serve_refuses_a_bad_v2i_cidr_and_a_missing_key_file(tmp_path):
+    import argparse
+
+    from ecoheat_server.commands import serve
+    from ecoheat_server.errors import CliError
+
+    parser = argparse.ArgumentParser()
+    serve.add_arguments(parser)
+    args = parser.parse_args(["--no-rerun", "--runs-dir", str(tmp_path), "--no-start"])
+    args.v2i_allow = ["10.1.0.0/33"]
+    with pytest.raises(CliError, match="v2i_allow"):
+        serve.build(args)
+    args.v2i_allow, args.v2i_key_file = None, str(tmp_path / "nope.key")
+    with pytest.raises(CliError, match="v2i-key-file"):
+        serve.build(args)

@@ -5,13 +5,16 @@ broadcaster binding and the tick thread.
 Around every request (outermost first): ``SecurityHeaders`` (CSP, nosniff, no framing, no
 referrer on every HTTP response), ``HostGuard`` (a Host header outside the allow-list gets 400,
 HTTP and websocket alike: the DNS-rebinding guard; a state-changing request from another
-Origin gets 403), ``BodyLimit`` (413). Refusals are counted in ``app.state.refused``."""
+Origin gets 403), ``BodyLimit`` (413), ``ClientGuard`` (websocket connections per client
+address, 429). Refusals are counted in ``app.state.refused``; so are the websockets that
+uvicorn's keepalive closes for idleness (``idle_ws_protocol``, ``ws_idle``)."""
 
 from __future__ import annotations
 
 import asyncio
 import collections
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -168,6 +171,59 @@ class HostGuard:
         return await self.app(scope, receive, send)
 
 
+class ClientGuard:
+    """ASGI middleware: at most ``max_per_addr`` websocket connections at once from one client
+    address (429 with Retry-After beyond, counted ``ws_per_addr``), before the route (and its
+    global cap and rate limit) sees the connection."""
+
+    RETRY_AFTER_S = 5.0
+
+    def __init__(self, app, max_per_addr: int, refused: collections.Counter) -> None:
+        self.app = app
+        self.max_per_addr = int(max_per_addr)
+        self.refused = refused
+        self.per_addr: collections.Counter = collections.Counter()
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "websocket":
+            return await self.app(scope, receive, send)
+        client = scope.get("client")
+        addr = client[0] if client else ""
+        if self.per_addr[addr] >= self.max_per_addr:
+            self.refused["ws_per_addr"] += 1
+            return await ws.deny(WebSocket(scope, receive, send), 429, ws.CLOSE_TRY_LATER,
+                                 f"too many connections from this address (at most "
+                                 f"{self.max_per_addr})", self.RETRY_AFTER_S)
+        self.per_addr[addr] += 1
+        try:
+            return await self.app(scope, receive, send)
+        finally:
+            self.per_addr[addr] -= 1
+            if self.per_addr[addr] <= 0:
+                del self.per_addr[addr]
+
+
+def idle_ws_protocol(refused: collections.Counter):
+    """uvicorn's websocket protocol (websockets sans-I/O) counting, in ``refused["ws_idle"]``,
+    the connections its keepalive closes: no pong within ``ws_ping_timeout`` of a ping (a
+    client that never reads, or is gone). ``None`` when that protocol is not available (uvicorn
+    then picks its own; the timeout still applies, uncounted)."""
+    try:
+        from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
+    except ImportError:
+        return None
+    if not callable(getattr(WebSocketsSansIOProtocol, "keepalive_timeout", None)):
+        return None
+
+    class IdleCountingWebSocketProtocol(WebSocketsSansIOProtocol):
+        def keepalive_timeout(self) -> None:
+            if not (self.close_sent or self.transport.is_closing()):
+                refused["ws_idle"] += 1
+            super().keepalive_timeout()
+
+    return IdleCountingWebSocketProtocol
+
+
 # ---------------------------------------------------------------- 422, never 500
 def json_safe(x):
     """Non-finite floats as the strings "NaN" / "Infinity" / "-Infinity" (JSON has no such
@@ -285,15 +341,21 @@ def recover_runs(runs_dir: str | Path, *, newest: int = RECOVER_NEWEST,
 def create_app(settings: Settings | None = None, *, params: RunParams | None = None,
                replay_log: TickLog | None = None, autostart: bool = True,
                log_path=None, rerun: bool = False, rerun_connect: str | None = None,
-               rerun_save=None, recover: bool = True) -> FastAPI:
+               rerun_save=None, recover: bool = True, isolate: bool | None = None) -> FastAPI:
     """Build the app. ``autostart``: start the run when the server starts (``ecoheat serve``);
-    ``recover``: first repair what a crash cut in the newest runs (``recover_runs``)."""
+    ``recover``: first repair what a crash cut in the newest runs (``recover_runs``);
+    ``isolate``: the tick loop in a process of its own (default: ``settings.loop_process``)."""
     settings = settings or Settings.from_env()
     params = params or RunParams()
     broadcaster = Broadcaster(send_timeout_s=settings.send_timeout_s)
+    key = getattr(settings, "v2i_key", None)
     sess = Session(params=params, broadcaster=broadcaster, runs_dir=settings.runs_dir,
                    replay_log=replay_log, log_path=log_path, rerun=rerun,
-                   rerun_connect=rerun_connect, rerun_save=rerun_save)
+                   rerun_connect=rerun_connect, rerun_save=rerun_save,
+                   v2i_allow=getattr(settings, "v2i_allow", None),
+                   v2i_key=key.get_secret_value() if key is not None else None,
+                   isolate=getattr(settings, "loop_process", False) if isolate is None
+                   else isolate)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -305,10 +367,11 @@ def create_app(settings: Settings | None = None, *, params: RunParams | None = N
         broadcaster.bind(asyncio.get_running_loop())
         if autostart:
             sess.start()
+        gc.freeze()  # what start-up made is permanent: full collections stay short under churn
         try:
             yield
         finally:
-            sess.stop()
+            sess.close()  # stops the run (and the loop's process)
             broadcaster.bind(None)  # type: ignore[arg-type]
 
     app = FastAPI(title="ecoheat advisory server", version=__version__, lifespan=lifespan,
@@ -329,6 +392,8 @@ def create_app(settings: Settings | None = None, *, params: RunParams | None = N
     add_docs(app)
     if settings.web_dir.is_dir():
         app.mount("/", StaticFiles(directory=settings.web_dir, html=True), name="web")
+    app.add_middleware(ClientGuard, max_per_addr=getattr(settings, "max_clients_per_addr", 8),
+                       refused=refused)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(HostGuard, settings=settings, refused=refused)
     app.add_middleware(SecurityHeaders)  # outermost: on every response, refusals included

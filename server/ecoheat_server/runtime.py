@@ -92,9 +92,10 @@ def make_stack(params: RunParams) -> tuple[AdvisoryStack, Scenario]:
 
 
 def make_source(params: RunParams, *, scenario: Scenario | None = None,
-                replay_log: TickLog | None = None):
+                replay_log: TickLog | None = None, v2i_allow=None, v2i_key: str | None = None):
     """The input source of ``params.mode``: the loop's simulated car (through the CAN codec on a
-    virtual bus with ``can_sim``), a recorded log, or the car over CAN."""
+    virtual bus with ``can_sim``), a recorded log, or the car over CAN (with the V2I feed's
+    sender allow-list ``v2i_allow`` and HMAC key ``v2i_key``; ``None``: the feed's defaults)."""
     if params.mode == "sim":
         scenario = scenario or load_scenario(params)
         bridge = None
@@ -116,7 +117,7 @@ def make_source(params: RunParams, *, scenario: Scenario | None = None,
             raise SourceUnavailable("replay mode needs a tick log (--replay LOG)")
         return ReplaySource(replay_log)
     if params.mode == "live":
-        return LiveSource(params)
+        return LiveSource(params, v2i_allow=v2i_allow, v2i_key=v2i_key)
     raise SourceUnavailable(f"unknown mode {params.mode!r} (known: sim, replay, live)")
 
 

@@ -9,7 +9,7 @@ import math
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, SecretStr, ValidationError, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 ENV_PREFIX = "ECOHEAT_"
@@ -56,6 +56,21 @@ class Settings(BaseSettings):
                                                              "second (sustained rate)")
     ws_connect_burst: int = Field(40, gt=0, description="websocket connections accepted at once "
                                                         "above the sustained rate")
+    max_clients_per_addr: int = Field(8, gt=0, description="most tablets connected at once from "
+                                                           "one client address")
+    ws_idle_timeout_s: float = Field(20.0, gt=0, description="a tablet that answers no "
+                                     "websocket ping for this long (one that never reads) is "
+                                     "closed: a ping every half of it, the pong due within the "
+                                     "other half")
+    loop_process: bool = Field(True, description="run the tick loop in a process of its own "
+                               "(no web work can take its GIL); false: a thread of the server")
+    v2i_allow: Annotated[list[str] | None, NoDecode] = Field(
+        None, description="live V2I feed: sender networks read (CIDRs; `serve --v2i-allow`); "
+                          "unset: loopback only. In the environment comma-separated")
+    v2i_key: SecretStr | None = Field(
+        None, description="live V2I feed: shared HMAC-SHA256 key of the datagrams (environment, "
+                          "`.env` or `serve --v2i-key-file`, never the command line); unset: "
+                          "no authentication")
 
     @field_validator("token", mode="before")
     @classmethod
@@ -64,6 +79,28 @@ class Settings(BaseSettings):
             return None  # an empty ECOHEAT_TOKEN is the same as none
         if isinstance(v, str) and len(v) < MIN_TOKEN_CHARS:
             raise ValueError(f"{TOKEN_ENV} is shorter than {MIN_TOKEN_CHARS} characters")
+        return v
+
+    @field_validator("v2i_key", mode="before")
+    @classmethod
+    def _key_rule(cls, v):
+        if v is None or (isinstance(v, str) and v.strip() == ""):
+            return None
+        return v
+
+    @field_validator("v2i_allow", mode="before")
+    @classmethod
+    def _cidr_list(cls, v):
+        if isinstance(v, str):
+            v = [a for a in v.replace(" ", ",").split(",") if a]
+        if v is not None:
+            import ipaddress
+
+            for a in v:
+                try:
+                    ipaddress.ip_network(str(a), strict=False)
+                except ValueError:
+                    raise ValueError(f"{a!r} is not an address or CIDR") from None
         return v
 
     @field_validator("allowed_hosts", mode="before")
@@ -79,7 +116,7 @@ class Settings(BaseSettings):
             return [h.strip() for h in text.split(",") if h.strip()]
         return v
 
-    @field_validator("send_timeout_s", "ws_connects_per_s")
+    @field_validator("send_timeout_s", "ws_connects_per_s", "ws_idle_timeout_s")
     @classmethod
     def _finite(cls, v: float) -> float:
         if not math.isfinite(v):

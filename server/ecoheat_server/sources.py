@@ -16,9 +16,12 @@ class LiveSource:
     then falls back); an invalid HVAC command releases the override, so the car's own HVAC
     setting is in force. V2I comes from a UDP feed (``v2i_feed``, ``ecoheat_server.v2i_feed``)
     when one is configured; a tick without news carries ``v2i=None`` (the planner keeps the last
-    SPaT and judges its age)."""
+    SPaT and judges its age). ``v2i_allow`` (CIDRs) and ``v2i_key`` (the HMAC key) go to the
+    feed; ``None``: its defaults (``ECOHEAT_V2I_ALLOW`` / ``ECOHEAT_V2I_KEY``, else loopback, no
+    authentication)."""
 
-    def __init__(self, params: RunParams, *, link=None, v2i_feed=None) -> None:
+    def __init__(self, params: RunParams, *, link=None, v2i_feed=None, v2i_allow=None,
+                 v2i_key: str | bytes | None = None) -> None:
         try:
             from ecoheat_server.can import CanBusError, CanStackLink
         except ImportError:
@@ -37,7 +40,7 @@ class LiveSource:
             from ecoheat_server.v2i_feed import UdpV2IFeed, V2IFeedError
 
             try:
-                v2i_feed = UdpV2IFeed(params.v2i_feed)
+                v2i_feed = UdpV2IFeed(params.v2i_feed, allow=v2i_allow, key=v2i_key)
             except V2IFeedError as exc:
                 link.close()
                 raise SourceUnavailable(str(exc)) from None

@@ -72,6 +72,14 @@ def command(
         "--v2i-feed", metavar="HOST:PORT",
         help="live mode: receive V2I (SPaT, BSMs, loop events) as JSON datagrams on this UDP "
              "address")] = None,
+    v2i_allow: Annotated[list[str] | None, typer.Option(
+        "--v2i-allow", metavar="CIDR", show_default=False,
+        help="live mode: read V2I datagrams only from this sender network (repeatable) "
+             "[default: loopback only, or ECOHEAT_V2I_ALLOW]")] = None,
+    v2i_key_file: Annotated[str | None, typer.Option(
+        "--v2i-key-file", metavar="FILE", show_default=False,
+        help="live mode: the V2I datagrams' shared HMAC-SHA256 key, read from this file (or "
+             "ECOHEAT_V2I_KEY; never on the command line)")] = None,
     log: Annotated[str | None, typer.Option(
         "--log", metavar="PATH", show_default=False,
         help="tick log path [default: RUNS_DIR/<time>-<mode>.jsonl]")] = None,
@@ -129,6 +137,23 @@ def listen_socket(host: str, port: int, sndbuf_bytes: int = SNDBUF_BYTES) -> soc
     return s
 
 
+MAX_KEY_FILE_BYTES = 4096
+
+
+def read_key_file(path: str) -> str:
+    """The V2I HMAC key from a file (its text, surrounding whitespace stripped)."""
+    try:
+        p = Path(path)
+        if p.stat().st_size > MAX_KEY_FILE_BYTES:
+            raise CliError(f"--v2i-key-file {path}: larger than {MAX_KEY_FILE_BYTES} bytes")
+        key = p.read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CliError(f"--v2i-key-file {path}: cannot read it ({exc})") from None
+    if not key:
+        raise CliError(f"--v2i-key-file {path}: empty")
+    return key
+
+
 def build(args):
     """Validate the options and build the app (raises ``CliError`` on user errors). Returns
     ``(app, settings)``; the settings hold the address to listen on."""
@@ -138,8 +163,15 @@ def build(args):
     from ecoheat_server.sources import RunParams, SourceUnavailable
     from ecoheat_core.loop.ticklog import TickLogError, read_ticklog, sidecar
 
+    v2i_allow = getattr(args, "v2i_allow", None) or None
+    if isinstance(v2i_allow, str):  # the argparse form of the option: one value
+        v2i_allow = [v2i_allow]
+    v2i_allow = list(v2i_allow) if v2i_allow else None
+    key_file = getattr(args, "v2i_key_file", None)
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port),
-                                   ("runs_dir", Path(args.runs_dir) if args.runs_dir else None))
+                                   ("runs_dir", Path(args.runs_dir) if args.runs_dir else None),
+                                   ("v2i_allow", v2i_allow),
+                                   ("v2i_key", read_key_file(key_file) if key_file else None))
                  if v is not None}
     try:
         settings = Settings.from_env(**overrides)  # the CLI's options over ECOHEAT_* and .env
@@ -182,7 +214,9 @@ def build(args):
             make_stack(params_from_header(replay_log.header))
         else:
             _, scenario = make_stack(params)
-            probe = make_source(params, scenario=scenario)  # live mode says what it needs here
+            key = settings.v2i_key.get_secret_value() if settings.v2i_key is not None else None
+            probe = make_source(params, scenario=scenario, v2i_allow=settings.v2i_allow,
+                                v2i_key=key)  # live mode says what it needs here
             close = getattr(probe, "close", None)
             if close is not None:  # live: the bus opens; release it until the run starts
                 close(0.0)
@@ -207,14 +241,22 @@ def build(args):
 
 
 def uvicorn_config(app, settings, *, level: str | None = None):
-    """uvicorn's configuration: our address, the CLI's log level and handler, websocket size cap."""
+    """uvicorn's configuration: our address, the CLI's log level and handler, websocket size cap,
+    the websocket idle timeout (a keepalive ping every ``ws_idle_timeout_s / 2``; no pong within
+    as long again closes the connection, counted ``refused["ws_idle"]``)."""
     import uvicorn
 
+    from ecoheat_server.app import idle_ws_protocol
+
     level = level or common.current_level()
+    idle = float(getattr(settings, "ws_idle_timeout_s", 20.0))
+    refused = getattr(getattr(app, "state", None), "refused", None)
+    proto = idle_ws_protocol(refused) if refused is not None else None
     return uvicorn.Config(app, host=settings.host, port=settings.port, log_level=level,
                           log_config=common.uvicorn_log_config(level),
                           access_log=level == "debug" or level == "info",
-                          ws_max_size=64 * 1024, lifespan="on")
+                          ws_max_size=64 * 1024, lifespan="on", ws=proto or "auto",
+                          ws_ping_interval=idle / 2, ws_ping_timeout=idle / 2)
 
 
 def run(args) -> int:
