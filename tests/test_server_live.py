@@ -294,7 +294,10 @@ def fault_response(fault: str, n_ticks: int = 80) -> dict:
 def test_can_faults_give_a_flagged_fallback_and_the_car_its_own_hvac(fault):
     r = fault_response(fault)
     assert r["valid_before"], r
-    assert r["ticks_to_fallback"] is not None, r  # flagged (how soon: scripts/bench_faults.py)
+    assert r["ticks_to_fallback"] is not None, r
+    # a corrupt frame is seen at once (the decoder distrusts its frame until a good one comes);
+    # silence only once the DBC's 500 ms frame timeout has passed (5 ticks), then at once
+    assert r["ticks_to_fallback"] <= (2 if fault != "silence" else 5 + 2), r
     assert r["tablet_valid"] is False and r["tablet_reasons"], r
     assert r["car_override_at_end"] is False, r  # the override released: the car's own HVAC
 

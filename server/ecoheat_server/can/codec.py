@@ -214,12 +214,14 @@ def _timeouts(db, names: Iterable[str], overrides: Mapping[str, float] | None) -
 @dataclass(frozen=True, kw_only=True, slots=True)
 class DecodedState:
     """A VehicleState plus why it is invalid: ``stale`` lists the fields older than their
-    timeout (or never received); ``extras`` holds informational signals (see EXTRA_SIGNALS)."""
+    timeout (or never received); ``corrupt`` the frames whose latest arrival failed a check
+    (frame name -> drop reason); ``extras`` holds informational signals (see EXTRA_SIGNALS)."""
 
     state: VehicleState
     stale: tuple[str, ...]
     extras: dict
     reason: str = ""
+    corrupt: dict = field(default_factory=dict)
 
 
 class VehicleStateDecoder:
@@ -228,7 +230,10 @@ class VehicleStateDecoder:
     ``feed(msg, t_s=None)`` with ``t_s`` the reception time in s (default ``msg.timestamp``);
     ``state(t_s)`` / ``snapshot(t_s)`` build the record at time ``t_s``: ``valid=False`` if any
     field is older than its frame's timeout (DBC ``EhTimeoutMs``, overridable per frame with
-    ``timeouts_s={"EH_Thermal": 2.0}``). Never-received floats are NaN (and the state invalid).
+    ``timeouts_s={"EH_Thermal": 2.0}``), or if the latest arrival of a state frame failed a check
+    (DLC, checksum, counter, range: the sender or the path is faulty now, so the values it sent
+    before are not trusted either) until a good frame of it arrives. Silence is seen at the
+    timeout; a corrupt frame at once. Never-received floats are NaN (and the state invalid).
     """
 
     def __init__(self, db=None, *, timeouts_s: Mapping[str, float] | None = None,
@@ -242,6 +247,7 @@ class VehicleStateDecoder:
             self._routes[m.message].append((key, m.signal, m.to_si))
         self._values: dict[str, float | bool] = {}
         self._frame_t: dict[str, float] = {}
+        self._corrupt: dict[str, str] = {}  # frame -> reason its latest arrival was dropped
 
     @property
     def stats(self) -> DecoderStats:
@@ -256,6 +262,9 @@ class VehicleStateDecoder:
             for key, sig, to_si in self._routes[name]:
                 self._values[key] = to_si(values[sig])
             self._frame_t[name] = t
+            self._corrupt.pop(name, None)
+        elif name is not None and outcome in DROP_REASONS and outcome != "not_data":
+            self._corrupt[name] = outcome
         return outcome
 
     def feed_many(self, msgs: Iterable[can.Message]) -> int:
@@ -276,6 +285,7 @@ class VehicleStateDecoder:
 
     def snapshot(self, t_s: float) -> DecodedState:
         stale = self.stale_signals(t_s)
+        corrupt = dict(self._corrupt)
         v = self._values
         nan = math.nan
         state = VehicleState(
@@ -293,11 +303,16 @@ class VehicleStateDecoder:
             tsp_c=v.get("tsp_c", nan),
             w_bl_pct=v.get("w_bl_pct", nan),
             position_m=v.get("position_m", nan),
-            valid=not stale,
+            valid=not stale and not corrupt,
         )
         extras = {k: v[k] for k in EXTRA_SIGNALS if k in v}
-        reason = f"stale CAN signals: {', '.join(stale)}" if stale else ""
-        return DecodedState(state=state, stale=stale, extras=extras, reason=reason)
+        why = []
+        if stale:
+            why.append(f"stale CAN signals: {', '.join(stale)}")
+        if corrupt:
+            why.append("corrupt CAN frames: " + ", ".join(f"{n} ({r})" for n, r in sorted(corrupt.items())))
+        return DecodedState(state=state, stale=stale, extras=extras, reason="; ".join(why),
+                            corrupt=corrupt)
 
     def state(self, t_s: float) -> VehicleState:
         return self.snapshot(t_s).state
