@@ -4,7 +4,9 @@ shows the stale indicator when the server stops sending, and reconnects by itsel
 portrait / landscape, tablet and 1080p car-screen viewports, lays out without horizontal overflow
 with every control on screen and tappable, the instruction as the largest text of the speed panel,
 an mph / km/h toggle and night mode from prefers-color-scheme. Screenshots: artifacts/browser/ and
-artifacts/tablet-<viewport>.png."""
+artifacts/tablet-<viewport>.png; at every viewport, during a slow-down and during a stop at a red
+light: artifacts/tablet-<viewport>-slow-down.png and -stop.png (real frames of the server's
+simulated corridor drive, picked at those moments and fed to the page over its websocket)."""
 
 from __future__ import annotations
 
@@ -284,6 +286,130 @@ def test_layout_at_phone_tablet_and_car_viewports(fast_server):
                 assert text.startswith("slow to " if kind == "slow_down" else "stop"), text
             countdowns_true(page)
             ctx.close()
+        finally:
+            browser.close()
+    assert errors == []
+
+
+# ---------------------------------------------------------------- a slow-down and a stop
+class _FrameSink:
+    """A TickLoop sink building every tick's websocket frame as the server does (one
+    InstructionFilter for the run: the 2 s hold)."""
+
+    def __init__(self):
+        from ecoheat_server.advice import InstructionFilter
+        from ecoheat_server.runtime import build_frame
+
+        self.build, self.filter, self.frames = build_frame, InstructionFilter(), []
+
+    def tick(self, k, inp, out, extra):
+        self.frames.append(self.build(seq=len(self.frames) + 1, mode="sim", inp=inp, out=out,
+                                      extra=extra, tick_unix_s=0.0,
+                                      instruction_filter=self.filter))
+
+    def close(self, reason):
+        pass
+
+
+@pytest.fixture(scope="module")
+def drive_frames():
+    """Every frame of the drive ``ecoheat serve --scenario corridor --driving eco`` simulates
+    (its defaults: eco heating, -5 C, seed 0), free-running instead of paced."""
+    from ecoheat_core.loop.params import RunParams
+    from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
+
+    params = RunParams(scenario="corridor", driving="eco", heating="eco", ambient_c=-5.0, seed=0)
+    stack, scen = make_stack(params)
+    sink = _FrameSink()
+    TickLoop(params=params, stack=stack, source=make_sim_source(params, scen),
+             sinks=(sink,)).run()
+    return sink.frames
+
+
+STANDSTILL_MPS = 0.1  # at rest: the page shows 0 (advice.STOPPED_MPS is 0.3)
+
+
+def _moment(frames, pred) -> int:
+    """The middle frame of the longest run of consecutive frames for which ``pred`` holds."""
+    best, start = (0, None), None
+    for i, f in enumerate(frames + [None]):
+        if f is not None and pred(f):
+            start = i if start is None else start
+        elif start is not None:
+            best = max(best, (i - start, start), key=lambda b: b[0])
+            start = None
+    n, s0 = best
+    assert n, "the drive never reaches that state"
+    return s0 + n // 2
+
+
+def _slowing(f) -> bool:
+    ins = f["instruction"]
+    return (f["preview_valid"] and ins["kind"] == "slow_down" and f["speed_mps"] is not None
+            and ins["target_mps"] is not None and f["speed_mps"] - ins["target_mps"] > 0.9)
+
+
+def _stopped_at_red(f) -> bool:
+    return (f["preview_valid"] and f["instruction"]["kind"] in ("stop", "wait")
+            and f["speed_mps"] is not None and f["speed_mps"] < STANDSTILL_MPS
+            and bool(f["signals"]) and f["signals"][0]["state"] == "red")
+
+
+def test_slow_down_and_stop_at_every_viewport(fast_server, drive_frames):
+    """At each viewport, the page during a slow-down and during a stop at a red light: real
+    frames of the simulated drive (the 10 s before the moment, so that the chart's trail is
+    the drive's), sent over the page's websocket (Playwright routes it: the server's own
+    paced run is not shown). Screenshots artifacts/tablet-<viewport>-slow-down.png / -stop.png."""
+    from playwright.sync_api import sync_playwright
+
+    frames = drive_frames
+    moments = {"slow-down": _moment(frames, _slowing), "stop": _moment(frames, _stopped_at_red)}
+    out = ARTIFACTS.parent
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    for state, i in moments.items():  # the frames shown, for the record
+        (ARTIFACTS / f"frame-{state}.json").write_text(json.dumps(frames[i], indent=1) + "\n")
+    errors: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        try:
+            for name, (w, h) in VIEWPORTS.items():
+                ctx = browser.new_context(viewport={"width": w, "height": h},
+                                          color_scheme="dark" if name == "car-1080p" else "light")
+                page = ctx.new_page()
+                page.on("pageerror", lambda e: errors.append(str(e)))
+                routes = []
+                page.route_web_socket(re.compile(r".*/ws/advisory$"), routes.append)  # mocked
+                page.goto(fast_server + "/", wait_until="domcontentloaded")
+                page.wait_for_selector('body[data-connected="1"]', timeout=10000)
+                ws = routes[-1]
+                for state, i in moments.items():
+                    lead = frames[max(0, i - 100):i + 1]  # 10 s at 10 Hz
+                    for f in lead:
+                        ws.send(json.dumps(f))
+                    page.wait_for_function(f"document.body.dataset.seq === '{lead[-1]['seq']}'",
+                                           timeout=10000)
+                    ws.send(json.dumps(lead[-1]))  # fresh: the screenshot is not stale
+                    page.wait_for_selector('body[data-stale="0"]', timeout=5000)
+                    rep = layout_report(page)
+                    kind = page.get_attribute("#instruction", "data-kind")
+                    text = rep["instruction"]
+                    page.screenshot(path=str(out / f"tablet-{name}-{state}.png"))
+                    assert rep["scrollWidth"] <= rep["innerWidth"], (name, state, rep)
+                    assert all(b["inside"] and b["tappable"] for b in rep["buttons"]), (name, rep)
+                    assert INSTRUCTION.match(text), (name, state, text)
+                    speed = page.inner_text("#speed")
+                    lamp = page.get_attribute("#siglist li:first-child .lamp", "class")
+                    if state == "slow-down":
+                        assert kind == "slow_down" and text.startswith("slow to "), (name, text)
+                        target = float(text.split()[2])
+                        assert float(speed) > target, (name, speed, text)
+                    else:
+                        assert kind in ("stop", "wait") and text.startswith(("stop", "wait")), \
+                            (name, text)
+                        assert speed == "0", (name, speed)
+                        assert "red" in lamp.split(), (name, lamp)
+                    countdowns_true(page)
+                ctx.close()
         finally:
             browser.close()
     assert errors == []

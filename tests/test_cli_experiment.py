@@ -14,3 +14,11 @@ def test_bad_experiment_arguments_exit_2(tmp_path, capsys):
     assert main(["experiment", "eco-driving", "--runs", "0"]) == 2
     assert main(["experiment", "combined", "--profile", "city"]) == 2
     assert "eco-heating only" in capsys.readouterr().err
+
+
+def test_a_grid_naming_an_unknown_experiment_exits_2(tmp_path, capsys):
+    g = tmp_path / "g.toml"
+    g.write_text('[sweep]\nexperiment = "moon"\n[axes]\nseed = [0]\n')
+    assert main(["sweep", str(g), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert f"{g}:2:" in err and "eco-driving" in err

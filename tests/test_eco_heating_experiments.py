@@ -9,7 +9,7 @@ import pytest
 from ecoheat_core.experiments import combined, eco_heating as eh
 from ecoheat_core.loop.run import replay_ticklog
 from ecoheat_core.loop.ticklog import read_ticklog
-from ecoheat_core.profiles import city_profile
+from ecoheat_core.profiles import city_profile, write_profile
 from ecoheat_core.profiles import default_profile_arrays as default_profile
 
 LHV_J_PER_KG = 43.0e6  # gasoline (the paper's E_eq)
@@ -73,7 +73,10 @@ def test_eco_heating_run_shape_figures_and_replay(tmp_path):
     assert set(r["targets"]) >= {"better_mode", "saving_city_family_le_m5_pct",
                                  "heat_idle_fuel_avoided_pct"}
     paths = eh.write_figures(r, tmp_path)
-    assert len(paths) == 5 and all(q.stat().st_size > 1000 for q in paths)
+    # five figures, each as a PNG and an SVG (experiments.figures), none empty
+    pngs = sorted(q.stem for q in paths if q.suffix == ".png")
+    assert len(pngs) == 5 and pngs == sorted(q.stem for q in paths if q.suffix == ".svg")
+    assert all(q.stat().st_size > 1000 for q in paths)
 
 
 def _pair(group, saving, ok, idle_c, idle_e):
@@ -109,7 +112,10 @@ def test_combined_with_injected_trips(tmp_path):
                            (16.0, 30.0, 5.0)])
     eco = city_profile([(14.0, 40.0, 20.0), (14.0, 30.0, 40.0), (14.0, 40.0, 70.0),
                         (14.0, 30.0, 5.0)], accel_mps2=0.8, decel_mps2=0.8)
-    trips = lambda d, s: (normal.t_s, normal.v_mps) if d == "normal" else (eco.t_s, eco.v_mps)  # noqa: E731
+    trips = {}
+    for d, prof in (("normal", normal), ("eco", eco)):  # the grid's trips are data: files
+        trips[d] = tmp_path / f"{d}.csv"
+        write_profile(trips[d], prof.t_s, prof.v_mps)
     r = combined.run(runs=1, trips=trips, out_dir=tmp_path)
     row = r["runs"][0]
     json.dumps(r)

@@ -12,12 +12,15 @@ Eco-heating counts at parity only (``heating.comfort.parity`` with ``unequal_len
 differ in length, so the mean delivered power E_DAHE / trip time is compared), eco + eco heating
 against eco + constant heating of the same seed. The combined saving is reported over all runs
 and over the runs at parity. ``trips`` replaces the corridor by given profiles (tests).
+
+The experiment is a grid (``sweep/grids/combined.toml``: the four cases x seeds), run by the
+sweep's machinery; ``EXPERIMENT`` is its spec (each trip's record, ``aggregate`` from the rows to
+the result), which ``run()`` and ``ecoheat sweep`` both use.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable
 
 import numpy as np
 
@@ -27,22 +30,6 @@ CASES = {"normal_constant": ("normal", "constant"), "eco_constant": ("eco", "con
 KEPT = ("e_eq_mj", "fuel_g", "e_dahe_mj", "heat_forced_engine_on_s", "cabin_c_mean", "distance_m",
         "duration_s")
 HEATING_OF = {"eco_eco": "", "eco_predictive": "predictive_"}  # case -> key prefix
-
-
-def _trip(driving: str, heating: str, seed: int, ambient_c: float, trips, out_dir, *,
-          penetration: float = 0.3, start: dict | None = None):
-    from ecoheat_core.experiments.trips import corridor_params, run_keyed
-    from ecoheat_core.loop.run import profile_params
-
-    start = start or {}
-    if trips is None:
-        params = corridor_params(driving, seed, ambient_c=ambient_c, heating=heating,
-                                 penetration=penetration, **start)
-    else:
-        t, v = trips(driving, seed)
-        params = profile_params(t, v, ambient_c=ambient_c, heating=heating, seed=seed,
-                                label=f"given-{driving}", **start)
-    return run_keyed(params, out_dir=out_dir, record_trace=True)
 
 
 def _case_figures(run, comfort_from_s: float | None) -> dict:
@@ -60,25 +47,97 @@ def _case_figures(run, comfort_from_s: float | None) -> dict:
     return out
 
 
-def run_case_set(seed: int, ambient_c: float, trips=None, out_dir=None, *,
-                 penetration: float = 0.3, start: dict | None = None) -> dict:
-    """The four cases of one seed and ambient (one row; ``error`` instead if a trip fails).
-    Comfort counts after the warm-up: 100 s from a warm start; from a cold start or a partial
-    soak, once eco + constant heating's cabin first reaches the floor
-    (``heating.comfort.warmup_end_s``)."""
-    from ecoheat_core.heating.comfort import parity, warmup_end_s
+def _case_of(task) -> str:
+    key = (task.get("driving"), task.get("heating"))
+    for case, dh in CASES.items():
+        if dh == key:
+            return case
+    raise ValueError(f"combined: no case is driving {key[0]} with heating {key[1]}")
 
-    start = start or {}
-    try:
-        runs = {key: _trip(driving, heating, seed, ambient_c, trips, out_dir,
-                           penetration=penetration, start=start)
-                for key, (driving, heating) in CASES.items()}
-        ref = runs["eco_constant"].trace
-        t_from = warmup_end_s(bool(start.get("cold_start")) or start.get("soak_min") is not None,
-                              ref["t_s"], ref["cabin_c"])
-        e = {key: _case_figures(r, t_from) for key, r in runs.items()}
-    except Exception as exc:  # one broken seed must not lose the experiment
-        return {"seed": seed, "ambient_c": ambient_c, "error": f"{type(exc).__name__}: {exc}"}
+
+def _warm_start(task) -> bool:
+    return not (bool(task.get("cold_start")) or task.get("soak_min") is not None)
+
+
+class _Experiment:
+    """The combined experiment's spec for the sweep (``sweep.tasks``, ``sweep.run``). Every case
+    depends on eco + constant heating of its seed: comfort counts after the warm-up, 100 s from
+    a warm start; from a cold start or a partial soak, once eco + constant heating's cabin first
+    reaches the floor (``heating.comfort.warmup_end_s``), which its payload carries."""
+
+    name = "combined"
+
+    def record(self, task, run, info: dict, payload) -> dict:
+        from ecoheat_core.heating.comfort import warmup_end_s
+
+        case = _case_of(task)
+        if case == "eco_constant":
+            t_from = warmup_end_s(not _warm_start(task), run.trace["t_s"], run.trace["cabin_c"])
+        elif payload is None or "comfort_from_s" not in payload:
+            raise RuntimeError("the case needs eco + constant heating's warm-up end")
+        else:
+            t_from = payload["comfort_from_s"]
+        return {"case": case, "comfort_from_s": t_from, "figures": _case_figures(run, t_from)}
+
+    def payload(self, task, run, record):
+        if record["case"] == "eco_constant":
+            return {"comfort_from_s": record["comfort_from_s"]}
+        return None
+
+    def aggregate(self, grid, rows: list[dict], meta: dict) -> dict:
+        return aggregate(grid, rows, meta)
+
+    def write_figures(self, result: dict, out_dir) -> list:
+        return write_figures(result, out_dir)
+
+
+EXPERIMENT = _Experiment()
+
+
+def grid(*, runs: int | None = None, seed: int = 0, ambient_c: float | None = None,
+         penetration: float | None = None, cold_start: bool = False,
+         soak_min: float | None = None, trips: dict | None = None):
+    """The experiment's grid (``sweep/grids/combined.toml``) with the CLI's flags as axis
+    overrides. ``trips``: ``{"normal": PROFILE, "eco": PROFILE}`` (built-in names or CSV files)
+    driven instead of the corridor (tests)."""
+    import dataclasses
+
+    from ecoheat_core.sweep.grid import load_grid
+
+    from ecoheat_core.experiments.trips import check_seed_range
+
+    check_seed_range(runs, seed, penetration)
+    g = load_grid("combined")
+    n = runs if runs is not None else len(g.axes["seed"])
+    over = {"seed": range(seed, seed + n), "cold_start": [bool(cold_start)]}
+    for axis, v in (("penetration", penetration), ("ambient_c", ambient_c), ("soak_min", soak_min)):
+        if v is not None:
+            over[axis] = [v]
+    g = g.with_axes(**over)
+    if trips is not None:
+        cases = [{"driving": d, "heating": h, "profile": str(trips[d])} for d, h in CASES.values()]
+        g = dataclasses.replace(g, trip="profile:", depends_on={
+            "driving": "eco", "heating": "constant", "profile": str(trips["eco"])})
+        g = g.with_axes(cases=cases)
+    return g
+
+
+def run(*, runs: int = 10, seed: int = 0, progress: bool = False, trips: dict | None = None,
+        out_dir=None, workers: int | None = None, ambient_c: float = AMBIENT_C,
+        penetration: float = 0.3, cold_start: bool = False, soak_min: float | None = None) -> dict:
+    """``runs`` seeds at ``ambient_c``: the experiment's grid with these settings on the sweep's
+    local executor; the result (``aggregate``). ``trips``: profiles instead of the corridor
+    (``grid``). With ``out_dir`` the sweep's rows and every trip's tick log go there."""
+    from ecoheat_core.sweep.run import run_experiment
+
+    g = grid(runs=runs, seed=seed, ambient_c=ambient_c, penetration=penetration,
+             cold_start=cold_start, soak_min=soak_min, trips=trips)
+    return run_experiment(g, EXPERIMENT, out_dir=out_dir, workers=workers, progress=progress)
+
+
+def _case_row(seed: int, ambient_c: float, e: dict) -> dict:
+    """One seed's row from its four cases' figures: the savings and heating parity."""
+    from ecoheat_core.heating.comfort import parity
 
     def pct(a, b, per_km=False):
         ea, eb = e[a]["e_eq_mj"], e[b]["e_eq_mj"]
@@ -101,39 +160,29 @@ def run_case_set(seed: int, ambient_c: float, trips=None, out_dir=None, *,
     return row
 
 
-class _Case:
-    def __init__(self, trips, out_dir, **kw) -> None:
-        self.trips, self.out_dir, self.kw = trips, out_dir, kw
+def aggregate(grid, rows: list[dict], meta: dict) -> dict:
+    """The result from the grid's rows: per seed its four cases (a seed with a failed trip is
+    listed under ``failed`` with the reason), the savings over the seeds, at parity and not."""
+    from ecoheat_core.experiments.trips import pair_statistics
+    from ecoheat_core.sweep.tasks import record_of
 
-    def __call__(self, item) -> dict:
-        return run_case_set(item[0], item[1], self.trips, self.out_dir, **self.kw)
-
-
-def run(*, runs: int = 10, seed: int = 0, progress: bool = False,
-        trips: Callable[[str, int], tuple] | None = None, out_dir=None,
-        workers: int | None = None, ambient_c: float = AMBIENT_C,
-        ambient_span_c: tuple[float, float] | None = None, penetration: float = 0.3,
-        cold_start: bool = False, soak_min: float | None = None) -> dict:
-    """``runs`` seeds at ``ambient_c`` (or spread over ``ambient_span_c``). ``trips(driving,
-    seed) -> (t_s, v_mps)``: profiles instead of the corridor (then serial: a function is not
-    sent to worker processes)."""
-    import os
-
-    from ecoheat_core.experiments.eco_driving import pair_statistics
-    from ecoheat_core.experiments.trips import pool_map
-
-    if runs < 1:
-        raise ValueError("runs must be >= 1")
-    if ambient_span_c is not None:
-        ambients = np.linspace(*ambient_span_c, runs) if runs > 1 else np.array([ambient_c])
-    else:
-        ambients = np.full(runs, float(ambient_c))
-    items = [(seed + i, float(ambients[i])) for i in range(runs)]
-    workers = 1 if trips is not None else (workers or min(os.cpu_count() or 1, runs))
-    start = {"cold_start": cold_start, "soak_min": soak_min}
-    results = pool_map(_Case(trips, None if out_dir is None else str(out_dir),
-                             penetration=penetration, start=start), items, workers,
-                       progress=progress, desc="combined", unit="run")
+    ambient = float(grid.single("ambient_c"))
+    start = {"cold_start": grid.single("cold_start"), "soak_min": grid.single("soak_min")}
+    seeds = sorted({int(s["seed"]) for s in grid.settings()})
+    by_seed: dict = {}
+    for r in rows:
+        by_seed.setdefault(int(r["seed"]), {})[(r["driving"], r["heating"])] = r
+    results = []
+    for sd in seeds:
+        got = by_seed.get(sd, {})
+        err = next((got[dh]["error"] if dh in got else f"case {case} did not run"
+                    for case, dh in CASES.items() if dh not in got or got[dh]["status"] != "ok"),
+                   None)
+        if err is not None:
+            results.append({"seed": sd, "ambient_c": ambient, "error": err})
+            continue
+        e = {case: record_of(got[dh])["figures"] for case, dh in CASES.items()}
+        results.append(_case_row(sd, ambient, e))
     rows = [r for r in results if "error" not in r]
     failed = [r for r in results if "error" in r]
     if not rows:
@@ -173,6 +222,16 @@ def run(*, runs: int = 10, seed: int = 0, progress: bool = False,
                                   for r in rows if not r[f"{k}parity_ok"]]
                               for m, k in (("eco", ""), ("eco-predictive", "predictive_"))},
             "target_pct": 19.0,
-            "config": {"runs": runs, "seed": seed, "scenario": "given" if trips else "corridor",
-                       "ambients_c": [float(a) for a in ambients], "workers": workers,
-                       "penetration": penetration, "start": start}}
+            "config": {"runs": len(seeds), "seed": seeds[0],
+                       "scenario": "given" if grid.trip.startswith("profile") else "corridor",
+                       "ambients_c": [ambient] * len(seeds), "workers": meta.get("workers"),
+                       "penetration": grid.single("penetration"), "start": start}}
+
+
+def write_figures(result: dict, out_dir) -> list:
+    """The combined saving and its decomposition (eco-driving alone, eco-heating alone), means
+    with 95 % CIs over the runs, the paper's target beside (``experiments.figures``), as a
+    300 dpi PNG and an SVG. Returns the files written."""
+    from ecoheat_core.experiments import figures
+
+    return figures.combined_savings(result, out_dir)

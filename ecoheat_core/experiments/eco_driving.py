@@ -7,7 +7,14 @@ the *unconstrained* one (``planner.dp.optimal_profile``), each driven by the sam
 plant as a profile trip. The driving alone is measured: at 20 C (``AMBIENT_C``) with
 ``constant`` heating (there is no "off" mode in ``heating.registry``), whose heat then comes from
 the coolant's waste heat and never keeps the engine on. Every trip is a ``loop.run.run_trip``;
-with ``out_dir`` each writes its tick log (``ecoheat replay`` reproduces it)."""
+with ``out_dir`` each writes its tick log (``ecoheat replay`` reproduces it).
+
+The experiment is a grid (``sweep/grids/eco-driving.toml``), run by the sweep's machinery: per
+seed the normal and the eco corridor trip, and the two DP optima as tasks that depend on the eco
+trip (its payload: the windows and its time; ``trips.dp_optimum``). ``EXPERIMENT`` is its spec:
+each trip's record (``_row``/``_profile_row`` and its small traces for the figures) and
+``aggregate``, the one function from the rows to the result, which ``run()`` and ``ecoheat
+sweep`` both call."""
 
 from __future__ import annotations
 
@@ -17,58 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ecoheat_core.experiments.trips import (corridor_params, pool_map, profile_params, run_keyed,
-                                            trace_1hz, truth_queue_of)
+from ecoheat_core.experiments.trips import (DP_BIN_S, DP_DS_M, DP_DV_MPS,  # noqa: F401
+                                            corridor_params, dp_optimum, pair_statistics,
+                                            trace_1hz, trip_windows)
 from ecoheat_core.loop.corridor import count_stops, trip_intersections
-from ecoheat_core.planner.dp import drivability, drivable_profile, optimal_profile
+from ecoheat_core.planner.dp import drivability
 
 AMBIENT_C = 20.0   # the driving alone: no heating load (item 5 of issue 11)
 HEATING = "constant"  # no "off" mode exists; at 20 C it never keeps the engine on for heat
-DP_DS_M = 20.0     # DP distance step (m)
-DP_DV_MPS = 0.5    # DP speed step (m/s)
-DP_BIN_S = 1.0     # DP time bin (s); 0.5 s changed the optimum by < 1 % (seed 4) at 2x the cost
-
-
-def trip_windows(run, *, truth: bool = True, queues: bool = True):
-    """The queue-aware green windows of a corridor trip (trip clock), per intersection, by the
-    planner's window rule from the signal plans and SUMO's ground-truth queue at each green
-    start (the DP benchmark's perfect knowledge); ``queues=False``: the plain signal windows."""
-    from ecoheat_core.planner.windows import green_windows
-    from ecoheat_core.loop.corridor import MAX_TRIP_S
-    from ecoheat_core.traffic.queue import QueueParams
-
-    src = run.source
-    corr = src.traffic.corridor
-    qp = QueueParams(lanes=corr.params.main_lanes, free_speed_mps=corr.speed_limit_mps)
-    out = []
-    for k, it in enumerate(trip_intersections(src.traffic)):
-        q_of = truth_queue_of(src, it.plan, k, qp) if (queues and truth) else None
-        ws = green_windows(it.id, it.position_m, it.plan, 0.0, MAX_TRIP_S, q_of)
-        out.append((it.position_m, [(w.start_s, w.end_s) for w in ws]))
-    return out
-
-
-def _dp_trace(eco_run, travel_time_s: float, *, drivable: bool = True):
-    """DP optimum for the eco trip (``drivable``: the planner's limits, no pulse-and-glide;
-    else unconstrained): truth-queue windows at the eco trip time first. The window
-    rule counts the whole standing queue, and a car that is itself in that queue can leave
-    earlier, so the rule may leave no trajectory within the eco trip's time; then the plain
-    signal windows are used, and if SUMO let the ego through a yellow that the grid cannot
-    match, the time is relaxed by 5 % steps. The note says which was used."""
-    corr = eco_run.source.traffic.corridor
-    tries = [(True, 1.0), (False, 1.0), (False, 1.05), (False, 1.10)]
-    solve = drivable_profile if drivable else optimal_profile
-    res = None
-    for queues, slack in tries:
-        wins = trip_windows(eco_run, queues=queues)
-        res = solve(corr.length_m, 0.0, wins, travel_time_s * slack,
-                    v_lim_mps=corr.speed_limit_mps, ds_m=DP_DS_M, dv_mps=DP_DV_MPS,
-                    dt_bin_s=DP_BIN_S)
-        if res.feasible:
-            note = ("truth-queue windows" if queues else "signal-only windows") + \
-                (f", trip time +{round(100 * (slack - 1))} %" if slack > 1 else "")
-            return res, note
-    return res, "infeasible"
+GRID = "eco-driving"  # its grid (sweep/grids/eco-driving.toml)
+DRIVINGS = ("normal", "eco", "optimal", "optimal_unconstrained")  # one seed's trips, in order
 
 
 def _row(driving: str, seed: int, run) -> dict:
@@ -102,74 +67,197 @@ def _profile_row(driving: str, seed: int, dp, note: str, opt) -> dict:
             "tick_log": s.get("tick_log")}
 
 
-def _figure_data(seed: int, trips: dict, dps: dict) -> dict:
-    sigs = [{"id": it.id, "position_m": it.position_m, "cycle_s": it.plan.cycle_s,
+def _signals(run) -> list[dict]:
+    return [{"id": it.id, "position_m": it.position_m, "cycle_s": it.plan.cycle_s,
              "green_s": it.plan.green_s, "yellow_s": it.plan.yellow_s, "offset_s": it.plan.offset_s}
-            for it in trip_intersections(trips["eco"].source.traffic)]
-    fd = {"seed": seed, "signals": sigs,
-          "length_m": float(trips["eco"].source.traffic.corridor.length_m)}
-    for d, tr in trips.items():
-        t, v, x = trace_1hz(tr.trace)
-        fd[d] = {"t_s": t.tolist(), "v_mps": v.tolist(), "x_m": x.tolist()}
-    for name, dp in (dps or {}).items():
-        if dp is not None and dp.feasible:
-            fd[name] = {"t_s": dp.t_s.tolist(), "v_mps": dp.v_mps.tolist()}
+            for it in trip_intersections(run.source.traffic)]
+
+
+class _Experiment:
+    """The eco-driving experiment's spec for the sweep (``sweep.tasks``, ``sweep.run``)."""
+
+    name = GRID
+
+    def record(self, task, run, info: dict, payload) -> dict:
+        """One trip's record (in the worker): its row of ``runs`` and its traces for the
+        figures (the plant's at 1 s; a DP optimum's own; the eco trip's signals)."""
+        d, seed = task.get("driving"), int(task.get("seed"))
+        if d in ("normal", "eco"):
+            t, v, x = trace_1hz(run.trace)
+            fig = {"t_s": t.tolist(), "v_mps": v.tolist(), "x_m": x.tolist()}
+            if d == "eco":
+                fig["signals"] = _signals(run)
+                fig["length_m"] = float(run.source.traffic.corridor.length_m)
+            return {"row": _row(d, seed, run), "figure": fig}
+        dp = info["dp"]
+        return {"row": _profile_row(d, seed, dp, info["dp_note"], run),
+                "figure": {"t_s": dp.t_s.tolist(), "v_mps": dp.v_mps.tolist()}}
+
+    def payload(self, task, run, record):
+        return None  # the eco trip's payload (windows, time) is the sweep's own
+
+    def aggregate(self, grid, rows: list[dict], meta: dict) -> dict:
+        return aggregate(grid, rows, meta)
+
+    def write_figures(self, result: dict, out_dir) -> list:
+        return write_figures(result, Path(out_dir))
+
+
+EXPERIMENT = _Experiment()
+
+
+def grid(*, runs: int | None = None, seed: int = 0, penetration: float | None = None,
+         cold_start: bool = False, soak_min: float | None = None,
+         ambient_c: float | None = None, heating: str | None = None):
+    """The experiment's grid with the CLI's flags as axis overrides: ``runs`` seeds from
+    ``seed`` (default: the grid's count), ``penetration``, the start, and (Python callers)
+    the ambient and the heating mode."""
+    from ecoheat_core.sweep.grid import load_grid
+
+    g = load_grid(GRID)
+    from ecoheat_core.experiments.trips import check_seed_range
+
+    check_seed_range(runs, seed, penetration)
+    n = runs if runs is not None else len(g.axes["seed"])
+    over = {"seed": range(seed, seed + n), "cold_start": [bool(cold_start)]}
+    for axis, v in (("penetration", penetration), ("ambient_c", ambient_c), ("heating", heating),
+                    ("soak_min", soak_min)):
+        if v is not None:
+            over[axis] = [v]
+    return g.with_axes(**over)
+
+
+def run(*, runs: int = 30, seed: int = 0, ambient_c: float = AMBIENT_C, progress: bool = False,
+        penetration: float = 0.3, out_dir: str | Path | None = None,
+        workers: int | None = None, heating: str = HEATING, cold_start: bool = False,
+        soak_min: float | None = None) -> dict:
+    """``runs`` seeded pairs (seeds ``seed .. seed + runs - 1``): the experiment's grid with
+    these settings on the sweep's local executor (``workers`` processes, one per core by
+    default); returns the JSON-ready result (``aggregate``). With ``out_dir`` the sweep's rows
+    and every trip's tick log go there (a rerun resumes)."""
+    from ecoheat_core.sweep.run import run_experiment
+
+    g = grid(runs=runs, seed=seed, penetration=penetration, cold_start=cold_start,
+             soak_min=soak_min, ambient_c=ambient_c, heating=heating)
+    return run_experiment(g, EXPERIMENT, out_dir=out_dir, workers=workers, progress=progress)
+
+
+def _seed_error(grid, got: dict) -> str | None:
+    """Why a seed's trips cannot be counted (a failed or missing trip; an infeasible DP
+    optimum only leaves its own row out), else ``None``."""
+    for d in grid.axes.get("driving", DRIVINGS):
+        r = got.get(d)
+        if r is None:
+            return f"the {d} trip did not run"
+        if r["status"] != "ok" and not (r["error"] or "").startswith("DpInfeasible"):
+            return r["error"]
+    return None
+
+
+def aggregate(grid, rows: list[dict], meta: dict) -> dict:
+    """The result from the grid's rows (each with its record): per seed the normal and eco
+    trips and the DP optima. A seed with a failed trip is listed under ``failed`` with the
+    reason and left out of the means (an infeasible DP optimum only leaves its row out, as
+    ``dp_windows`` says). ``figure_data`` holds the first seed's traces for ``write_figures``.
+
+    ``optimal_saving_pct`` is the drivable optimum's (``share_of_optimal`` = mean eco saving /
+    mean drivable-optimum saving over the same pairs), ``unconstrained_saving_pct`` the
+    unconstrained DP's (pulse-and-glide allowed)."""
+    from ecoheat_core.sweep.tasks import record_of
+
+    settings = {a: grid.single(a) for a in ("ambient_c", "heating", "penetration", "cold_start",
+                                            "soak_min")}
+    if not {"normal", "eco"} <= set(grid.axes.get("driving", ())):
+        raise ValueError(f"{grid.name}: the eco-driving experiment needs driving normal and eco")
+    seeds = sorted({int(s["seed"]) for s in grid.settings()})
+    by_seed: dict = {}
+    for r in rows:
+        by_seed.setdefault(int(r["seed"]), {})[r["driving"]] = r
+    good, failed = [], []
+    for sd in seeds:
+        got = by_seed.get(sd, {})
+        err = _seed_error(grid, got)
+        if err is not None:
+            failed.append({"seed": sd, "error": err})
+            continue
+        recs = {d: record_of(got[d]) for d in DRIVINGS if d in got and got[d]["status"] == "ok"}
+        notes = {d: recs[d]["row"]["windows"] if d in recs else
+                 ("infeasible" if d in got else "not in the grid") for d in DRIVINGS[2:]}
+        good.append({"seed": sd, "recs": recs, "notes": notes})
+    if not good:
+        raise RuntimeError(f"every trip pair failed: {failed}")
+    rows_out = [p["recs"][d]["row"] for p in good for d in DRIVINGS if d in p["recs"]]
+    by = [{d: rec["row"] for d, rec in p["recs"].items()} for p in good]
+    e_n = np.array([b["normal"]["e_eq_mj"] for b in by])
+    e_e = np.array([b["eco"]["e_eq_mj"] for b in by])
+    sav = np.array([_saving(b, "eco") for b in by])
+    sav_km = np.array([_saving(b, "eco", per_km=True) for b in by])
+    st, st_km = pair_statistics(sav), pair_statistics(sav_km)
+
+    def bound(d: str) -> tuple[float, float, float]:
+        """(mean saving of ``d``, its std, the eco share of it over the same pairs)."""
+        o = np.array([_saving(b, d) for b in by if d in b])
+        if not o.size:
+            return float("nan"), float("nan"), float("nan")
+        eco = np.array([x for x, b in zip(sav, by) if d in b])
+        share = float(eco.mean() / o.mean()) if abs(o.mean()) > 1e-9 else float("nan")
+        return float(o.mean()), float(o.std(ddof=1)) if o.size > 1 else 0.0, share
+
+    opt_mean, opt_std, share = bound("optimal")
+    unc_mean, unc_std, share_unc = bound("optimal_unconstrained")
+    dist = np.array([b[d]["distance_m"] for b in by for d in b])
+    from ecoheat_core.traffic.corridor import load_corridor
+
+    length = float(load_corridor().length_m)
+    first = good[0] if good[0]["seed"] == seeds[0] else None
+    return {
+        "normal_e_eq_mj_mean": float(e_n.mean()),
+        "eco_e_eq_mj_mean": float(e_e.mean()),
+        "saving_pct_mean": st["mean"],
+        "saving_pct_std": st["std"],
+        "saving_pct_ci95": st["ci95"],
+        "saving_pct_median": st["median"],
+        "worst_pair_saving_pct": st["worst"],
+        "pairs_worse_than_normal": st["worse_than_normal"],
+        "saving_per_km_pct_mean": st_km["mean"],
+        "saving_per_km_pct_ci95": st_km["ci95"],
+        "pairs": st["n"],
+        "optimal_saving_pct": opt_mean,
+        "optimal_saving_pct_std": opt_std,
+        "share_of_optimal": share,
+        "unconstrained_saving_pct": unc_mean,
+        "unconstrained_saving_pct_std": unc_std,
+        "share_of_unconstrained": share_unc,
+        "speed_error_mph": {d: {"mean_abs": _mean_of(by, d, "speed_error_mean_abs_mph"),
+                                "std": _mean_of(by, d, "speed_error_std_mph")}
+                            for d in DRIVINGS},
+        "distance_m_range": [float(dist.min()), float(dist.max())],
+        "corridor_length_m": length,
+        "travel_time_s_mean": {d: _mean_of(by, d, "travel_time_s") for d in ("normal", "eco")},
+        "stops_mean": {d: _mean_of(by, d, "stops") for d in DRIVINGS},
+        "per_seed": _pair_table(by),
+        "runs": rows_out,
+        "ambient_c": settings["ambient_c"],
+        "heating": settings["heating"],
+        "dp_windows": [p["notes"]["optimal"] for p in good],
+        "dp_windows_unconstrained": [p["notes"]["optimal_unconstrained"] for p in good],
+        "penetration": settings["penetration"],
+        "start": {"cold_start": settings["cold_start"], "soak_min": settings["soak_min"]},
+        "failed": failed,
+        "workers": meta.get("workers"),
+        "wall_s": meta.get("wall_s"),
+        "figure_data": _figure_data(first) if first is not None else None,
+    }
+
+
+def _figure_data(pair: dict) -> dict:
+    """The first seed's traces for the figures: the trips' at 1 s, the DP optima's own."""
+    recs = pair["recs"]
+    eco = recs["eco"]["figure"]
+    fd = {"seed": pair["seed"], "signals": eco["signals"], "length_m": eco["length_m"]}
+    for d, rec in recs.items():
+        fd[d] = {k: rec["figure"][k] for k in ("t_s", "v_mps", "x_m") if k in rec["figure"]}
     return fd
-
-
-def run_pair(seed: int, *, ambient_c: float, penetration: float, out_dir=None,
-             figure: bool = False, heating: str = HEATING, cold_start: bool = False,
-             soak_min: float | None = None) -> dict:
-    """One seed: the normal and the eco corridor trip through the loop, then the drivable and
-    the unconstrained DP optimum of the eco trip, each driven as a profile. Returns its rows
-    (or ``error``), never raises."""
-    start = {"cold_start": cold_start, "soak_min": soak_min}  # every trip of the pair alike
-    try:
-        trips, rows = {}, []
-        for driving in ("normal", "eco"):
-            tr = run_keyed(corridor_params(driving, seed, ambient_c=ambient_c, heating=heating,
-                                           penetration=penetration, **start),
-                           out_dir=out_dir, record_trace=True)
-            trips[driving] = tr
-            rows.append(_row(driving, seed, tr))
-        notes, dps = {}, {}
-        for name, drivable in (("optimal", True), ("optimal_unconstrained", False)):
-            dp, note = _dp_trace(trips["eco"], rows[1]["travel_time_s"], drivable=drivable)
-            notes[name], dps[name] = note, dp
-            if dp.feasible and dp.t_s.size >= 2:
-                opt = run_keyed(profile_params(dp.t_s, dp.v_mps, ambient_c=ambient_c,
-                                               heating=heating, seed=seed,
-                                               label=f"dp-{name.replace('_', '-')}-seed{seed}",
-                                               **start),
-                                out_dir=out_dir, key=f"{name}-seed{seed}")
-                rows.append(_profile_row(name, seed, dp, note, opt))
-        return {"seed": seed, "rows": rows, "note": notes["optimal"],
-                "note_unconstrained": notes["optimal_unconstrained"],
-                "figure_data": _figure_data(seed, trips, dps) if figure else None}
-    except Exception as exc:  # one broken seed must not lose the whole experiment
-        return {"seed": seed, "error": f"{type(exc).__name__}: {exc}"}
-
-
-def pair_statistics(savings, *, n_boot: int = 10_000, seed: int = 0) -> dict:
-    """Mean, spread, 95 % bootstrap confidence interval (percentile, ``n_boot`` resamples of the
-    pairs, seeded), median, worst pair and the count of pairs worse than normal."""
-    s = np.asarray(savings, float)
-    rng = np.random.default_rng(seed)
-    boot = s[rng.integers(0, s.size, size=(n_boot, s.size))].mean(axis=1) if s.size > 1 else s
-    return {"mean": float(s.mean()), "std": float(s.std(ddof=1)) if s.size > 1 else 0.0,
-            "ci95": [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))],
-            "median": float(np.median(s)), "worst": float(s.min()),
-            "worse_than_normal": int(np.sum(s < 0.0)), "n": int(s.size)}
-
-
-class _Pair:
-    """A picklable ``run_pair`` with the experiment's settings (for the worker processes)."""
-
-    def __init__(self, first: int, **kw) -> None:
-        self.first, self.kw = first, kw
-
-    def __call__(self, seed: int) -> dict:
-        return run_pair(seed, figure=seed == self.first, **self.kw)
 
 
 def _saving(b: dict, d: str, per_km: bool = False) -> float:
@@ -202,101 +290,6 @@ def _pair_table(by: list[dict]) -> list[dict]:
 def _mean_of(by: list[dict], driving: str, key: str) -> float:
     xs = [b[driving][key] for b in by if driving in b and key in b[driving]]
     return float(np.mean(xs)) if xs else float("nan")
-
-
-def run(*, runs: int = 30, seed: int = 0, ambient_c: float = AMBIENT_C, progress: bool = False,
-        penetration: float = 0.3, out_dir: str | Path | None = None,
-        workers: int | None = None, heating: str = HEATING, cold_start: bool = False,
-        soak_min: float | None = None) -> dict:
-    """``runs`` seeded pairs (seeds ``seed .. seed + runs - 1``), in ``workers`` processes (one
-    per core by default); returns the JSON-ready result. ``figure_data`` holds the first pair's
-    traces for ``write_figures``. A pair whose simulation fails is listed under ``failed`` with
-    its reason and left out of the means.
-
-    ``optimal_saving_pct`` is the drivable optimum's (``share_of_optimal`` = mean eco saving /
-    mean drivable-optimum saving over the same pairs), ``unconstrained_saving_pct`` the
-    unconstrained DP's (pulse-and-glide allowed)."""
-    import os
-
-    if runs < 1:
-        raise ValueError("runs must be >= 1")
-    if seed < 0:
-        raise ValueError("seed must be >= 0")
-    if not 0.0 < penetration <= 1.0:
-        raise ValueError("penetration must be in (0, 1]")
-    workers = workers or min(os.cpu_count() or 1, runs)
-    t_wall = time.perf_counter()
-    seeds = [seed + i for i in range(runs)]
-    fn = _Pair(seeds[0], ambient_c=ambient_c, penetration=penetration, heating=heating,
-               out_dir=str(out_dir) if out_dir is not None else None, cold_start=cold_start,
-               soak_min=soak_min)
-    pairs = pool_map(fn, seeds, workers, progress=progress, desc="eco-driving", unit="pair")
-    failed = [{"seed": p["seed"], "error": p["error"]} for p in pairs if "error" in p]
-    good = [p for p in pairs if "error" not in p]
-    if not good:
-        raise RuntimeError(f"every trip pair failed: {failed}")
-    rows = [r for p in good for r in p["rows"]]
-    by = [{r["driving"]: r for r in p["rows"]} for p in good]
-    e_n = np.array([b["normal"]["e_eq_mj"] for b in by])
-    e_e = np.array([b["eco"]["e_eq_mj"] for b in by])
-    sav = np.array([_saving(b, "eco") for b in by])
-    sav_km = np.array([_saving(b, "eco", per_km=True) for b in by])
-    st, st_km = pair_statistics(sav), pair_statistics(sav_km)
-
-    def bound(d: str) -> tuple[float, float, float]:
-        """(mean saving of ``d``, its std, the eco share of it over the same pairs)."""
-        o = np.array([_saving(b, d) for b in by if d in b])
-        if not o.size:
-            return float("nan"), float("nan"), float("nan")
-        eco = np.array([x for x, b in zip(sav, by) if d in b])
-        share = float(eco.mean() / o.mean()) if abs(o.mean()) > 1e-9 else float("nan")
-        return float(o.mean()), float(o.std(ddof=1)) if o.size > 1 else 0.0, share
-
-    opt_mean, opt_std, share = bound("optimal")
-    unc_mean, unc_std, share_unc = bound("optimal_unconstrained")
-    dist = np.array([b[d]["distance_m"] for b in by for d in b])
-    from ecoheat_core.traffic.corridor import load_corridor
-
-    length = float(load_corridor().length_m)
-    return {
-        "normal_e_eq_mj_mean": float(e_n.mean()),
-        "eco_e_eq_mj_mean": float(e_e.mean()),
-        "saving_pct_mean": st["mean"],
-        "saving_pct_std": st["std"],
-        "saving_pct_ci95": st["ci95"],
-        "saving_pct_median": st["median"],
-        "worst_pair_saving_pct": st["worst"],
-        "pairs_worse_than_normal": st["worse_than_normal"],
-        "saving_per_km_pct_mean": st_km["mean"],
-        "saving_per_km_pct_ci95": st_km["ci95"],
-        "pairs": st["n"],
-        "optimal_saving_pct": opt_mean,
-        "optimal_saving_pct_std": opt_std,
-        "share_of_optimal": share,
-        "unconstrained_saving_pct": unc_mean,
-        "unconstrained_saving_pct_std": unc_std,
-        "share_of_unconstrained": share_unc,
-        "speed_error_mph": {d: {"mean_abs": _mean_of(by, d, "speed_error_mean_abs_mph"),
-                                "std": _mean_of(by, d, "speed_error_std_mph")}
-                            for d in ("normal", "eco", "optimal", "optimal_unconstrained")},
-        "distance_m_range": [float(dist.min()), float(dist.max())],
-        "corridor_length_m": length,
-        "travel_time_s_mean": {d: _mean_of(by, d, "travel_time_s") for d in ("normal", "eco")},
-        "stops_mean": {d: _mean_of(by, d, "stops")
-                       for d in ("normal", "eco", "optimal", "optimal_unconstrained")},
-        "per_seed": _pair_table(by),
-        "runs": rows,
-        "ambient_c": ambient_c,
-        "heating": heating,
-        "dp_windows": [p["note"] for p in good],
-        "dp_windows_unconstrained": [p["note_unconstrained"] for p in good],
-        "penetration": penetration,
-        "start": {"cold_start": cold_start, "soak_min": soak_min},
-        "failed": failed,
-        "workers": workers,
-        "wall_s": time.perf_counter() - t_wall,
-        "figure_data": next((p["figure_data"] for p in good if p.get("figure_data")), None),
-    }
 
 
 def write_figures(result: dict, out_dir: Path) -> list[Path]:

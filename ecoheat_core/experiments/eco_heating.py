@@ -17,18 +17,27 @@ Comfort is evaluated after the trip (``heating.comfort.trip_comfort``), with the
 temperature of the plant's interior node (``plant_mrt_c``: evaluation only). Nothing here is
 tuned to a result; every trip goes through ``loop.run.run_trip`` and, with ``out_dir``, writes
 its tick log (``ecoheat replay`` reproduces it).
+
+The experiment is a grid (``sweep/grids/eco-heating.toml``: the suite's trips as ``cases`` x
+ambients x heating modes), run by the sweep's machinery: the eco modes' trips depend on constant
+heating's (its comfort warm-up end), the corridor eco-trajectories on their eco corridor trip.
+``EXPERIMENT`` is its spec (each trip's record: ``trip_metrics``; ``aggregate`` from the rows to
+the result), which ``run()`` and ``ecoheat sweep`` both use.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+# the eco-heating profile (a stop extended) is a trip definition the sweep's tasks share
+from ecoheat_core.experiments.trips import (STOP_SPEED_MPS, THIRD_STOP_EXTRA_S,  # noqa: F401
+                                            eco_heating_profile, extend_stop, extend_third_stop,
+                                            find_stops)
 from ecoheat_core.heating.beta import BetaTable, load_beta_table
 from ecoheat_core.heating.coolant_model import CoolantModel, load_coolant_model
 from ecoheat_core.heating.registry import HEATING_MODES
@@ -42,8 +51,6 @@ SUITE_AMBIENTS_C = (-11.0, -8.0, -5.0, -2.0, 2.0, 7.0)
 CORRIDOR_SEEDS = 10
 CITY_FAMILY_TRIPS = 10
 COLD_CITY_TRIPS = 4
-THIRD_STOP_EXTRA_S = 60.0  # how much longer the third stop is made (paper: "extended")
-STOP_SPEED_MPS = 0.1
 STANDSTILL_MPS = 0.3  # "at standstill" for heat-forced idle fuel (the trip meter's threshold)
 # every selectable heating mode gets its trip in each pair (heating.registry); the savings are
 # the paper's comparisons (eco and eco-predictive against constant)
@@ -62,56 +69,6 @@ def group_of(ambient_c: float) -> str:
     if ambient_c <= 0.0:
         return "m5_0"
     return "gt_0"
-
-
-def find_stops(t_s, v_mps, stop_mps: float = STOP_SPEED_MPS) -> list[tuple[int, int]]:
-    """(first, last) sample index of each standstill after the car first moved."""
-    v = np.asarray(v_mps, dtype=float)
-    moving = np.nonzero(v > stop_mps)[0]
-    if len(moving) == 0:
-        return []
-    stops, i, n = [], int(moving[0]), len(v)
-    while i < n:
-        if v[i] <= stop_mps:
-            j = i
-            while j + 1 < n and v[j + 1] <= stop_mps:
-                j += 1
-            stops.append((i, j))
-            i = j + 1
-        else:
-            i += 1
-    return stops
-
-
-def extend_stop(t_s, v_mps, index: int, extra_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """The profile with ``extra_s`` of standstill inserted in the middle of stop ``index``
-    (0-based, see ``find_stops``); uniform sampling kept. Raises ValueError if there is no such
-    stop."""
-    t, v = np.asarray(t_s, dtype=float), np.asarray(v_mps, dtype=float)
-    stops = find_stops(t, v)
-    if not 0 <= index < len(stops):
-        raise ValueError(f"profile has {len(stops)} stops; stop {index + 1} cannot be extended")
-    dt = float(np.median(np.diff(t)))
-    i0, i1 = stops[index]
-    mid = (i0 + i1) // 2
-    k = int(round(extra_s / dt))
-    v2 = np.r_[v[:mid + 1], np.zeros(k), v[mid + 1:]]
-    return t[0] + dt * np.arange(len(v2)), v2
-
-
-def extend_third_stop(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S) -> tuple[np.ndarray, np.ndarray]:
-    """The paper's eco-heating profile: the third stop made ``extra_s`` longer."""
-    return extend_stop(t_s, v_mps, 2, extra_s)
-
-
-def eco_heating_profile(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S):
-    """Third stop extended; with fewer than 3 stops the last one (none: unchanged), and a note."""
-    n = len(find_stops(t_s, v_mps))
-    if n >= 3:
-        return extend_third_stop(t_s, v_mps, extra_s), "third stop extended"
-    if n >= 1:
-        return extend_stop(t_s, v_mps, n - 1, extra_s), f"only {n} stop(s): the last one extended"
-    return (np.asarray(t_s, float), np.asarray(v_mps, float)), "no stop: profile unchanged"
 
 
 def resolve_models(models=None, beta=None, coolant_model=None, *, progress: bool = False):
@@ -173,32 +130,41 @@ class TripSpec:
     note: str = ""
 
 
-def trip_set(name: str, *, seed: int = 0, n: int | None = None,
-             extra_s: float = THIRD_STOP_EXTRA_S) -> list[TripSpec]:
-    """The trips of one set of the suite (``n``: how many, where the set has several)."""
-    from ecoheat_core.profiles import city_family, profile_by_name_or_path
+def suite_cases(sets=None, *, seed: int = 0, corridor_seeds: int = CORRIDOR_SEEDS,
+                city_trips: int = CITY_FAMILY_TRIPS, cold_trips: int = COLD_CITY_TRIPS,
+                extra_s: float = THIRD_STOP_EXTRA_S) -> list[dict]:
+    """The suite's trips as the grid's ``cases`` (its sets, in order): the corridor
+    eco-trajectories of seeds ``seed ..`` (a stop extended by ``extra_s``), the city family,
+    UDDS, and the cold starts (city family and UDDS)."""
+    out = []
+    for name in (SUITE_SETS if sets is None else sets):
+        if name == "corridor":
+            out += [{"trip": "eco-trajectory", "trip_seed": s, "extend_stop_s": float(extra_s)}
+                    for s in range(seed, seed + corridor_seeds)]
+        elif name == "city-family":
+            out += [{"profile": f"city-family-{i}"} for i in range(city_trips)]
+        elif name == "udds":
+            out += [{"profile": "udds"}]
+        elif name == "cold-start":
+            out += [{"profile": f"city-family-{i}", "cold_start": True} for i in range(cold_trips)]
+            out += [{"profile": "udds", "cold_start": True}]
+        else:
+            raise ValueError(f"unknown trip set {name!r} (corridor | city-family | udds | "
+                             "cold-start)")
+    return out
 
-    if name == "corridor":
-        from ecoheat_core.experiments.trips import eco_trajectory_profile
 
-        out = []
-        for s in range(seed, seed + (n or CORRIDOR_SEEDS)):
-            base, src = eco_trajectory_profile(s)
-            (t, v), note = eco_heating_profile(*base, extra_s=extra_s)
-            out.append(TripSpec("corridor", f"eh-eco-trajectory-seed{s}", t, v,
-                                note=f"{src}, {note}"))
-        return out
-    if name == "city-family":
-        return [TripSpec("city-family", f"eh-city-family-{i}", *_tv(city_family(i)))
-                for i in range(n or CITY_FAMILY_TRIPS)]
-    if name == "udds":
-        return [TripSpec("udds", "eh-udds", *_tv(profile_by_name_or_path("udds")))]
-    if name == "cold-start":
-        trips = [TripSpec("cold-start", f"eh-city-family-{i}-cold", *_tv(city_family(i)),
-                          cold_start=True) for i in range(n or COLD_CITY_TRIPS)]
-        return trips + [TripSpec("cold-start", "eh-udds-cold",
-                                 *_tv(profile_by_name_or_path("udds")), cold_start=True)]
-    raise ValueError(f"unknown trip set {name!r} (corridor | city-family | udds | cold-start)")
+def trip_of(s: dict, given: int = 1) -> tuple[str, str]:
+    """(set, label) of a trip of the grid from its settings (the names the result uses)."""
+    cold = bool(s.get("cold_start"))
+    prof = s.get("profile")
+    if s.get("trip") == "eco-trajectory":
+        ts = s.get("trip_seed") if s.get("trip_seed") is not None else s.get("seed", 0)
+        return "corridor", f"eh-eco-trajectory-seed{ts}"
+    if prof == "udds" or (isinstance(prof, str) and prof.startswith("city-family-")):
+        return ("cold-start", f"eh-{prof}-cold") if cold else \
+            ("udds" if prof == "udds" else "city-family", f"eh-{prof}")
+    return "given", "eco-heating" if given == 1 else f"eh-{Path(str(prof)).stem}"
 
 
 SUITE_SETS = ("corridor", "city-family", "udds", "cold-start")
@@ -308,24 +274,136 @@ def _pct(a: float, b: float) -> float:
     return (a - b) / b * 100.0 if b else math.nan
 
 
-def run_pair(spec_or_profile, ambient_c: float, beta=None, *, seed: int = 0, keep: bool = False,
-             out_dir=None) -> dict:
-    """One pair: the trip in every heating mode; each eco mode's saving and parity against
-    constant heating. ``spec_or_profile``: a ``TripSpec`` or a ``(t_s, v_mps)`` profile."""
-    from ecoheat_core.heating.comfort import parity, warmup_end_s
+class _Experiment:
+    """The eco-heating experiment's spec for the sweep (``sweep.tasks``, ``sweep.run``). The
+    eco modes' trips depend on constant heating's of the same trip and ambient (the grid's
+    ``depends_on``): comfort counts after the warm-up, 100 s from a warm start, from a cold
+    start once constant heating's cabin first reaches the floor (``warmup_end_s``), which the
+    constant trip's payload carries."""
 
-    spec = spec_or_profile if isinstance(spec_or_profile, TripSpec) else \
-        TripSpec("given", "eco-heating", np.asarray(spec_or_profile[0], float),
-                 np.asarray(spec_or_profile[1], float))
-    pair = {"set": spec.set, "trip": spec.label, "cold_start": spec.cold_start,
-            "ambient_c": ambient_c, "group": group_of(ambient_c), "seed": seed}
-    runs = {mode: _trip(spec, ambient_c, mode, beta=beta, seed=seed, out_dir=out_dir)
-            for mode in MODES}
-    ct = runs["constant"].trace
-    t_from = warmup_end_s(spec.cold_start, ct["t_s"], ct["cabin_c"])
-    pair["comfort_from_s"] = t_from
-    for mode, r in runs.items():
-        pair[mode] = trip_metrics(r, comfort_from_s=t_from)
+    name = "eco-heating"
+
+    def record(self, task, run, info: dict, payload) -> dict:
+        from ecoheat_core.heating.comfort import warmup_end_s
+
+        rec = {"note": info.get("profile_note", "")}
+        if task.get("heating") == "constant":
+            tr = run.trace
+            t_from = warmup_end_s(bool(task.get("cold_start")), tr["t_s"], tr["cabin_c"])
+            t, v = info["profile"]
+            rec["profile"] = {"t_s": [round(float(x), 3) for x in t],
+                              "v_mps": [round(float(x), 4) for x in v]}
+        elif payload is None or "comfort_from_s" not in payload:
+            raise RuntimeError("an eco mode's trip needs constant heating's warm-up end")
+        else:
+            t_from = payload["comfort_from_s"]
+        rec["comfort_from_s"] = t_from
+        rec["metrics"] = trip_metrics(run, comfort_from_s=t_from)
+        return rec
+
+    def payload(self, task, run, record):
+        if task.get("heating") == "constant":
+            return {"comfort_from_s": record["comfort_from_s"]}
+        return None
+
+    def aggregate(self, grid, rows: list[dict], meta: dict) -> dict:
+        return aggregate(grid, rows, meta)
+
+    def write_figures(self, result: dict, out_dir) -> list:
+        return write_figures(result, out_dir)
+
+
+EXPERIMENT = _Experiment()
+
+
+def _profile_file(profile, folder: Path) -> str:
+    """A given profile as the grid's data: a built-in name or a file as is, arrays written to a
+    CSV at full precision (``repr``: the floats read back exactly)."""
+    if isinstance(profile, (str, Path)):
+        p = Path(profile)
+        return str(p.resolve()) if p.is_file() else str(profile)
+    if folder is None:
+        raise ValueError("a given profile's arrays need a folder for their file")
+    t, v = (np.asarray(x, float) for x in profile)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "given-profile.csv"
+    path.write_text("t_s,v_mps\n" + "".join(f"{a!r},{b!r}\n" for a, b in zip(t.tolist(),
+                                                                         v.tolist())))
+    return str(path)
+
+
+def grid(*, profile=None, ambients: Sequence[float] | None = None, beta=None, seed: int = 0,
+         third_stop_extra_s: float = THIRD_STOP_EXTRA_S, sets: Sequence[str] = SUITE_SETS,
+         corridor_seeds: int = CORRIDOR_SEEDS, city_trips: int = CITY_FAMILY_TRIPS,
+         cold_trips: int = COLD_CITY_TRIPS, cold_start: bool = False, folder=None):
+    """The experiment's grid (``sweep/grids/eco-heating.toml``: the suite) with the options as
+    overrides: its trip sets, ``seed`` (the driver's, and the first corridor seed), the
+    ambients; ``profile`` (a name, a file, or ``(t_s, v_mps)`` written under ``folder``): one
+    given trip, its third stop extended, at ``ambients`` (default ``AMBIENTS_C``), with
+    ``beta`` (a ``BetaTable``) carried in its trips' parameters."""
+    import dataclasses as dc
+
+    from ecoheat_core.sweep.grid import load_grid
+
+    if seed < 0:
+        raise ValueError("seed must be >= 0")
+    g = load_grid("eco-heating")
+    if profile is not None:
+        cases = [{"profile": _profile_file(profile, folder),
+                  "extend_stop_s": float(third_stop_extra_s), "cold_start": bool(cold_start)}]
+        ambients = AMBIENTS_C if ambients is None else ambients
+    else:
+        cases = suite_cases(sets, seed=seed, corridor_seeds=corridor_seeds,
+                            city_trips=city_trips, cold_trips=cold_trips,
+                            extra_s=third_stop_extra_s)
+    over = {"cases": cases, "seed": [seed]}
+    if ambients is not None:
+        over["ambient_c"] = [float(a) for a in ambients]
+    g = g.with_axes(**over)
+    if beta is not None:
+        g = dc.replace(g, beta={"v_mph": [float(x) for x in beta.v_mph],
+                                "beta": [float(x) for x in beta.beta],
+                                "calibration": dict(beta.calibration)})
+    return g
+
+
+def run(*, progress: bool = False, profile=None, ambients: Sequence[float] | None = None,
+        beta=None, seed: int = 0, third_stop_extra_s: float = THIRD_STOP_EXTRA_S,
+        out_dir=None, sets: Sequence[str] = SUITE_SETS, corridor_seeds: int = CORRIDOR_SEEDS,
+        city_trips: int = CITY_FAMILY_TRIPS, cold_trips: int = COLD_CITY_TRIPS,
+        workers: int | None = None, cold_start: bool = False) -> dict:
+    """The eco-heating experiment; JSON-serializable result (see the module docstring): its
+    grid (``grid``) on the sweep's local executor (two workers by default), ``aggregate``.
+
+    ``profile``: one given trip (its third stop extended) at ``ambients`` (default
+    ``AMBIENTS_C``), instead of the suite of ``sets`` at ``SUITE_AMBIENTS_C``."""
+    import os
+    import tempfile
+
+    from ecoheat_core.sweep.run import run_experiment
+
+    workers = workers or max(1, min(os.cpu_count() or 1, 2))
+    with tempfile.TemporaryDirectory(prefix="ecoheat-eh-") as tmp:
+        g = grid(profile=profile, ambients=ambients, beta=beta, seed=seed,
+                 third_stop_extra_s=third_stop_extra_s, sets=sets,
+                 corridor_seeds=corridor_seeds, city_trips=city_trips, cold_trips=cold_trips,
+                 cold_start=cold_start, folder=Path(out_dir) if out_dir is not None else tmp)
+        return run_experiment(g, EXPERIMENT, out_dir=out_dir, workers=workers,
+                              progress=progress)
+
+
+def _pair(s: dict, set_: str, label: str, recs: dict) -> dict:
+    """One pair: the trip in every heating mode; each eco mode's saving and parity against
+    constant heating."""
+    from ecoheat_core.heating.comfort import parity
+
+    amb = float(s["ambient_c"])
+    pair = {"set": set_, "trip": label, "cold_start": bool(s.get("cold_start", False)),
+            "ambient_c": amb, "group": group_of(amb), "seed": int(s.get("seed", 0))}
+    pair["comfort_from_s"] = recs["constant"]["comfort_from_s"]
+    for mode in MODES:
+        pair[mode] = recs[mode]["metrics"]
     c = pair["constant"]
     for mode, key in ECO_MODES.items():
         m = pair[mode]
@@ -339,86 +417,67 @@ def run_pair(spec_or_profile, ambient_c: float, beta=None, *, seed: int = 0, kee
         pair[f"{key}parity_ok"] = par["parity_ok"]
         pair[f"{key}parity_failed"] = par["failed"]
         pair[f"{key}parity"] = par
-    if keep:
-        pair["_raw"] = runs
     return pair
 
 
-class _PairJob:
-    """A picklable ``run_pair`` with the experiment's settings (for the worker processes)."""
-
-    def __init__(self, beta, seed: int, out_dir) -> None:
-        self.beta, self.seed, self.out_dir = beta, seed, out_dir
-
-    def __call__(self, item) -> dict:
-        spec, amb = item
-        try:
-            return run_pair(spec, float(amb), self.beta, seed=self.seed, out_dir=self.out_dir)
-        except Exception as exc:  # one broken pair must not lose the experiment
-            return {"set": spec.set, "trip": spec.label, "ambient_c": float(amb),
-                    "error": f"{type(exc).__name__}: {exc}"}
+PAIR_AXES = ("trip", "trip_seed", "profile", "cold_start", "extend_stop_s", "ambient_c", "seed",
+             "penetration", "soak_min")  # a pair: every setting but the heating mode
 
 
-def _corridor_specs(seed: int, n: int, workers: int) -> list[TripSpec]:
-    """The corridor eco-trajectories (one SUMO run each), in worker processes."""
-    from ecoheat_core.experiments.trips import pool_map
+def aggregate(grid, rows: list[dict], meta: dict) -> dict:
+    """The result from the grid's rows: a pair per trip and ambient (its three heating modes;
+    a pair with a failed trip is listed under ``pairs_failed_to_run``), ``summarize``d."""
+    from ecoheat_core.sweep.grid import DEFAULTS
+    from ecoheat_core.sweep.tasks import record_of
 
-    return [s for part in pool_map(_CorridorJob(), list(range(seed, seed + n)), workers)
-            for s in part]
+    if set(grid.axes.get("heating", ())) != set(MODES):
+        raise ValueError(f"{grid.name}: the eco-heating experiment needs heating = "
+                         f"{list(MODES)}")
 
+    def ident(s: dict) -> tuple:
+        return tuple(s.get(a, grid.trip if a == "trip" else DEFAULTS.get(a)) for a in PAIR_AXES)
 
-class _CorridorJob:
-    def __call__(self, s: int) -> list[TripSpec]:
-        return trip_set("corridor", seed=s, n=1)
-
-
-def run(*, progress: bool = False, profile=None, ambients: Sequence[float] | None = None,
-        beta=None, seed: int = 0, third_stop_extra_s: float = THIRD_STOP_EXTRA_S,
-        out_dir=None, sets: Sequence[str] = SUITE_SETS, corridor_seeds: int = CORRIDOR_SEEDS,
-        city_trips: int = CITY_FAMILY_TRIPS, cold_trips: int = COLD_CITY_TRIPS,
-        workers: int | None = None, cold_start: bool = False) -> dict:
-    """The eco-heating experiment; JSON-serializable result (see the module docstring).
-
-    ``profile``: one given trip (its third stop extended) at ``ambients`` (default
-    ``AMBIENTS_C``), instead of the suite of ``sets`` at ``SUITE_AMBIENTS_C``."""
-    import os
-
-    from ecoheat_core.experiments.trips import pool_map
-
-    t0 = time.perf_counter()
-    workers = workers or max(1, min(os.cpu_count() or 1, 2))
-    if profile is not None:
-        base = (np.asarray(profile[0], float), np.asarray(profile[1], float))
-        (t, v), ext_note = eco_heating_profile(*base, extra_s=third_stop_extra_s)
-        specs = [TripSpec("given", "eco-heating", t, v, cold_start=cold_start, note=ext_note)]
-        ambients = AMBIENTS_C if ambients is None else ambients
-    else:
-        ambients = SUITE_AMBIENTS_C if ambients is None else ambients
-        specs = []
-        for name in sets:
-            if name == "corridor":
-                specs += _corridor_specs(seed, corridor_seeds, workers)
-            else:
-                specs += trip_set(name, n={"city-family": city_trips,
-                                           "cold-start": cold_trips}.get(name))
-    items = [(s, float(a)) for s in specs for a in ambients]
-    out = None if out_dir is None else str(out_dir)
-    results = pool_map(_PairJob(beta, seed, out), items, workers, progress=progress,
-                       desc="eco-heating", unit="pair")
-    pairs = [r for r in results if "error" not in r]
-    failed = [r for r in results if "error" in r]
+    pairs_s: dict = {}  # identity -> settings, in the grid's order (cases, then ambients)
+    for s in grid.settings():
+        s = {**s, "trip": s.get("trip", grid.trip)}
+        pairs_s.setdefault(ident(s), s)
+    by: dict = {}
+    for r in rows:
+        by.setdefault(ident(r), {})[r["heating"]] = r
+    given = len({s.get("profile") for s in pairs_s.values() if trip_of(s)[0] == "given"})
+    pairs, failed, specs = [], [], {}
+    for k, s in pairs_s.items():
+        set_, label = trip_of(s, given)
+        got = by.get(k, {})
+        err = next((got[m]["error"] if m in got else f"the {m} trip did not run"
+                    for m in MODES if m not in got or got[m]["status"] != "ok"), None)
+        recs = {m: record_of(got[m]) for m in MODES if m in got and got[m]["status"] == "ok"}
+        if "constant" in recs:
+            specs.setdefault((set_, label), (recs["constant"]["note"], recs["constant"]["profile"],
+                                             bool(s.get("cold_start", False))))
+        if err is not None:
+            failed.append({"set": set_, "trip": label, "ambient_c": float(s["ambient_c"]),
+                           "error": err})
+            continue
+        pairs.append(_pair(s, set_, label, recs))
     if not pairs:
         raise RuntimeError(f"every pair failed: {failed}")
-    fig = specs[0]
+    ambients = list(dict.fromkeys(float(s["ambient_c"]) for s in pairs_s.values()))
+    exts = [s.get("extend_stop_s") for s in pairs_s.values() if s.get("extend_stop_s") is not None]
+    sets = list(dict.fromkeys(trip_of(s, given)[0] for s in pairs_s.values()))
+    f_set, f_label = trip_of(next(iter(pairs_s.values())), given)
+    f_note, f_prof, f_cold = specs.get((f_set, f_label), ("", {"t_s": [], "v_mps": []}, False))
+    b = grid.beta
+    beta = None if b is None else BetaTable(v_mph=tuple(b["v_mph"]), beta=tuple(b["beta"]),
+                                            calibration=dict(b.get("calibration") or {}))
     return summarize(pairs, failed=failed, notes=model_notes(beta), config={
-        "sets": [s.set for s in specs[:1]] if profile is not None else list(sets),
-        "trips": sorted({(s.set, s.label, s.note) for s in specs}),
-        "third_stop_extra_s": third_stop_extra_s, "ambients_c": [float(a) for a in ambients],
-        "seed": seed, "workers": workers, "runtime_s": time.perf_counter() - t0,
-        "beta": None if beta is None else {"v_mph": list(beta.v_mph), "beta": list(beta.beta)},
-        "figure_trip": {"label": fig.label, "cold_start": fig.cold_start,
-                        "t_s": [round(float(x), 3) for x in fig.t_s],
-                        "v_mps": [round(float(x), 4) for x in fig.v_mps]}})
+        "sets": sets,
+        "trips": sorted({(st, lb, nt) for (st, lb), (nt, _, _) in specs.items()}),
+        "third_stop_extra_s": exts[0] if exts else THIRD_STOP_EXTRA_S,
+        "ambients_c": ambients, "seed": int(grid.single("seed")), "workers": meta.get("workers"),
+        "runtime_s": meta.get("wall_s"),
+        "beta": None if b is None else {"v_mph": list(b["v_mph"]), "beta": list(b["beta"])},
+        "figure_trip": {"label": f_label, "cold_start": f_cold, **f_prof}})
 
 
 # ---------------------------------------------------------------------- the figures of a result
@@ -579,16 +638,14 @@ FIGURE_CASES_C = (-8.0, -11.0, 6.0)  # the paper's three highlighted pairs
 
 
 def write_figures(result: dict, out_dir) -> list[Path]:
-    """Figures like the paper's, re-simulated on the result's first trip (same models, seed):
-    HVAC inputs, engine speed + coolant at -8 C, SOC + engine speed at -11 C, the +6 C case,
-    savings at parity by group. Returns the PNG paths."""
-    import matplotlib
+    """Figures like the paper's (``experiments.figures``), each as a 300 dpi PNG and an SVG:
+    the result's first trip re-simulated (same models, seed) at ``FIGURE_CASES_C`` in every
+    mode for T_sp, W_bl, coolant and cabin at -8 C, engine speed + coolant at -8 C, SOC +
+    engine speed at -11 C, the +6 C case; the savings at parity by group with 95 % CIs.
+    Returns every file written."""
+    from ecoheat_core.experiments import figures
+    from ecoheat_core.heating.comfort import default_params
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     cfg = result["config"]
     ft = cfg["figure_trip"]
     spec = TripSpec("figure", ft["label"], np.asarray(ft["t_s"], float),
@@ -596,84 +653,8 @@ def write_figures(result: dict, out_dir) -> list[Path]:
     beta = None
     if cfg.get("beta"):
         beta = BetaTable(v_mph=tuple(cfg["beta"]["v_mph"]), beta=tuple(cfg["beta"]["beta"]))
-    runs = {a: {m: _trip(spec, a, m, beta=beta, seed=cfg["seed"]) for m in MODES}
-            for a in FIGURE_CASES_C}
-    style = {"constant": ("k", "constant 23 C / 40 %"), "eco": ("tab:blue", "eco (paper MPC)"),
-             "eco-predictive": ("tab:red", "eco-predictive")}
-    paths = []
-
-    def save(fig, name):
-        p = out / name
-        fig.tight_layout()
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
-
-    def plot(ax, amb, key, modes=MODES, scale=1.0):
-        for m in modes:
-            tr = runs[amb][m].trace
-            color, label = style.get(m, (None, m))  # a mode beyond the paper's: default colour
-            ax.plot(tr["t_s"], np.asarray(tr[key], float) * scale, color=color, label=label, lw=1.0)
-
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    tr = runs[-8.0]["constant"].trace
-    ax[0].plot(tr["t_s"], np.asarray(tr["v_target_mps"], float) / 0.44704, "0.5")
-    ax[0].set_ylabel("speed, mph")
-    plot(ax[1], -8.0, "tsp_c")
-    ax[1].set_ylabel("T_sp, C")
-    plot(ax[2], -8.0, "w_bl_pct")
-    ax[2].set_ylabel("W_bl, %")
-    ax[2].set_xlabel("t, s")
-    ax[1].legend(fontsize=8)
-    ax[0].set_title(f"HVAC inputs at -8 C ({ft['label']})")
-    save(fig, "eco_heating_inputs_m8.png")
-
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    plot(ax[0], -8.0, "engine_speed_rpm")
-    ax[0].set_ylabel("engine speed, rpm")
-    plot(ax[1], -8.0, "coolant_c")
-    ax[1].set_ylabel("coolant, C")
-    plot(ax[2], -8.0, "cabin_c")
-    ax[2].axhline(18.0, color="0.6", lw=0.8, ls="--")
-    ax[2].set_ylabel("cabin air, C")
-    ax[2].set_xlabel("t, s")
-    ax[0].legend(fontsize=8)
-    ax[0].set_title("-8 C: engine speed, coolant, cabin")
-    save(fig, "eco_heating_engine_coolant_m8.png")
-
-    fig, ax = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    plot(ax[0], -11.0, "soc")
-    ax[0].set_ylabel("SOC")
-    plot(ax[1], -11.0, "engine_speed_rpm")
-    ax[1].set_ylabel("engine speed, rpm")
-    ax[1].set_xlabel("t, s")
-    ax[0].legend(fontsize=8)
-    ax[0].set_title("-11 C: SOC and engine speed")
-    save(fig, "eco_heating_soc_engine_m11.png")
-
-    fig, ax = plt.subplots(4, 1, figsize=(8, 8.5), sharex=True)
-    for a, (key, lab) in zip(ax, (("soc", "SOC"), ("engine_speed_rpm", "engine speed, rpm"),
-                                  ("coolant_c", "coolant, C"), ("cabin_c", "cabin, C"))):
-        plot(a, 6.0, key)
-        a.set_ylabel(lab)
-    ax[-1].set_xlabel("t, s")
-    ax[0].legend(fontsize=8)
-    ax[0].set_title("+6 C pair")
-    save(fig, "eco_heating_p6.png")
-
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.8))
-    names = {"le_m5": "<= -5 C", "m5_0": "-5..0 C", "gt_0": "> 0 C"}
-    g = result["groups"]
-    x = np.arange(3)
-    for j, (key, lab, col) in enumerate((("saving_pct_mean", "eco", "tab:blue"),
-                                         ("predictive_saving_pct_mean", "eco-predictive", "tab:red"))):
-        ax[0].bar(x + 0.35 * j, [g[k][key] or 0.0 for k in names], 0.35, color=col, label=lab)
-        ekey = key.replace("saving_pct_mean", "e_dahe_change_pct_mean")
-        ax[1].bar(x + 0.35 * j, [g[k][ekey] or 0.0 for k in names], 0.35, color=col, label=lab)
-    for a, lab in zip(ax, ("E_eq saving at parity, %", "E_DAHE change at parity, %")):
-        a.set_xticks(x + 0.175, list(names.values()))
-        a.set_ylabel(lab)
-        a.axhline(0, color="k", lw=0.6)
-    ax[0].legend(fontsize=8)
-    save(fig, "eco_heating_savings_by_group.png")
-    return paths
+    traces = {a: {m: _trip(spec, a, m, beta=beta, seed=cfg["seed"]).trace for m in MODES}
+              for a in FIGURE_CASES_C}
+    floor = default_params().floor_c
+    return (figures.eco_heating_traces(traces, out_dir, label=ft["label"], floor_c=floor)
+            + figures.eco_heating_savings(result, out_dir))

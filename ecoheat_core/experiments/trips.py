@@ -90,39 +90,150 @@ def eco_trajectory_profile(seed: int = 0) -> tuple[tuple[np.ndarray, np.ndarray]
     return (t, v), f"corridor eco-trajectory (seed {seed})"
 
 
-def pool_map(fn, items, workers: int, *, progress: bool = False, desc: str = "",
-             unit: str = "trip"):
-    """``fn`` over ``items`` in ``workers`` processes (one SUMO per process: libsumo runs one
-    simulation per process), results in order; serial when ``workers`` is 1. ``progress``: a
-    tqdm bar of the items done."""
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(items), desc=desc, unit=unit)
-    try:
-        return _map(fn, items, workers, bar)
-    finally:
-        if bar is not None:
-            bar.close()
+# ------------------------------------------------- the eco trip's DP optimum and the statistics
+# (here, below both the experiments and the sweep, so that each task of a grid and the
+# experiments' aggregation use the one function)
+DP_DS_M = 20.0     # DP distance step (m)
+DP_DV_MPS = 0.5    # DP speed step (m/s)
+DP_BIN_S = 1.0     # DP time bin (s); 0.5 s changed the optimum by < 1 % (seed 4) at 2x the cost
 
 
-def _map(fn, items, workers: int, bar):
-    if workers <= 1 or len(items) <= 1:
-        out = []
-        for it in items:
-            out.append(fn(it))
-            if bar is not None:
-                bar.update(1)
-        return out
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+class DpInfeasible(RuntimeError):
+    """No DP trajectory fits the eco trip's windows and time (its note says what was tried)."""
 
-    results = [None] * len(items)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = {ex.submit(fn, it): i for i, it in enumerate(items)}
-        for f in as_completed(futs):
-            results[futs[f]] = f.result()
-            if bar is not None:
-                bar.update(1)
-    return results
+
+def trip_windows(run, *, truth: bool = True, queues: bool = True):
+    """The queue-aware green windows of a corridor trip (trip clock), per intersection, by the
+    planner's window rule from the signal plans and SUMO's ground-truth queue at each green
+    start (the DP benchmark's perfect knowledge); ``queues=False``: the plain signal windows."""
+    from ecoheat_core.loop.corridor import MAX_TRIP_S, trip_intersections
+    from ecoheat_core.planner.windows import green_windows
+    from ecoheat_core.traffic.queue import QueueParams
+
+    src = run.source
+    corr = src.traffic.corridor
+    qp = QueueParams(lanes=corr.params.main_lanes, free_speed_mps=corr.speed_limit_mps)
+    out = []
+    for k, it in enumerate(trip_intersections(src.traffic)):
+        q_of = truth_queue_of(src, it.plan, k, qp) if (queues and truth) else None
+        ws = green_windows(it.id, it.position_m, it.plan, 0.0, MAX_TRIP_S, q_of)
+        out.append((it.position_m, [(w.start_s, w.end_s) for w in ws]))
+    return out
+
+
+def eco_trip_payload(run) -> dict | None:
+    """What the tasks that need a corridor eco trip take from it (JSON-ready): its 1 Hz speed
+    trace (the eco trajectory), its time, the corridor's length and limit, and the DP
+    benchmark's windows (SUMO's true queues; the plain signal windows)."""
+    src = run.source
+    if getattr(src, "traffic", None) is None or run.trace is None:
+        return None
+    corr = src.traffic.corridor
+    t, v, _ = trace_1hz(run.trace)
+    return {"t_s": t.tolist(), "v_mps": v.tolist(), "travel_time_s": float(run.summary["duration_s"]),
+            "length_m": float(corr.length_m), "v_lim_mps": float(corr.speed_limit_mps),
+            "windows_truth": trip_windows(run, queues=True),
+            "windows_signal": trip_windows(run, queues=False)}
+
+
+def dp_optimum(eco: dict, *, drivable: bool = True):
+    """The DP optimum of an eco trip from its payload (``eco_trip_payload``): ``drivable``, the
+    planner's limits and no pulse-and-glide (``planner.dp.drivable_profile``); else
+    unconstrained (``optimal_profile``). Truth-queue windows at the eco trip's time first. The
+    window rule counts the whole standing queue, and a car that is itself in that queue can
+    leave earlier, so the rule may leave no trajectory within the eco trip's time; then the plain
+    signal windows are used, and if SUMO let the ego through a yellow that the grid cannot
+    match, the time is relaxed by 5 % steps. Returns ``(DpResult, note)``; the note says which
+    was used ("infeasible" if none)."""
+    from ecoheat_core.planner.dp import drivable_profile, optimal_profile
+
+    solve = drivable_profile if drivable else optimal_profile
+    res = None
+    for queues, slack in ((True, 1.0), (False, 1.0), (False, 1.05), (False, 1.10)):
+        wins = [(pos, [tuple(w) for w in ws])
+                for pos, ws in eco["windows_truth" if queues else "windows_signal"]]
+        res = solve(eco["length_m"], 0.0, wins, eco["travel_time_s"] * slack,
+                    v_lim_mps=eco["v_lim_mps"], ds_m=DP_DS_M, dv_mps=DP_DV_MPS, dt_bin_s=DP_BIN_S)
+        if res.feasible:
+            note = ("truth-queue windows" if queues else "signal-only windows") + \
+                (f", trip time +{round(100 * (slack - 1))} %" if slack > 1 else "")
+            return res, note
+    return res, "infeasible"
+
+
+def pair_statistics(savings, *, n_boot: int = 10_000, seed: int = 0) -> dict:
+    """Mean, spread, 95 % bootstrap confidence interval (percentile, ``n_boot`` resamples of the
+    pairs, seeded), median, worst pair and the count of pairs worse than normal."""
+    s = np.asarray(savings, float)
+    rng = np.random.default_rng(seed)
+    boot = s[rng.integers(0, s.size, size=(n_boot, s.size))].mean(axis=1) if s.size > 1 else s
+    return {"mean": float(s.mean()), "std": float(s.std(ddof=1)) if s.size > 1 else 0.0,
+            "ci95": [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))],
+            "median": float(np.median(s)), "worst": float(s.min()),
+            "worse_than_normal": int(np.sum(s < 0.0)), "n": int(s.size)}
+
+
+# ------------------------------------------------- the eco-heating profile: a stop extended
+THIRD_STOP_EXTRA_S = 60.0  # how much longer the third stop is made (paper: "extended")
+STOP_SPEED_MPS = 0.1
+
+
+def find_stops(t_s, v_mps, stop_mps: float = STOP_SPEED_MPS) -> list[tuple[int, int]]:
+    """(first, last) sample index of each standstill after the car first moved."""
+    v = np.asarray(v_mps, dtype=float)
+    moving = np.nonzero(v > stop_mps)[0]
+    if len(moving) == 0:
+        return []
+    stops, i, n = [], int(moving[0]), len(v)
+    while i < n:
+        if v[i] <= stop_mps:
+            j = i
+            while j + 1 < n and v[j + 1] <= stop_mps:
+                j += 1
+            stops.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    return stops
+
+
+def extend_stop(t_s, v_mps, index: int, extra_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The profile with ``extra_s`` of standstill inserted in the middle of stop ``index``
+    (0-based, see ``find_stops``); uniform sampling kept. Raises ValueError if there is no such
+    stop."""
+    t, v = np.asarray(t_s, dtype=float), np.asarray(v_mps, dtype=float)
+    stops = find_stops(t, v)
+    if not 0 <= index < len(stops):
+        raise ValueError(f"profile has {len(stops)} stops; stop {index + 1} cannot be extended")
+    dt = float(np.median(np.diff(t)))
+    i0, i1 = stops[index]
+    mid = (i0 + i1) // 2
+    k = int(round(extra_s / dt))
+    v2 = np.r_[v[:mid + 1], np.zeros(k), v[mid + 1:]]
+    return t[0] + dt * np.arange(len(v2)), v2
+
+
+def extend_third_stop(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's eco-heating profile: the third stop made ``extra_s`` longer."""
+    return extend_stop(t_s, v_mps, 2, extra_s)
+
+
+def eco_heating_profile(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S):
+    """Third stop extended; with fewer than 3 stops the last one (none: unchanged), and a note."""
+    n = len(find_stops(t_s, v_mps))
+    if n >= 3:
+        return extend_third_stop(t_s, v_mps, extra_s), "third stop extended"
+    if n >= 1:
+        return extend_stop(t_s, v_mps, n - 1, extra_s), f"only {n} stop(s): the last one extended"
+    return (np.asarray(t_s, float), np.asarray(v_mps, float)), "no stop: profile unchanged"
+
+
+def check_seed_range(runs: int | None, seed: int, penetration: float | None = None) -> None:
+    """The experiments' common arguments: ``runs`` >= 1, ``seed`` >= 0, ``penetration`` in
+    (0, 1]; ``ValueError`` naming the first one that is not."""
+    if runs is not None and runs < 1:
+        raise ValueError("runs must be >= 1")
+    if seed < 0:
+        raise ValueError("seed must be >= 0")
+    if penetration is not None and not 0.0 < penetration <= 1.0:
+        raise ValueError("penetration must be in (0, 1]")

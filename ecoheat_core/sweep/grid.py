@@ -14,12 +14,25 @@ result (the DP optimum and the eco-heating trip on the eco trajectory need the e
     driving = ["eco"]                    # corridor: eco | normal | optimal (the DP optimum)
 
 Axes: ``seed``, ``ambient_c``, ``heating``, ``driving``, ``penetration``, ``cold_start``,
-``soak_min``, ``profile`` (built-in names for ``trip = "profile:*"`` grids). Values are checked
-against their registries and ranges; errors name the TOML line.
+``soak_min``, ``profile`` (built-in names or a profile file for ``trip = "profile:"`` grids),
+``trip_seed`` (the eco-trajectory's corridor seed where it is not the driver's ``seed``),
+``extend_stop_s`` (the eco-heating profile: the third stop made this much longer; eco-trajectory
+trips default to 60 s). Values are checked against their registries and ranges; errors name the
+TOML line. ``driving = "optimal"`` is the eco trip's drivable DP optimum, ``"optimal_unconstrained"``
+the unconstrained one (``experiments.trips.dp_optimum``).
+
+``cases = [{ driving = "normal", heating = "constant" }, ...]`` is an axis whose values each set
+several axes at once (the combined experiment's four cases rather than the full product).
+``[sweep] depends_on = { driving = "eco", heating = "constant" }``: every other task needs the
+result of the task with those settings and the rest alike (combined: the comfort warm-up of eco +
+constant heating). ``[sweep] beta = { v_mph = [...], beta = [...] }``: a beta table the profile
+trips carry. ``[sweep] experiment = "eco-driving"``: the grid is that experiment's; the sweep then
+also writes its ``result.json`` (``ecoheat sweep``; docs/scaling.md).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -29,10 +42,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 AXES = ("seed", "ambient_c", "heating", "driving", "penetration", "cold_start", "soak_min",
-        "profile")
+        "profile", "trip_seed", "extend_stop_s")
+# axes a task's key leaves out while they hold their default (the keys of grids written before
+# them stay valid)
+KEY_OPTIONAL = ("trip_seed", "extend_stop_s")
 TRIPS = ("corridor", "eco-trajectory", "profile", "file")
+DP_DRIVING = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima (drivable, not)
+EXPERIMENTS = ("eco-driving", "combined", "eco-heating")  # grids that name one (their modules:
+# commands/experiment.py's table, each with an ``EXPERIMENT`` spec)
 DEFAULTS = {"seed": 0, "ambient_c": -5.0, "heating": "constant", "driving": "eco",
-            "penetration": 0.3, "cold_start": False, "soak_min": None, "profile": None}
+            "penetration": 0.3, "cold_start": False, "soak_min": None, "profile": None,
+            "trip_seed": None, "extend_stop_s": None}
 
 
 class GridError(ValueError):
@@ -48,6 +68,7 @@ class Task:
     trip: str
     key: str
     depends_on: str | None = None
+    beta: tuple | None = None  # (v_mph, beta): the grid's beta table, else the calibrated file's
 
     def get(self, axis: str):
         return dict(self.settings).get(axis, DEFAULTS[axis])
@@ -64,35 +85,113 @@ class Grid:
     baseline: dict = field(default_factory=dict)
     path: Path | None = None
     metrics: tuple = ()
+    experiment: str | None = None
+    depends_on: dict = field(default_factory=dict)
+    beta: dict | None = None  # {"v_mph": [...], "beta": [...], "calibration": {...}}
+
+    def settings(self) -> list[dict]:
+        """Every combination of the axes' values (a ``cases`` value sets several axes)."""
+        names = list(self.axes)
+        out = []
+        for values in itertools.product(*(self.axes[n] for n in names)):
+            s = {}
+            for n, v in zip(names, values):
+                s.update(v if n == "cases" else {n: v})
+            out.append(s)
+        return out
 
     def tasks(self) -> list[Task]:
         """Every task, dependencies first (a dependency may be added although no axis value
-        asks for it: the eco trip of an ``optimal`` or ``eco-trajectory`` task)."""
-        names = list(self.axes)
+        asks for it: the eco trip of an ``optimal`` or ``eco-trajectory`` task). The DP optima
+        (``driving = "optimal"``, ``"optimal_unconstrained"``) need the eco trip of the same
+        settings; an eco-trajectory trip the eco corridor trip of its ``trip_seed`` (else its
+        seed; warm, constant heating at -5 C: the trajectory, then driven at the task's
+        settings). With ``depends_on``, every other task needs the one of those settings
+        instead, which brings its own dependency (and passes its payload on)."""
         out: dict[str, Task] = {}
-        for values in itertools.product(*(self.axes[n] for n in names)):
-            s = dict(zip(names, values))
-            dep = None
-            if self.trip == "eco-trajectory" or s.get("driving") == "optimal":
-                base = {"seed": s.get("seed", DEFAULTS["seed"]),
-                        "penetration": s.get("penetration", DEFAULTS["penetration"]),
-                        "driving": "eco", "heating": "constant",
-                        "ambient_c": DEFAULTS["ambient_c"]}
-                d = make_task(base, "corridor")
-                out.setdefault(d.key, d)
-                dep = d.key
-            t = make_task(s, self.trip, depends_on=dep)
-            if t.key in out and out[t.key].depends_on is None and dep is None:
+        for s in self.settings():
+            t = self._task(s, s.pop("trip", self.trip), out)
+            if t.key in out and out[t.key].depends_on is None and t.depends_on is None:
                 continue
             out[t.key] = t
-        return sorted(out.values(), key=lambda t: (t.depends_on is not None, t.key))
+        depth: dict[str, int] = {}
+
+        def depth_of(k: str) -> int:  # a chain's tasks after their dependency (dask's order)
+            if k not in depth:
+                d = out[k].depends_on
+                depth[k] = 0 if d is None else 1 + depth_of(d)
+            return depth[k]
+
+        return sorted(out.values(), key=lambda t: (depth_of(t.key), t.key))
+
+    def _task(self, s: dict, trip: str, out: dict) -> Task:
+        dep = None
+        if self.depends_on and any(s.get(a, DEFAULTS[a]) != v for a, v in self.depends_on.items()):
+            if s.get("driving") in DP_DRIVING:
+                raise GridError(f"{self.name}: a task has one dependency: depends_on cannot be "
+                                "combined with the DP optima")
+            d = self._task({**s, **self.depends_on}, trip, out)
+        elif trip == "eco-trajectory":
+            ts = s.get("trip_seed")
+            d = make_task({"seed": s.get("seed", DEFAULTS["seed"]) if ts is None else ts,
+                           "penetration": s.get("penetration", DEFAULTS["penetration"]),
+                           "driving": "eco", "heating": "constant",
+                           "ambient_c": DEFAULTS["ambient_c"]}, "corridor",
+                          experiment=self.experiment)
+        elif s.get("driving") in DP_DRIVING:
+            d = make_task({**s, "driving": "eco"}, "corridor", experiment=self.experiment)
+        else:
+            d = None
+        if d is not None:
+            out.setdefault(d.key, d)
+            dep = d.key
+        return make_task(s, trip, depends_on=dep, experiment=self.experiment, beta=self.beta)
+
+    def with_axes(self, **axes) -> "Grid":
+        """This grid with some axes replaced (the experiments' CLI flags: ``--runs``/``--seed``
+        -> ``seed``, ``--penetration``, ``--cold-start``, ``--soak-min``), values checked as a
+        TOML's are."""
+        new = dict(self.axes)
+        for name, vals in axes.items():
+            if name == "cases":
+                new[name] = _check_cases(list(vals), self.name, self.path)
+                for a in {a for c in new[name] for a in c}:
+                    new.pop(a, None)  # the cases set it
+                continue
+            if name not in AXES:
+                raise GridError(f"{self.name}: unknown axis {name!r} (known: {', '.join(AXES)})")
+            vals = list(vals) if isinstance(vals, (list, tuple, range)) else [vals]
+            if not vals:
+                raise GridError(f"{self.name}: axis {name!r} is empty")
+            new[name] = [_check_value(name, v, self.name) for v in vals]
+        return dataclasses.replace(self, axes=new)
+
+    def single(self, axis: str):
+        """The one value of ``axis`` over the grid's tasks (an experiment that takes one),
+        else ``GridError``."""
+        vals = {repr(s.get(axis, DEFAULTS[axis])): s.get(axis, DEFAULTS[axis])
+                for s in self.settings()}
+        if len(vals) != 1:
+            raise GridError(f"{self.name}: the {self.experiment or 'grid'} takes one value of "
+                            f"{axis}, not {sorted(vals)}")
+        return next(iter(vals.values()))
 
 
-def make_task(settings: dict, trip: str, depends_on: str | None = None) -> Task:
+def make_task(settings: dict, trip: str, depends_on: str | None = None,
+              experiment: str | None = None, beta: dict | None = None) -> Task:
     full = {a: settings.get(a, DEFAULTS[a]) for a in AXES}
-    blob = json.dumps({"trip": trip, **full}, sort_keys=True)
+    doc = {"trip": trip, **{a: v for a, v in full.items()
+                            if not (a in KEY_OPTIONAL and v is None)}}
+    if experiment:  # an experiment's row carries its record: not a plain sweep's row
+        doc["experiment"] = experiment
+    bt = None
+    if beta is not None and trip != "corridor":  # profile trips carry it (their parameters)
+        bt = (tuple(float(x) for x in beta["v_mph"]), tuple(float(x) for x in beta["beta"]))
+        doc["beta"] = [list(bt[0]), list(bt[1])]
+    blob = json.dumps(doc, sort_keys=True)
     key = hashlib.sha1(blob.encode()).hexdigest()[:16]
-    return Task(settings=tuple(sorted(full.items())), trip=trip, key=key, depends_on=depends_on)
+    return Task(settings=tuple(sorted(full.items())), trip=trip, key=key, depends_on=depends_on,
+                beta=bt)
 
 
 def _line_of(text: str, needle: str) -> int:
@@ -121,8 +220,8 @@ def _check_value(axis: str, v, where: str):
         if v not in HEATING_MODES:
             bad(f"unknown heating mode (known: {', '.join(HEATING_MODES)})")
     elif axis == "driving":
-        if v not in (*DRIVING_MODES, "optimal"):
-            bad(f"unknown driving mode (known: {', '.join(DRIVING_MODES)}, optimal)")
+        if v not in (*DRIVING_MODES, *DP_DRIVING):
+            bad(f"unknown driving mode (known: {', '.join((*DRIVING_MODES, *DP_DRIVING))})")
     elif axis == "penetration":
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= 1.0:
             bad("outside (0, 1]")
@@ -130,6 +229,13 @@ def _check_value(axis: str, v, where: str):
     elif axis == "cold_start":
         if not isinstance(v, bool):
             bad("true or false")
+    elif axis == "trip_seed":
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            bad("a seed is an integer >= 0")
+    elif axis == "extend_stop_s":
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 3600.0:
+            bad("seconds within 0..3600")
+        v = float(v)
     elif axis == "soak_min":
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 10080.0:
             bad("minutes within 0..10080")
@@ -138,8 +244,9 @@ def _check_value(axis: str, v, where: str):
         from ecoheat_core.profiles import BUILTIN_PROFILES
 
         if not isinstance(v, str) or not (v in BUILTIN_PROFILES or (
-                v.startswith("city-family-") and v[12:].isdigit())):
-            bad(f"unknown built-in profile (known: {', '.join(BUILTIN_PROFILES)}, city-family-N)")
+                v.startswith("city-family-") and v[12:].isdigit()) or Path(v).is_file()):
+            bad(f"unknown built-in profile (known: {', '.join(BUILTIN_PROFILES)}, city-family-N) "
+                "and no such file")
     return v
 
 
@@ -153,25 +260,21 @@ def parse_grid(text: str, *, path: Path | None = None) -> Grid:
     if unknown:
         raise GridError(f"{where0}:{_line_of(text, '[' + unknown[0])}: unknown table [{unknown[0]}]")
     sw = doc.get("sweep") or {}
-    known_sw = {"name", "trip", "baseline", "metrics"}
+    known_sw = {"name", "trip", "baseline", "metrics", "experiment", "depends_on", "beta"}
     for k in sw:
         if k not in known_sw:
             raise GridError(f"{where0}:{_line_of(text, k)}: unknown key {k!r} in [sweep]")
-    trip = sw.get("trip", "corridor")
+    trip = _check_trip(sw.get("trip", "corridor"), f"{where0}:{_line_of(text, 'trip')}", path)
     kind = trip.split(":", 1)[0]
-    if kind not in TRIPS or (kind in ("profile", "file") and ":" not in trip):
-        raise GridError(f"{where0}:{_line_of(text, 'trip')}: trip {trip!r}: one of corridor, "
-                        f"eco-trajectory, profile:NAME, file:PATH.csv")
-    if kind == "file":
-        p = Path(trip.split(":", 1)[1])
-        if not p.is_absolute() and path is not None:
-            trip = f"file:{(path.parent / p).resolve()}"
     axes_doc = doc.get("axes")
     if not isinstance(axes_doc, dict) or not axes_doc:
         raise GridError(f"{where0}: a grid needs an [axes] table with at least one axis")
     axes = {}
     for name, vals in axes_doc.items():
         where = f"{where0}:{_line_of(text, name)}"
+        if name == "cases":
+            axes[name] = _check_cases(vals, where, path)
+            continue
         if name not in AXES:
             raise GridError(f"{where}: unknown axis {name!r} (known: {', '.join(AXES)})")
         if isinstance(vals, dict):
@@ -188,13 +291,72 @@ def parse_grid(text: str, *, path: Path | None = None) -> Grid:
         axes[name] = checked
     if kind == "profile" and trip != "profile:" and "profile" in axes:
         raise GridError(f"{where0}: give the profile either in trip or as an axis, not both")
+    in_cases = {a for c in axes.get("cases", ()) for a in c}
+    if in_cases & set(axes):
+        raise GridError(f"{where0}:{_line_of(text, 'cases')}: {sorted(in_cases & set(axes))[0]} "
+                        "is set both by the cases and as an axis")
     baseline = sw.get("baseline") or {}
     for k, v in baseline.items():
         if k not in AXES:
             raise GridError(f"{where0}:{_line_of(text, 'baseline')}: baseline axis {k!r} unknown")
         _check_value(k, v, f"{where0}:{_line_of(text, 'baseline')}")
+    depends_on = sw.get("depends_on") or {}
+    for k, v in depends_on.items():
+        where = f"{where0}:{_line_of(text, 'depends_on')}"
+        if k not in AXES:
+            raise GridError(f"{where}: depends_on axis {k!r} unknown")
+        _check_value(k, v, where)
+    beta = sw.get("beta")
+    if beta is not None:
+        _check_beta(beta, f"{where0}:{_line_of(text, 'beta')}")
+    experiment = sw.get("experiment")
+    if experiment is not None and experiment not in EXPERIMENTS:
+        raise GridError(f"{where0}:{_line_of(text, 'experiment')}: experiment {experiment!r}: "
+                        f"one of {', '.join(EXPERIMENTS)}")
     return Grid(name=str(sw.get("name") or (path.stem if path else "sweep")), trip=trip,
-                axes=axes, baseline=dict(baseline), path=path, metrics=tuple(sw.get("metrics", ())))
+                axes=axes, baseline=dict(baseline), path=path, metrics=tuple(sw.get("metrics", ())),
+                experiment=experiment, depends_on=dict(depends_on), beta=beta)
+
+
+def _check_trip(trip, where: str, path: Path | None = None) -> str:
+    kind = trip.split(":", 1)[0] if isinstance(trip, str) else None
+    if kind not in TRIPS or (kind in ("profile", "file") and ":" not in trip):
+        raise GridError(f"{where}: trip {trip!r}: one of corridor, eco-trajectory, profile:NAME, "
+                        "file:PATH.csv")
+    if kind == "file":
+        p = Path(trip.split(":", 1)[1])
+        if not p.is_absolute() and path is not None:
+            trip = f"file:{(path.parent / p).resolve()}"
+    return trip
+
+
+def _check_beta(beta, where: str) -> None:
+    from ecoheat_core.heating.beta import BetaTable
+    from ecoheat_core.params import ParamError
+
+    if not isinstance(beta, dict) or set(beta) - {"v_mph", "beta", "calibration"}:
+        raise GridError(f"{where}: beta is {{ v_mph = [...], beta = [...] }}")
+    try:
+        BetaTable(v_mph=tuple(beta.get("v_mph", ())), beta=tuple(beta.get("beta", ())))
+    except (ParamError, TypeError) as exc:
+        raise GridError(f"{where}: beta: {exc}") from None
+
+
+def _check_cases(vals, where: str, path: Path | None = None) -> list[dict]:
+    if not isinstance(vals, list) or not vals or not all(isinstance(c, dict) and c for c in vals):
+        raise GridError(f"{where}: cases is a non-empty list of tables, e.g. "
+                        '[{ driving = "eco", heating = "eco" }]')
+    out = []
+    for c in vals:
+        for k in c:
+            if k not in AXES and k != "trip":
+                raise GridError(f"{where}: cases: unknown axis {k!r} (known: {', '.join(AXES)}; "
+                                "and trip)")
+        out.append({k: _check_trip(v, where, path) if k == "trip" else _check_value(k, v, where)
+                    for k, v in sorted(c.items())})
+    if len({json.dumps(c, sort_keys=True) for c in out}) != len(out):
+        raise GridError(f"{where}: cases repeats a case")
+    return out
 
 
 def load_grid(path: str | Path) -> Grid:

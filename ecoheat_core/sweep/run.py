@@ -2,13 +2,17 @@
 LocalCluster of processes, or an existing scheduler), results as Parquet, one row per trip.
 
 - Each finished task writes ``OUT/rows/KEY.parquet`` at once (by rename: no half-written file), so
-  a sweep killed at any point reruns only what is missing; a corridor eco trip also writes the
+  a sweep killed at any point reruns only what is missing (and what failed); a corridor eco trip also writes the
   payload its dependents need (``OUT/payload/KEY.json``).
 - A failing task is a row with ``status = "failed"`` and its reason; the sweep goes on. On dask a
   task whose worker died is retried once.
 - At the end: ``OUT/results.parquet`` (every row), ``OUT/summary.json`` and ``summary.md`` (the
   savings against the grid's baseline, mean and 95 % CI over seeds), and figures (saving vs
   penetration and vs ambient) as 300 dpi PNG and SVG.
+- An experiment's grid run with its spec (``experiment=``, the ``EXPERIMENT`` of the
+  experiment's module) also gives that experiment's result: ``spec.aggregate`` over the rows,
+  written as ``OUT/result.json`` (the JSON ``ecoheat experiment`` prints), and its figures.
+  ``run_experiment`` is how the experiments' ``run()`` use it.
 """
 
 from __future__ import annotations
@@ -24,6 +28,19 @@ from ecoheat_core.sweep.grid import AXES, Grid, Task
 from ecoheat_core.sweep.tasks import load_payload, run_task, save_payload
 
 EXECUTORS = ("local", "dask")
+
+
+def column_types() -> dict:
+    """The Parquet columns' fixed types (docs/scaling.md, "Results"), whatever the values."""
+    import pyarrow as pa
+
+    s, f, i, b = pa.string(), pa.float64(), pa.int64(), pa.bool_()
+    return {"key": s, "trip": s, "depends_on": s, "status": s, "error": s, "traceback": s,
+            "tick_log": s, "record": s, "wall_s": f, "seed": i, "ambient_c": f, "heating": s,
+            "driving": s, "penetration": f, "cold_start": b, "soak_min": f, "profile": s,
+            "trip_seed": i, "extend_stop_s": f}
+
+
 
 
 class SweepError(RuntimeError):
@@ -49,8 +66,15 @@ def write_row(out: Path, row: dict) -> None:
 
 
 def done_keys(out: Path) -> set[str]:
+    """The keys of the tasks done (a row with ``status = "ok"``); a failed task's row is
+    replaced when a rerun retries it."""
+    import pyarrow.parquet as pq
+
     d = out / "rows"
-    return {p.stem for p in d.glob("*.parquet")} if d.is_dir() else set()
+    if not d.is_dir():
+        return set()
+    return {p.stem for p in d.glob("*.parquet")
+            if pq.read_table(p, columns=["status"]).column(0)[0].as_py() == "ok"}
 
 
 def read_rows(out: Path) -> list[dict]:
@@ -67,46 +91,85 @@ def read_rows(out: Path) -> list[dict]:
 class _Job:
     out: Path
     keep_logs: bool
+    experiment: object = None  # the grid's experiment spec (picklable: a module-level object)
 
     def __call__(self, task: Task, payload: dict | None) -> dict:
-        return run_task(task, payload, out_dir=str(self.out), keep_logs=self.keep_logs)
+        return run_task(task, payload, out_dir=str(self.out), keep_logs=self.keep_logs,
+                        experiment=self.experiment)
 
 
 def _run_local(tasks: list[Task], job: _Job, workers: int, on_done) -> None:
+    """A process pool (spawned: each worker its own SUMO), dependencies first. When a worker
+    dies the pool is replaced, and every task it held is retried once on its own in a pool of
+    one (so that a death is the task's): a task whose worker dies there too is recorded as
+    failed."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    def new_pool(n: int):
+        return ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"))
 
     waiting = {t.key: t for t in tasks}
     deps_done = done_keys(job.out)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        running = {}
+    running: dict = {}  # future -> (task, alone)
+    suspects: list[Task] = []  # held by a pool whose worker died: retried alone
+    pools = {"main": new_pool(workers), "alone": None}
 
-        def launch_ready():
-            for key in list(waiting):
-                t = waiting[key]
-                if t.depends_on is None or t.depends_on in deps_done:
-                    payload = load_payload(job.out, t.depends_on) if t.depends_on else None
-                    running[ex.submit(job, t, payload)] = t
-                    del waiting[key]
+    def submit(t: Task, alone: bool = False) -> None:
+        payload = load_payload(job.out, t.depends_on) if t.depends_on else None
+        running[pools["alone" if alone else "main"].submit(job, t, payload)] = (t, alone)
 
+    def launch_ready() -> None:
+        for key in list(waiting):
+            t = waiting[key]
+            if t.depends_on is None or t.depends_on in deps_done:
+                del waiting[key]
+                submit(t)
+        if suspects and not any(alone for _, alone in running.values()):
+            pools["alone"] = pools["alone"] or new_pool(1)
+            submit(suspects.pop(0), alone=True)
+
+    def finish(t: Task, res: dict) -> None:
+        on_done(t, res)
+        deps_done.add(t.key)
+
+    try:
         launch_ready()
         while running:
             fin, _ = wait(running, return_when=FIRST_COMPLETED)
+            main_broke = False
             for f in fin:
-                t = running.pop(f)
+                t, alone = running.pop(f)
                 try:
                     res = f.result()
-                except Exception as exc:  # the worker died: once more, then recorded
-                    try:
-                        res = job(t, load_payload(job.out, t.depends_on) if t.depends_on else None)
-                    except Exception:
-                        res = {"row": _failed_row(t, f"worker died: {exc!r}"), "payload": None}
-                on_done(t, res)
-                deps_done.add(t.key)
+                except BrokenProcessPool as exc:  # a worker died
+                    if not alone:
+                        main_broke = True
+                        suspects.append(t)
+                        continue
+                    pools["alone"].shutdown(wait=False)
+                    pools["alone"] = None
+                    res = {"row": _failed_row(t, f"its worker died, twice: {exc}"),
+                           "payload": None}
+                except Exception as exc:  # e.g. a result that does not pickle
+                    res = {"row": _failed_row(t, f"{type(exc).__name__}: {exc}"), "payload": None}
+                finish(t, res)
+            if main_broke:  # a fresh pool; what the dead one held is retried alone
+                for f, (t, alone) in list(running.items()):
+                    if not alone:
+                        del running[f]
+                        suspects.append(t)
+                pools["main"].shutdown(wait=False, cancel_futures=True)
+                pools["main"] = new_pool(workers)
             launch_ready()
-        for t in waiting.values():  # a dependency that never finished
-            on_done(t, {"row": _failed_row(t, f"dependency {t.depends_on} did not finish"),
-                        "payload": None})
+    finally:
+        for pool in pools.values():
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+    for t in waiting.values():  # a dependency that never finished
+        on_done(t, {"row": _failed_row(t, f"dependency {t.depends_on} did not finish"),
+                    "payload": None})
 
 
 def _run_dask(tasks: list[Task], job: _Job, workers: int, scheduler: str | None, on_done,
@@ -163,7 +226,7 @@ def _run_dependent(job: _Job, task: Task, dep_result: dict) -> dict:
 
 def _failed_row(t: Task, why: str) -> dict:
     return {"key": t.key, "trip": t.trip, "depends_on": t.depends_on, **t.as_dict(),
-            "status": "failed", "error": why, "wall_s": 0.0, "tick_log": None}
+            "status": "failed", "error": why, "wall_s": 0.0, "tick_log": None, "record": None}
 
 
 # ---------------------------------------------------------------- the sweep
@@ -177,11 +240,42 @@ class SweepResult:
     wall_s: float
     timing: dict
     summary: dict
+    result: dict | None = None  # the experiment's result (an experiment's grid)
+
+
+BULKY_KEYS = ("figure_data", "traces")  # kept for the figures, not in result.json
+
+
+def result_json(result: dict) -> str:
+    """An experiment's result as ``result.json`` holds it (and ``ecoheat experiment --json``
+    prints it): without the bulky figure data, non-finite numbers as null."""
+    return json.dumps(jsonable({k: v for k, v in result.items() if k not in BULKY_KEYS}),
+                      indent=2) + "\n"
+
+
+def jsonable(x):
+    """``x`` with numpy scalars as Python numbers and non-finite floats as ``None`` (JSON)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if hasattr(x, "item"):
+        return jsonable(x.item())
+    return x
 
 
 def run_sweep(grid: Grid, out: str | Path, *, executor: str = "local", scheduler: str | None = None,
               workers: int | None = None, keep_logs: bool = False, progress: bool = False,
-              figures: bool = True) -> SweepResult:
+              figures: bool = True, experiment=None) -> SweepResult:
+    """Run ``grid`` into ``out`` (see the module docstring). ``experiment``: the spec of the
+    experiment the grid names (required then, refused otherwise); its result comes back in
+    ``SweepResult.result`` and goes to ``OUT/result.json``."""
+    if (grid.experiment is None) != (experiment is None) or (
+            experiment is not None and experiment.name != grid.experiment):
+        raise SweepError(f"grid {grid.name!r} names experiment {grid.experiment!r}; "
+                         f"given {getattr(experiment, 'name', None)!r}")
     if executor not in EXECUTORS:
         raise SweepError(f"unknown executor {executor!r} (known: {', '.join(EXECUTORS)})")
     if scheduler and executor != "dask":
@@ -189,7 +283,9 @@ def run_sweep(grid: Grid, out: str | Path, *, executor: str = "local", scheduler
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "grid.json").write_text(json.dumps({"name": grid.name, "trip": grid.trip,
-                                               "axes": grid.axes, "baseline": grid.baseline},
+                                               "axes": grid.axes, "baseline": grid.baseline,
+                                               "experiment": grid.experiment,
+                                               "depends_on": grid.depends_on},
                                               indent=2) + "\n")
     all_tasks = grid.tasks()
     done = done_keys(out)
@@ -214,7 +310,7 @@ def run_sweep(grid: Grid, out: str | Path, *, executor: str = "local", scheduler
     timing = {"cluster_start_s": 0.0}
     w0 = time.perf_counter()
     if todo:
-        job = _Job(out=out, keep_logs=keep_logs)
+        job = _Job(out=out, keep_logs=keep_logs, experiment=experiment)
         if executor == "local":
             _run_local(todo, job, workers, on_done)
         else:
@@ -230,9 +326,33 @@ def run_sweep(grid: Grid, out: str | Path, *, executor: str = "local", scheduler
     (out / "summary.md").write_text(summary_table(summary) + "\n")
     if figures:
         write_figures(summary, out)
+    result = None
+    if experiment is not None:
+        keys = {t.key for t in all_tasks}  # the grid's own rows (OUT may hold others' too)
+        result = experiment.aggregate(grid, [r for r in rows if r["key"] in keys],
+                                      {"workers": workers, "wall_s": wall})
+        (out / "result.json").write_text(result_json(result))
+        if figures and hasattr(experiment, "write_figures"):
+            experiment.write_figures(result, out)
     return SweepResult(out=out, rows=rows, ran=counts["ran"], skipped=len(all_tasks) - len(todo),
                        failed=sum(r["status"] != "ok" for r in rows), wall_s=wall, timing=timing,
-                       summary=summary)
+                       summary=summary, result=result)
+
+
+def run_experiment(grid: Grid, experiment, *, out_dir: str | Path | None = None,
+                   workers: int | None = None, progress: bool = False,
+                   figures: bool = False) -> dict:
+    """An experiment's grid on the local executor, its result (what ``ecoheat sweep`` on that
+    grid writes as ``result.json``). ``out_dir``: the sweep's folder there (rows, Parquet,
+    every trip's tick log; a rerun resumes); else a temporary one, no tick logs."""
+    import tempfile
+
+    if out_dir is not None:
+        return run_sweep(grid, out_dir, workers=workers, keep_logs=True, progress=progress,
+                         figures=figures, experiment=experiment).result
+    with tempfile.TemporaryDirectory(prefix=f"ecoheat-{grid.name}-") as d:
+        return run_sweep(grid, d, workers=workers, progress=progress, figures=False,
+                         experiment=experiment).result
 
 
 def _write_results(out: Path, rows: list[dict]) -> None:
@@ -243,6 +363,10 @@ def _write_results(out: Path, rows: list[dict]) -> None:
         return
     cols = sorted({k for r in rows for k in r})
     table = pa.Table.from_pylist([{c: r.get(c) for c in cols} for r in rows])
+    for name, typ in column_types().items():
+        if name in table.column_names and table.schema.field(name).type != typ:
+            table = table.set_column(table.column_names.index(name), name,
+                                     table[name].cast(typ))
     tmp = out / ".results.parquet.tmp"
     pq.write_table(table, tmp)
     tmp.replace(out / "results.parquet")
@@ -256,7 +380,7 @@ def summarize(grid: Grid, rows: list[dict]) -> dict:
     """Savings of every row against the baseline row of the same settings and seed (the
     baseline fixes one axis, e.g. ``heating = "constant"``), E_eq per trip and per km; means
     and 95 % bootstrap CIs over the seeds, per combination of the other axes."""
-    from ecoheat_core.experiments.eco_driving import pair_statistics
+    from ecoheat_core.experiments.trips import pair_statistics
 
     ok = [r for r in rows if r["status"] == "ok" and r.get("e_eq_mj") is not None]
     base = grid.baseline or _default_baseline(grid)
@@ -321,41 +445,13 @@ def summary_table(summary: dict) -> str:
 
 
 def write_figures(summary: dict, out: Path) -> list[Path]:
-    """Saving vs penetration and vs ambient with 95 % CIs, one line per other setting."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Saving vs penetration and vs ambient with 95 % CIs, one line per other setting, each as
+    a 300 dpi PNG and an SVG (``experiments.figures``: the experiments' one style)."""
+    from ecoheat_core.experiments import figures
 
     paths = []
-    groups = summary.get("groups") or []
     for axis, label in (("penetration", "connected penetration"), ("ambient_c", "ambient, C")):
-        vals = sorted({g[axis] for g in groups if g.get(axis) is not None})
-        if len(vals) < 2:
-            continue
-        fig, ax = plt.subplots(figsize=(6.4, 4.0))
-        lines: dict = {}
-        for g in groups:
-            k = tuple((a, g.get(a)) for a in ("heating", "driving") if a not in (axis,))
-            lines.setdefault(k, []).append(g)
-        for k, gs in lines.items():
-            gs = sorted((g for g in gs if g.get(axis) is not None), key=lambda g: g[axis])
-            x = [g[axis] for g in gs]
-            y = [g["saving_pct_mean"] for g in gs]
-            err = [[g["saving_pct_mean"] - g["saving_pct_ci95"][0] for g in gs],
-                   [g["saving_pct_ci95"][1] - g["saving_pct_mean"] for g in gs]]
-            ax.errorbar(x, y, yerr=err, marker="o", capsize=4,
-                        label=", ".join(f"{a} {v}" for a, v in k))
-        ax.axhline(0.0, color="k", lw=0.6)
-        ax.set_xlabel(label)
-        ax.set_ylabel(f"E_eq saving vs {summary['baseline']}, % (95 % CI)")
-        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-        fig.tight_layout()
-        for ext in ("png", "svg"):
-            p = out / f"saving_vs_{axis}.{ext}"
-            fig.savefig(p, dpi=300)
-            paths.append(p)
-        plt.close(fig)
+        paths += figures.sweep_saving_vs(summary, axis, label, out)
     return paths
 
 
@@ -379,9 +475,23 @@ def bench(n_trips: int = 24, workers: int = 2) -> dict:
     start = p.timing["cluster_start_s"]
     n = len(p.rows)
     overhead = (workers * p.wall_s - start - own) / n
-    return {"trips": n, "workers": workers, "serial_wall_s": round(s.wall_s, 2),
-            "parallel_wall_s": round(p.wall_s, 2), "speedup": round(s.wall_s / p.wall_s, 2),
-            "cluster_start_s": round(start, 2), "trip_wall_s_mean": round(own / n, 3),
-            "overhead_per_task_s": round(overhead, 3),
-            "overhead_pct_of_trip": round(100.0 * overhead / (own / n), 1),
-            "failed": s.failed + p.failed}
+    out = {"trips": n, "workers": workers, "serial_wall_s": round(s.wall_s, 2),
+           "parallel_wall_s": round(p.wall_s, 2), "speedup": round(s.wall_s / p.wall_s, 2),
+           "cluster_start_s": round(start, 2), "trip_wall_s_mean": round(own / n, 3),
+           "serial_trip_wall_s": round(s.wall_s / n, 3),
+           "overhead_per_task_s": round(overhead, 3),
+           "overhead_pct_of_trip": round(100.0 * overhead / (own / n), 1),
+           "failed": s.failed + p.failed}
+    out["estimate_3000_trips_s"] = {f"{k}x{c}": round(estimate_wall_s(out, 3000, k, c), 0)
+                                    for k, c in ((1, 2), (1, 8), (4, 8), (10, 16))}
+    return out
+
+
+def estimate_wall_s(fig: dict, n_trips: int, machines: int, cores: int) -> float:
+    """Wall time of an ``n_trips`` grid on ``machines`` x ``cores`` (one worker per core) from
+    the bench's figures (docs/scaling.md): the cluster's start-up, then every core busy with
+    trips of the mean trip's own wall time plus the executor's overhead per task. Assumes
+    many more tasks than cores (a grid's dependency chains are short) and cores like this
+    machine's."""
+    per_task = fig["trip_wall_s_mean"] + max(fig["overhead_per_task_s"], 0.0)
+    return fig["cluster_start_s"] + n_trips * per_task / (machines * cores)

@@ -4,6 +4,13 @@ turned into one flat result row. A task never raises: a failure is a row with it
 A corridor eco trip's result also carries a *payload* for the tasks that need it: its 1 Hz speed
 trace (the eco trajectory) and the DP benchmark's green windows (SUMO's true queues, and the plain
 signal windows), so that a dependent task runs anywhere without the SUMO run.
+
+An experiment's grid (``Grid.experiment``) runs with that experiment's spec (``EXPERIMENT`` of
+its module): in the worker, ``spec.record(task, run, info, payload) -> dict`` is the trip's record
+(what its aggregation needs beyond the flat summary: the figures it reports per trip, small
+traces), stored as JSON in the row's ``record`` column, and ``spec.payload(task, run, record)``
+adds to the payload of a task others depend on; ``spec.aggregate(grid, rows, meta)`` turns the
+rows into the experiment's result (``sweep.run``).
 """
 
 from __future__ import annotations
@@ -14,12 +21,13 @@ import time
 import traceback
 from pathlib import Path
 
-from ecoheat_core.sweep.grid import Task
+from ecoheat_core.sweep.grid import DP_DRIVING, Task
 
-ROW_FIXED = ("key", "trip", "status", "error", "wall_s", "tick_log", "depends_on")
+ROW_FIXED = ("key", "trip", "status", "error", "wall_s", "tick_log", "depends_on", "record")
 
 
-def _params(task: Task, payload: dict | None):
+def _params(task: Task, payload: dict | None) -> tuple:
+    """The trip's ``RunParams`` and what was computed on the way (``info``: the DP optimum)."""
     from ecoheat_core.experiments.trips import corridor_params
     from ecoheat_core.loop.run import profile_params
     from ecoheat_core.profiles import profile_by_name_or_path
@@ -27,62 +35,48 @@ def _params(task: Task, payload: dict | None):
     s = task.as_dict()
     extra = {"cold_start": bool(s["cold_start"]), "soak_min": s["soak_min"]}
     kind, _, arg = task.trip.partition(":")
-    if kind == "corridor" and s["driving"] != "optimal":
+    if kind == "corridor" and s["driving"] not in DP_DRIVING:
         p = corridor_params(s["driving"], int(s["seed"]), ambient_c=float(s["ambient_c"]),
                             heating=s["heating"], penetration=float(s["penetration"]))
         import dataclasses
 
-        return dataclasses.replace(p, **extra)
-    if kind == "corridor":  # the DP optimum of the eco trip, driven as a profile
-        t, v, note = _dp_profile(payload)
-        return profile_params(t, v, ambient_c=float(s["ambient_c"]), heating=s["heating"],
-                              seed=int(s["seed"]), label=f"dp-optimum-seed{s['seed']}", **extra)
-    if kind == "eco-trajectory":
-        from ecoheat_core.experiments.eco_heating import eco_heating_profile
+        return dataclasses.replace(p, **extra), {}
+    if kind == "corridor":  # a DP optimum of the eco trip, driven as a profile
+        from ecoheat_core.experiments.trips import DpInfeasible, dp_optimum
 
-        (t, v), _ = eco_heating_profile(payload["t_s"], payload["v_mps"])
-        label = f"eco-trajectory-seed{s['seed']}"
+        if not payload:
+            raise RuntimeError("the DP optimum needs its eco trip's result")
+        dp, note = dp_optimum(payload, drivable=s["driving"] == "optimal")
+        if not dp.feasible or dp.t_s.size < 2:
+            raise DpInfeasible(f"no feasible DP trajectory for the eco trip ({note})")
+        label = f"dp-{s['driving'].replace('_', '-')}-seed{s['seed']}"
+        return profile_params(dp.t_s, dp.v_mps, ambient_c=float(s["ambient_c"]),
+                              heating=s["heating"], seed=int(s["seed"]), label=label,
+                              **extra), {"dp": dp, "dp_note": note}
+    from ecoheat_core.experiments.trips import THIRD_STOP_EXTRA_S, eco_heating_profile
+
+    ext = s["extend_stop_s"]
+    if kind == "eco-trajectory":  # the eco corridor trip's trace, its third stop extended
+        if not payload or "t_s" not in payload:
+            raise RuntimeError("the eco-trajectory trip needs its eco corridor trip's result")
+        ts = s["seed"] if s["trip_seed"] is None else s["trip_seed"]
+        (t, v), note = eco_heating_profile(payload["t_s"], payload["v_mps"],
+                                           extra_s=THIRD_STOP_EXTRA_S if ext is None else ext)
+        label, note = f"eco-trajectory-seed{ts}", f"corridor eco-trajectory (seed {ts}), {note}"
     else:
-        spec = s["profile"] if kind == "profile" and not arg else (arg if kind == "profile" else arg)
+        spec = s["profile"] if kind == "profile" and not arg else arg
         prof = profile_by_name_or_path(spec)
-        t, v, label = prof.t_s, prof.v_mps, str(spec)
+        t, v, label, note = prof.t_s, prof.v_mps, str(spec), ""
+        if ext is not None:  # the eco-heating profile of a given trip
+            (t, v), note = eco_heating_profile(t, v, extra_s=ext)
+    beta = None
+    if task.beta is not None:
+        from ecoheat_core.heating.beta import BetaTable
+
+        beta = BetaTable(v_mph=task.beta[0], beta=task.beta[1])
     return profile_params(t, v, ambient_c=float(s["ambient_c"]), heating=s["heating"],
-                          seed=int(s["seed"]), label=label, **extra)
-
-
-def _dp_profile(payload: dict | None):
-    """The DP optimum of an eco trip from its payload (windows, travel time), as in
-    ``experiments.eco_driving``: truth-queue windows first, then the plain signal windows,
-    then the trip time relaxed by 5 % steps."""
-    from ecoheat_core.experiments.eco_driving import DP_BIN_S, DP_DS_M, DP_DV_MPS
-    from ecoheat_core.planner.dp import optimal_profile
-
-    if not payload:
-        raise RuntimeError("the DP optimum needs its eco trip's result")
-    for key, slack in (("windows_truth", 1.0), ("windows_signal", 1.0), ("windows_signal", 1.05),
-                       ("windows_signal", 1.10)):
-        wins = [(pos, [tuple(w) for w in ws]) for pos, ws in payload[key]]
-        res = optimal_profile(payload["length_m"], 0.0, wins, payload["travel_time_s"] * slack,
-                              v_lim_mps=payload["v_lim_mps"], ds_m=DP_DS_M, dv_mps=DP_DV_MPS,
-                              dt_bin_s=DP_BIN_S)
-        if res.feasible and res.t_s.size >= 2:
-            return res.t_s, res.v_mps, f"{key}, slack {slack}"
-    raise RuntimeError("no feasible DP trajectory for the eco trip")
-
-
-def _payload(run) -> dict | None:
-    from ecoheat_core.experiments.eco_driving import trip_windows
-    from ecoheat_core.experiments.trips import trace_1hz
-
-    src = run.source
-    if getattr(src, "traffic", None) is None or run.trace is None:
-        return None
-    corr = src.traffic.corridor
-    t, v, _ = trace_1hz(run.trace)
-    return {"t_s": t.tolist(), "v_mps": v.tolist(), "travel_time_s": float(run.summary["duration_s"]),
-            "length_m": float(corr.length_m), "v_lim_mps": float(corr.speed_limit_mps),
-            "windows_truth": trip_windows(run, queues=True),
-            "windows_signal": trip_windows(run, queues=False)}
+                          seed=int(s["seed"]), label=label, beta=beta, **extra), \
+        {"profile_note": note, "profile": (t, v)}
 
 
 def _flat(summary: dict) -> dict:
@@ -98,21 +92,28 @@ def _flat(summary: dict) -> dict:
 
 
 def run_task(task: Task, payload: dict | None = None, *, out_dir: str | None = None,
-             keep_logs: bool = False) -> dict:
-    """Run one task; returns ``{"row": {...}, "payload": {...} | None}``, never raises."""
-    from ecoheat_core.experiments.trips import run_keyed
+             keep_logs: bool = False, experiment=None) -> dict:
+    """Run one task; returns ``{"row": {...}, "payload": {...} | None}``, never raises.
+    ``experiment``: the grid's experiment spec (its record goes into the row)."""
+    from ecoheat_core.experiments.trips import eco_trip_payload, run_keyed
 
     w0 = time.perf_counter()
     row = {"key": task.key, "trip": task.trip, "depends_on": task.depends_on, **task.as_dict(),
-           "status": "ok", "error": None, "tick_log": None}
+           "status": "ok", "error": None, "tick_log": None, "record": None}
     pay = None
     try:
-        params = _params(task, payload)
+        params, info = _params(task, payload)
         run = run_keyed(params, out_dir=out_dir if keep_logs else None, key=task.key,
                         record_trace=True)
         row.update({k: v for k, v in _flat(run.summary).items() if k not in row or k == "tick_log"})
         if task.trip == "corridor" and task.get("driving") == "eco":
-            pay = _payload(run)
+            pay = eco_trip_payload(run)
+        if experiment is not None:
+            record = experiment.record(task, run, info, payload)
+            row["record"] = json.dumps(record, allow_nan=True, default=_json_default)
+            extra = experiment.payload(task, run, record)
+            if extra:  # with what it got itself: a chain's last task needs both
+                pay = {**(payload or {}), **(pay or {}), **extra}
     except Exception as exc:  # a failing task is recorded, never stops the sweep
         row["status"] = "failed"
         row["error"] = f"{type(exc).__name__}: {exc}"
@@ -134,6 +135,21 @@ def save_payload(out: Path, key: str, payload: dict | None) -> None:
 def load_payload(out: Path, key: str) -> dict | None:
     p = out / "payload" / f"{key}.json"
     return json.loads(p.read_text()) if p.is_file() else None
+
+
+def _json_default(x):
+    """numpy scalars and arrays in a record (JSON has only Python's numbers and lists)."""
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    if isinstance(x, (set, frozenset)):
+        return sorted(x)
+    raise TypeError(f"not JSON serializable in a record: {type(x).__name__}")
+
+
+def record_of(row: dict) -> dict | None:
+    """A row's experiment record (``None`` when it has none)."""
+    r = row.get("record")
+    return json.loads(r) if r else None
 
 
 def finite_or_none(x):

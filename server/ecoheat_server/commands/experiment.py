@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import importlib
 import json
-import math
 from pathlib import Path
 from typing import Annotated, Literal
 
 import typer
 
+from ecoheat_core.sweep.run import jsonable
 from ecoheat_server.commands import common
 from ecoheat_server.errors import CliError
 
 # name -> (module, help). Each module has run(**kw) -> dict and, where it makes figures,
-# write_figures(result, out_dir) -> list[Path].
+# write_figures(result, out_dir) -> list[Path]. eco-driving, combined and eco-heating are grids
+# (ecoheat_core/sweep/grids/NAME.toml) run by the sweep's machinery: their run() turns the flags
+# into axis overrides, and their EXPERIMENT spec is what `ecoheat sweep` on the grid uses.
 EXPERIMENTS = {
     "eco-driving": ("ecoheat_core.experiments.eco_driving", "normal vs eco-driving corridor trips (paper: 14.5 %)"),
     "eco-heating": ("ecoheat_core.experiments.eco_heating", "constant vs eco vs eco-predictive heating pairs, -11..+7 C (paper: 4.7 %)"),
@@ -53,7 +55,8 @@ def command(
     out: Annotated[Path | None, typer.Option(
         "--out", metavar="DIR", show_default=False,
         help="write result.json, the figures (PNG) and every trip's tick log "
-             "(ticks/*.jsonl.gz, replayable) here")] = None,
+             "(ticks/*.jsonl.gz, replayable) here; eco-driving, combined, eco-heating: also "
+             "their sweep's rows (rows/, results.parquet), so that a rerun resumes")] = None,
     profile: Annotated[str | None, typer.Option(
         "--profile", metavar=common.PROFILE_METAVAR, show_default=False,
         help="eco-heating: drive this profile (" + common.PROFILE_HELP + ") instead of the "
@@ -69,18 +72,6 @@ def command(
 def register(sub) -> None:
     """``experiment`` as an argparse sub-command (for callers of the former argparse CLI)."""
     common.argparse_register(sub, NAME, command, SHORT_HELP, run)
-
-
-def _jsonable(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if hasattr(x, "item"):
-        return _jsonable(x.item())
-    return x
 
 
 def _progress(args) -> bool:
@@ -119,12 +110,13 @@ def _call(name: str, args) -> dict:
                 kw["sets"] = ("cold-start",)
         if args.profile:
             prof = common.load_profile(args.profile)  # the same choices and errors as simulate's
-            kw["profile"] = (prof.t_s, prof.v_mps)
+            kw["profile"] = args.profile  # the grid's trip: the name, or the file
             # the paper's rule on any trip: beta calibrated to E_DAHE parity on that trip
             from ecoheat_core.identify.calibrate import calibrate_beta
 
-            kw["beta"] = calibrate_beta(profile=kw["profile"], progress=progress, save=False)
-            # (the trips carry this beta in their parameters, so their logs replay with it)
+            kw["beta"] = calibrate_beta(profile=(prof.t_s, prof.v_mps), progress=progress,
+                                        save=False)
+            # (the grid carries this beta, its trips in their parameters: their logs replay)
         return mod.run(**kw)
     if args.profile:
         raise CliError("--profile applies to eco-heating only")
@@ -160,7 +152,7 @@ def _summary_lines(name: str, r: dict) -> list[str]:
         return [f"{name}: saving {r['saving_pct']:.1f} %"]
     if "saving_pct_mean" in r:
         return [f"{name}: mean saving {r['saving_pct_mean']:.1f} %"]
-    return [json.dumps(_jsonable(r), indent=1)]
+    return [json.dumps(jsonable(r), indent=1)]
 
 
 def run(args) -> int:
@@ -175,15 +167,17 @@ def run(args) -> int:
         raise CliError(f"experiment {args.name}: {exc}") from None
     printable = {k: v for k, v in result.items() if k not in BULKY_KEYS}
     if args.out is not None:
+        from ecoheat_core.sweep.run import result_json  # the one writer (as `ecoheat sweep`'s)
+
         try:
             args.out.mkdir(parents=True, exist_ok=True)
-            (args.out / "result.json").write_text(json.dumps(_jsonable(printable), indent=2) + "\n")
+            (args.out / "result.json").write_text(result_json(result))
             mod = importlib.import_module(EXPERIMENTS[args.name][0])
             figures = mod.write_figures(result, args.out) if hasattr(mod, "write_figures") else []
         except OSError as exc:
             raise CliError(f"cannot write to {args.out}: {exc}") from None
     if args.json:
-        print(json.dumps(_jsonable(printable)))
+        print(json.dumps(jsonable(printable)))
     else:
         print("\n".join(_summary_lines(args.name, printable)))
         if args.out is not None:

@@ -16,8 +16,11 @@ SHORT_HELP = "run an experiment grid (TOML) locally or on dask; results as Parqu
 HELP = ("Run an experiment grid: every combination of the grid's axes is one trip through the "
         "product's loop; tasks that need another's result (the DP optimum, the eco-trajectory "
         "trips) wait for it. One Parquet row per trip in OUT/results.parquet, a summary table "
-        "and figures with confidence intervals; a rerun skips what is done. Named grids: "
-        "eco-driving, eco-heating, penetration. docs/scaling.md has the format.")
+        "and figures with confidence intervals; a rerun skips what is done. A grid that names an "
+        "experiment (the named grids eco-driving, combined, eco-heating) also writes that "
+        "experiment's OUT/result.json, the JSON of `ecoheat experiment`, and its figures. "
+        "Named grids: eco-driving, combined, eco-heating, penetration. docs/scaling.md has the "
+        "format.")
 
 
 def command(
@@ -55,12 +58,15 @@ def run(args) -> int:
         grid = load_grid(args.grid)
     except GridError as exc:
         raise CliError(str(exc)) from None
+    spec = experiment_spec(grid.experiment) if grid.experiment else None
     try:
         res = run_sweep(grid, args.out, executor=args.executor, scheduler=args.scheduler,
                         workers=args.workers, keep_logs=args.keep_logs,
-                        progress=common.progress_on(args.quiet))
-    except SweepError as exc:
+                        progress=common.progress_on(args.quiet), experiment=spec)
+    except (SweepError, GridError) as exc:
         raise CliError(str(exc)) from None
+    except (ValueError, RuntimeError) as exc:  # the experiment's aggregation
+        raise CliError(f"experiment {grid.experiment}: {exc}") from None
     if args.json_out:
         print(json.dumps({**res.summary, "ran": res.ran, "skipped": res.skipped,
                           "wall_s": res.wall_s, **res.timing}, default=str))
@@ -70,4 +76,15 @@ def run(args) -> int:
         print(summary_table(res.summary))
         print(f"\n{res.ran} trip(s) run, {res.skipped} already done, {res.failed} failed, "
               f"{res.wall_s:.1f} s; {args.out}/results.parquet")
+        if res.result is not None:
+            print(f"experiment {grid.experiment}: {args.out}/result.json")
     return 0
+
+
+def experiment_spec(name: str):
+    """The spec (``EXPERIMENT``) of the experiment a grid names, from ``experiment``'s table."""
+    import importlib
+
+    from ecoheat_server.commands.experiment import EXPERIMENTS
+
+    return importlib.import_module(EXPERIMENTS[name][0]).EXPERIMENT
