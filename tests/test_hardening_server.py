@@ -297,3 +297,59 @@ def test_a_websocket_that_answers_no_ping_is_closed_by_the_idle_timeout(tmp_path
         server.should_exit = True
         th.join(10)
         sock.close()
+
+
+def test_a_connection_that_never_completes_a_request_is_closed(tmp_path, monkeypatch):
+    """Slowloris: a socket that sends half a request line and stops is closed after the first-
+    request deadline (counted ``http_slow``); a websocket opened within it outlives it, and a
+    normal request on another connection is served. Bounded waits, no timing assert."""
+    import socket
+    import threading
+
+    import uvicorn
+
+    from ecoheat_server import app as app_module
+    from ecoheat_server.commands import serve
+
+    monkeypatch.setattr(app_module, "HEADER_TIMEOUT_S", 0.5)
+    sock = serve.listen_socket("127.0.0.1", 0)
+    port = sock.getsockname()[1]
+    settings = Settings(port=port, runs_dir=tmp_path, ws_idle_timeout_s=30.0)
+    app = create_app(settings, autostart=False)
+    server = uvicorn.Server(serve.uvicorn_config(app, settings, level="error"))
+    th = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    th.start()
+    try:
+        for _ in range(100):
+            if server.started:
+                break
+            time.sleep(0.1)
+        ws = socket.create_connection(("127.0.0.1", port), timeout=15)
+        ws.sendall((f"GET /ws/advisory HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket"
+                    f"\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                    f"Sec-WebSocket-Version: 13\r\n\r\n").encode())
+        got = b""
+        while b"\r\n\r\n" not in got:
+            got += ws.recv(1024)
+        assert b" 101 " in got.split(b"\r\n", 1)[0]
+        slow = socket.create_connection(("127.0.0.1", port), timeout=15)
+        slow.sendall(b"GET /api/health HTTP/1.1\r\nHost: 127.0.")  # and nothing more
+        assert slow.recv(1024) == b""  # closed by the server, with no response
+        slow.close()
+        assert app.state.refused["http_slow"] == 1
+        ok = socket.create_connection(("127.0.0.1", port), timeout=15)
+        ok.sendall(f"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n\r\n"
+                   .encode())
+        assert b" 200 " in ok.recv(1024).split(b"\r\n", 1)[0]
+        ok.close()
+        time.sleep(1.0)  # past the deadline: the websocket is the websocket protocol's now
+        ws.setblocking(False)
+        try:
+            assert ws.recv(1) != b""  # data (a frame) or nothing yet, but not closed
+        except BlockingIOError:
+            pass
+        ws.close()
+    finally:
+        server.should_exit = True
+        th.join(10)
+        sock.close()

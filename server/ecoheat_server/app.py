@@ -224,6 +224,47 @@ def idle_ws_protocol(refused: collections.Counter):
     return IdleCountingWebSocketProtocol
 
 
+HEADER_TIMEOUT_S = 10.0  # a connection must send a complete first request within this
+
+
+def header_timeout_http_protocol(refused: collections.Counter, timeout_s: float | None = None):
+    """uvicorn's h11 HTTP protocol with a deadline on the first request: a connection that has
+    not sent a complete request line and headers ``timeout_s`` after it was accepted (a
+    slowloris, or a socket opened and left) is closed and counted ``refused["http_slow"]``.
+    uvicorn's own keep-alive timeout only starts after a first response. A connection upgraded
+    to a websocket belongs to the websocket protocol by then (its own idle timeout applies).
+    ``None`` when the h11 implementation is not available (uvicorn then picks its own)."""
+    try:
+        import h11
+        from uvicorn.protocols.http.h11_impl import H11Protocol
+    except ImportError:
+        return None
+
+    timeout_s = HEADER_TIMEOUT_S if timeout_s is None else float(timeout_s)
+
+    class HeaderTimeoutH11Protocol(H11Protocol):
+        def connection_made(self, transport) -> None:
+            super().connection_made(transport)
+            self._first_request_deadline = self.loop.call_later(timeout_s, self._first_request_due)
+
+        def connection_lost(self, exc) -> None:
+            handle = getattr(self, "_first_request_deadline", None)
+            if handle is not None:
+                handle.cancel()
+            super().connection_lost(exc)
+
+        def _first_request_due(self) -> None:
+            t = self.transport
+            if t.is_closing() or t.get_protocol() is not self:  # closed, or now a websocket
+                return
+            if self.cycle is None and self.conn.their_state is h11.IDLE \
+                    and self.conn.their_http_version is None:  # not one request completed
+                refused["http_slow"] += 1
+                t.close()
+
+    return HeaderTimeoutH11Protocol
+
+
 # ---------------------------------------------------------------- 422, never 500
 def json_safe(x):
     """Non-finite floats as the strings "NaN" / "Infinity" / "-Infinity" (JSON has no such

@@ -58,7 +58,8 @@ class Status(BaseModel):
                                        "received / dropped, rejections by reason; null without a feed")
     refused: dict[str, int] = Field({}, description="connections and requests refused, by "
                                     "reason: ws_rate (accept-rate limit), ws_full (global cap), ws_per_addr "
-                                    "(per-address cap), ws_idle (closed for idleness), ws_origin, ws_host, "
+                                    "(per-address cap), ws_idle (closed for idleness), http_slow (no complete "
+                                    "first request in time), ws_origin, ws_host, "
                                     "http_host, http_origin (docs/server.md)")
     recovered: list[dict[str, Any]] = Field([], description="what the start-up recovery "
                                             "repaired in the newest runs (a crash's cut logs)")

@@ -243,19 +243,22 @@ def build(args):
 def uvicorn_config(app, settings, *, level: str | None = None):
     """uvicorn's configuration: our address, the CLI's log level and handler, websocket size cap,
     the websocket idle timeout (a keepalive ping every ``ws_idle_timeout_s / 2``; no pong within
-    as long again closes the connection, counted ``refused["ws_idle"]``)."""
+    as long again closes the connection, counted ``refused["ws_idle"]``), and a deadline on a
+    connection's first request (``app.HEADER_TIMEOUT_S``, counted ``refused["http_slow"]``)."""
     import uvicorn
 
-    from ecoheat_server.app import idle_ws_protocol
+    from ecoheat_server.app import header_timeout_http_protocol, idle_ws_protocol
 
     level = level or common.current_level()
     idle = float(getattr(settings, "ws_idle_timeout_s", 20.0))
     refused = getattr(getattr(app, "state", None), "refused", None)
     proto = idle_ws_protocol(refused) if refused is not None else None
+    http = header_timeout_http_protocol(refused) if refused is not None else None
     return uvicorn.Config(app, host=settings.host, port=settings.port, log_level=level,
                           log_config=common.uvicorn_log_config(level),
                           access_log=level == "debug" or level == "info",
                           ws_max_size=64 * 1024, lifespan="on", ws=proto or "auto",
+                          http=http or "auto",
                           ws_ping_interval=idle / 2, ws_ping_timeout=idle / 2)
 
 
