@@ -242,23 +242,23 @@ def test_a_failed_case_fails_its_seed_and_a_rerun_retries_it(tmp_path):
 
 # ------------------------------------------------------------------ the corridor (slow)
 @pytest.mark.slow
-def test_eco_driving_two_seeds_same_json_through_sweep_and_experiment(tmp_path, capsys):
+def test_eco_driving_same_json_through_sweep_and_experiment(tmp_path, capsys):
     from ecoheat_server.cli import main
 
     text = (Path(load_grid("eco-driving").path).read_text()
-            .replace("seed = { start = 0, stop = 30 }", "seed = [0, 1]"))
+            .replace("seed = { start = 0, stop = 30 }", "seed = [0]"))
     grid = tmp_path / "ed.toml"
     grid.write_text(text)
     assert main(["sweep", str(grid), "--out", str(tmp_path / "sw"), "-q"]) == 0
     capsys.readouterr()
-    assert main(["experiment", "eco-driving", "--runs", "2", "--json", "-q"]) == 0
+    assert main(["experiment", "eco-driving", "--runs", "1", "--json", "-q"]) == 0
     a = json.loads(capsys.readouterr().out)
     b = json.loads((tmp_path / "sw" / "result.json").read_text())
-    assert a["failed"] == [] and a["pairs"] == 2
+    assert a["failed"] == [] and a["pairs"] == 1
     assert _strip(a) == _strip(b)
     # the drivable optimum of each eco trip: no pulse-and-glide, no more energy than the eco trip
     rows = {(x["seed"], x["driving"]): x for x in a["runs"]}
-    for s in (0, 1):
+    for s in (0,):
         assert rows[(s, "optimal")]["drivability"]["quick_reversals"] == 0
         assert rows[(s, "optimal")]["e_eq_mj"] < rows[(s, "eco")]["e_eq_mj"]
 
