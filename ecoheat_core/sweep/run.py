@@ -431,7 +431,10 @@ def summary_table(summary: dict) -> str:
         return f"# {summary['name']}\n\nno pairs against a baseline ({summary.get('baseline')})"
     axes = [a for a in AXES if a != "seed" and len({repr(g.get(a)) for g in groups}) > 1] or \
         [next(iter(summary["baseline"]))]
-    lines = [f"# {summary['name']}: saving vs {summary['baseline']}", "",
+    base = summary["baseline"]
+    if isinstance(base, dict):
+        base = ", ".join(f"{k} = {v}" for k, v in base.items())
+    lines = [f"# {summary['name']}: saving vs {base}", "",
              "| " + " | ".join(axes) + " | pairs | saving % (mean) | 95 % CI | worst |",
              "|" + "---|" * (len(axes) + 4)]
     for g in groups:
