@@ -71,3 +71,40 @@ def test_write_figures(tmp_path):
     assert sorted(p.stem for p in paths if p.suffix == ".png") == \
         sorted(p.stem for p in paths if p.suffix == ".svg")
     assert paths and all(p.stat().st_size > 1000 for p in paths)
+
+
+@pytest.mark.slow
+def test_the_same_json_through_sweep_as_through_experiment(one_pair, tmp_path, capsys):
+    """The experiment's named grid run by ``ecoheat sweep`` gives the JSON that ``experiment``
+    (``ed.run``, the fixture's pair) gave, apart from wall times, worker counts and tick-log
+    paths; and the drivable optimum has no pulse-and-glide and less energy than the eco trip."""
+    import json
+    from pathlib import Path
+
+    from ecoheat_core.sweep.grid import load_grid
+    from ecoheat_core.sweep.run import result_json
+    from ecoheat_server.cli import main
+
+    volatile = ("wall_s", "workers", "runtime_s", "tick_log")
+
+    def strip(x):
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if k not in volatile}
+        if isinstance(x, list):
+            return [strip(v) for v in x]
+        return x
+
+    r, _ = one_pair
+    text = (Path(load_grid("eco-driving").path).read_text()
+            .replace("seed = { start = 0, stop = 30 }", "seed = [1]"))
+    grid = tmp_path / "ed.toml"
+    grid.write_text(text)
+    assert main(["sweep", str(grid), "--out", str(tmp_path / "sw"), "-q"]) == 0
+    capsys.readouterr()
+    a = json.loads(result_json(r))  # as `experiment --json` prints it
+    b = json.loads((tmp_path / "sw" / "result.json").read_text())
+    assert a["failed"] == [] and a["pairs"] == 1
+    assert strip(a) == strip(b)
+    rows = {x["driving"]: x for x in b["runs"]}
+    assert rows["optimal"]["drivability"]["quick_reversals"] == 0
+    assert rows["optimal"]["e_eq_mj"] < rows["eco"]["e_eq_mj"]

@@ -241,28 +241,6 @@ def test_a_failed_case_fails_its_seed_and_a_rerun_retries_it(tmp_path):
 
 
 # ------------------------------------------------------------------ the corridor (slow)
-@pytest.mark.slow
-def test_eco_driving_same_json_through_sweep_and_experiment(tmp_path, capsys):
-    from ecoheat_server.cli import main
-
-    text = (Path(load_grid("eco-driving").path).read_text()
-            .replace("seed = { start = 0, stop = 30 }", "seed = [0]"))
-    grid = tmp_path / "ed.toml"
-    grid.write_text(text)
-    assert main(["sweep", str(grid), "--out", str(tmp_path / "sw"), "-q"]) == 0
-    capsys.readouterr()
-    assert main(["experiment", "eco-driving", "--runs", "1", "--json", "-q"]) == 0
-    a = json.loads(capsys.readouterr().out)
-    b = json.loads((tmp_path / "sw" / "result.json").read_text())
-    assert a["failed"] == [] and a["pairs"] == 1
-    assert _strip(a) == _strip(b)
-    # the drivable optimum of each eco trip: no pulse-and-glide, no more energy than the eco trip
-    rows = {(x["seed"], x["driving"]): x for x in a["runs"]}
-    for s in (0,):
-        assert rows[(s, "optimal")]["drivability"]["quick_reversals"] == 0
-        assert rows[(s, "optimal")]["e_eq_mj"] < rows[(s, "eco")]["e_eq_mj"]
-
-
 # ------------------------------------------------------------------ a worker that dies
 class _DyingSpec:
     """A spec whose record kills its worker process on seed 0's trip: once (a marker file), or
