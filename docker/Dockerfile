@@ -50,6 +50,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MPLCONFIGDIR=/tmp/matplotlib \
+    NUMBA_CACHE_DIR=/opt/ecoheat/numba-cache \
     PATH=/opt/ecoheat/bin:$PATH \
     ECOHEAT_HOST=0.0.0.0 \
     ECOHEAT_PORT=8000
@@ -78,10 +79,15 @@ RUN cd /src \
 
 # The project itself: only what the wheel needs, gathered in the "src" stage (one copy step here).
 COPY --from=src /src/ /src/
+# The comfort index (pythermalcomfort, numba) compiled once here into NUMBA_CACHE_DIR, owned by the
+# server's user (numba uses a cache folder only if it can write to it): without it every start
+# compiles for ~20 s before the loop's first run (the venv is not writable by that user).
 RUN cd /src \
  && pip install --no-deps -c constraints.txt . \
  && pip check \
- && cd / && rm -rf /src
+ && cd / && rm -rf /src \
+ && python -c "from ecoheat_core.heating.comfort import ComfortMeter; ComfortMeter(background=False)" \
+ && chown -R 10001:10001 "$NUMBA_CACHE_DIR"
 
 # Numeric user (uid/gid 10001, "ecoheat"): runtimes that enforce non-root can verify it.
 USER 10001:10001
