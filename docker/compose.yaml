@@ -20,6 +20,9 @@ services:
       - "127.0.0.1:8000:8000"
     volumes:
       - ecoheat-data:/data
+      # numba's cache of the comfort index, compiled into the image: a named volume starts as a
+      # copy of the image's folder and stays writable under read_only (numba needs that)
+      - ecoheat-numba:/opt/ecoheat/numba-cache
     read_only: true
     tmpfs:
       - /tmp
@@ -33,3 +36,4 @@ services:
 
 volumes:
   ecoheat-data:
+  ecoheat-numba:
