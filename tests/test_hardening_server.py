@@ -5,6 +5,8 @@ assets."""
 
 from __future__ import annotations
 
+import contextlib
+
 import re
 import time
 import warnings
@@ -257,10 +259,10 @@ def test_per_address_cap_default_comes_from_the_settings():
         Settings(max_clients_per_addr=0)
 
 
-def test_a_websocket_that_answers_no_ping_is_closed_by_the_idle_timeout(tmp_path):
-    """A client that completes the handshake and then neither reads nor answers the keepalive
-    ping is closed (and counted ``ws_idle``). Bounded wait, no timing assert."""
-    import socket
+@contextlib.contextmanager
+def real_server(tmp_path, **settings_kw):
+    """The app behind a real uvicorn (``serve``'s own socket and configuration) on a free
+    loopback port, in a thread: yields ``(app, port)``; stopped on exit."""
     import threading
 
     import uvicorn
@@ -269,7 +271,7 @@ def test_a_websocket_that_answers_no_ping_is_closed_by_the_idle_timeout(tmp_path
 
     sock = serve.listen_socket("127.0.0.1", 0)
     port = sock.getsockname()[1]
-    settings = Settings(port=port, runs_dir=tmp_path, ws_idle_timeout_s=1.0)
+    settings = Settings(port=port, runs_dir=tmp_path, **settings_kw)
     app = create_app(settings, autostart=False)
     server = uvicorn.Server(serve.uvicorn_config(app, settings, level="error"))
     th = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
@@ -279,6 +281,19 @@ def test_a_websocket_that_answers_no_ping_is_closed_by_the_idle_timeout(tmp_path
             if server.started:
                 break
             time.sleep(0.1)
+        yield app, port
+    finally:
+        server.should_exit = True
+        th.join(10)
+        sock.close()
+
+
+def test_a_websocket_that_answers_no_ping_is_closed_by_the_idle_timeout(tmp_path):
+    """A client that completes the handshake and then neither reads nor answers the keepalive
+    ping is closed (and counted ``ws_idle``). Bounded wait, no timing assert."""
+    import socket
+
+    with real_server(tmp_path, ws_idle_timeout_s=1.0) as (app, port):
         s = socket.create_connection(("127.0.0.1", port), timeout=15)
         s.sendall((f"GET /ws/advisory HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket"
                    f"\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
@@ -293,10 +308,6 @@ def test_a_websocket_that_answers_no_ping_is_closed_by_the_idle_timeout(tmp_path
                 break
         s.close()
         assert app.state.refused["ws_idle"] == 1
-    finally:
-        server.should_exit = True
-        th.join(10)
-        sock.close()
 
 
 def test_a_connection_that_never_completes_a_request_is_closed(tmp_path, monkeypatch):
@@ -304,26 +315,11 @@ def test_a_connection_that_never_completes_a_request_is_closed(tmp_path, monkeyp
     request deadline (counted ``http_slow``); a websocket opened within it outlives it, and a
     normal request on another connection is served. Bounded waits, no timing assert."""
     import socket
-    import threading
-
-    import uvicorn
 
     from ecoheat_server import app as app_module
-    from ecoheat_server.commands import serve
 
     monkeypatch.setattr(app_module, "HEADER_TIMEOUT_S", 0.5)
-    sock = serve.listen_socket("127.0.0.1", 0)
-    port = sock.getsockname()[1]
-    settings = Settings(port=port, runs_dir=tmp_path, ws_idle_timeout_s=30.0)
-    app = create_app(settings, autostart=False)
-    server = uvicorn.Server(serve.uvicorn_config(app, settings, level="error"))
-    th = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    th.start()
-    try:
-        for _ in range(100):
-            if server.started:
-                break
-            time.sleep(0.1)
+    with real_server(tmp_path, ws_idle_timeout_s=30.0) as (app, port):
         ws = socket.create_connection(("127.0.0.1", port), timeout=15)
         ws.sendall((f"GET /ws/advisory HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket"
                     f"\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
@@ -349,7 +345,3 @@ def test_a_connection_that_never_completes_a_request_is_closed(tmp_path, monkeyp
         except BlockingIOError:
             pass
         ws.close()
-    finally:
-        server.should_exit = True
-        th.join(10)
-        sock.close()
