@@ -19,7 +19,10 @@ E_BATT_J = 750.0 * 3600.0  # 0.75 kWh Li-ion pack of the Prius Four Touring
 
 
 def fuel_rate_gps(maf_gps: np.ndarray, lambda_ratio: np.ndarray, afr_stoich: float = AFR_STOICH) -> np.ndarray:
-    """Fuel mass flow from the MAF sensor and the measured lambda, g/s."""
+    """Fuel mass flow from the MAF sensor and the measured lambda, g/s (a float for floats: the
+    trip meter's per-tick path; the same IEEE arithmetic as the array path)."""
+    if type(maf_gps) is float and type(lambda_ratio) is float:
+        return maf_gps / (lambda_ratio * afr_stoich)
     return np.asarray(maf_gps, float) / (np.asarray(lambda_ratio, float) * afr_stoich)
 
 

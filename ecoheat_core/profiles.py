@@ -9,6 +9,7 @@ second (its lines are counted before any is parsed), a GB-sized one by its size 
 
 from __future__ import annotations
 
+import bisect
 import csv
 import io
 import math
@@ -185,6 +186,29 @@ class ProfileTarget:
     def __call__(self, t_s: float) -> float:
         return interp_held(t_s, self.t, self.v)
 
+    def sample(self, t0_s: float, dt_s: float, n: int) -> tuple[float, ...]:
+        """``self(t0_s + k dt_s)`` for k = 0 .. n-1 (dt_s > 0), the same values, with one search
+        for the whole run of increasing times instead of one per sample."""
+        if not dt_s > 0.0:
+            return tuple(self(t0_s + k * dt_s) for k in range(n))
+        ts, vs = self.t, self.v
+        last = len(ts) - 1
+        out = []
+        i = None
+        for k in range(n):
+            x = t0_s + k * dt_s
+            if x <= ts[0]:
+                out.append(vs[0])
+            elif x >= ts[-1]:
+                out.append(vs[-1])
+            else:
+                if i is None:
+                    i = bisect.bisect_right(ts, x) - 1
+                while i + 1 < last and ts[i + 1] <= x:  # i: the last knot at or before x
+                    i += 1
+                out.append(vs[i] + (x - ts[i]) / (ts[i + 1] - ts[i]) * (vs[i + 1] - vs[i]))
+        return tuple(out)
+
 
 def preview_from_profile(t_s, v_mps, t_now_s: float, horizon_s: float, dt_s: float = 1.0,
                          target: ProfileTarget | None = None) -> SpeedPreview:
@@ -192,7 +216,7 @@ def preview_from_profile(t_s, v_mps, t_now_s: float, horizon_s: float, dt_s: flo
     eco-heating experiments)."""
     f = target or ProfileTarget(t_s, v_mps)
     n = int(round(horizon_s / dt_s)) + 1
-    return SpeedPreview(t0_s=t_now_s, dt_s=dt_s, v_mps=tuple(f(t_now_s + k * dt_s) for k in range(n)))
+    return SpeedPreview(t0_s=t_now_s, dt_s=dt_s, v_mps=f.sample(t_now_s, dt_s, n))
 
 
 # ---------------------------------------------------------------- the registry of built-in trips

@@ -127,7 +127,7 @@ def check_preview(p: object) -> str:
         return "empty preview"
     if not (_finite(p.t0_s, p.dt_s) and p.dt_s > 0):
         return "preview has a bad time base"
-    if not all(_finite(x) and x >= 0.0 for x in p.v_mps):
+    if not (_finite(*p.v_mps) and min(p.v_mps) >= 0.0):
         return "preview has non-finite or negative speeds"
     if not p.valid:
         return p.reason or "preview flagged invalid"

@@ -76,3 +76,20 @@ def test_the_tablets_running_totals_end_at_the_trip_summary():
     fig = trip.loop.trip.figures()
     assert fig["e_eq_j"] * 1e-6 == trip.summary["e_eq_mj"]
     assert np.isfinite(trip.summary["e_dahe_mj"]) and trip.summary["invalid_samples"] == 0
+
+
+def test_a_profile_sampled_in_one_pass_gives_each_sample_as_a_lookup_would():
+    """``ProfileTarget.sample`` (one search per run of times) against numpy's interpolation and
+    against one lookup per time, on knots that are uneven, repeated and outrun at both ends."""
+    rng = np.random.default_rng(3)
+    t = np.concatenate([[0.0], np.cumsum(rng.uniform(0.2, 3.0, 60))])
+    t[20] = t[21]  # a repeated knot (a jump)
+    v = rng.uniform(0.0, 20.0, t.size)
+    f = ProfileTarget(t, v)
+    for t0, dt, n in ((-5.0, 1.0, 41), (3.3, 0.7, 200), (t[-1] - 10.0, 1.0, 41), (t[19] - 0.5, 0.25, 9)):
+        got = np.array(f.sample(t0, dt, n))
+        xs = t0 + dt * np.arange(n)
+        assert got.tolist() == [f(x) for x in xs.tolist()]  # the same values, bit for bit
+        keep = np.abs(xs - t[20]) > 1e-9  # np.interp may pick either side of a jump
+        assert got[keep] == pytest.approx(np.interp(xs[keep], t, v), abs=1e-9)
+    assert ProfileTarget([2.0], [5.0]).sample(0.0, 1.0, 4) == (5.0, 5.0, 5.0, 5.0)

@@ -98,7 +98,15 @@ def test_planner_exception_and_nan_plan_degrade_to_fallback():
         def plan(self, t_s, *a):
             return SpeedPreview(t0_s=t_s, dt_s=1.0, v_mps=(1.0, math.nan))
 
-    for planner, word in ((Broken(), "solver blew up"), (NanPlan(), "non-finite")):
+    class Plan:
+        def __init__(self, v):
+            self.v = v
+
+        def plan(self, t_s, *a):
+            return SpeedPreview(t0_s=t_s, dt_s=1.0, v_mps=self.v)
+
+    for planner, word in ((Broken(), "solver blew up"), (NanPlan(), "non-finite"),
+                          (Plan((3.0, -0.1, 2.0)), "negative"), (Plan((3.0, "4", 2.0)), "non-finite")):
         stack, _ = make(planner=planner)
         out = stack.step(TickInput(t_s=0.0, vehicle=state(0.0, speed_mps=6.0)))
         assert not out.valid and not out.preview.valid

@@ -15,6 +15,7 @@ experiments; stated by ``RunParams.can_sim=False``).
 from __future__ import annotations
 
 import dataclasses
+from operator import itemgetter
 
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.route import Signal, spat_frame
@@ -96,7 +97,7 @@ class SimSource:
         """The plant's per-step rows by column (``TRACE_COLUMNS``), if recorded."""
         if self._rows is None:
             return None
-        return {c: [r[c] for r in self._rows] for c in TRACE_COLUMNS}
+        return {c: list(map(itemgetter(c), self._rows)) for c in TRACE_COLUMNS}
 
     def initial_state(self) -> dict:
         """The car's state at the start of the trip (written into the tick log's header)."""
@@ -130,8 +131,8 @@ class SimSource:
 
     def _step_plant(self, accel_mps2: float, hvac, target=None) -> None:
         cmd_valid = bool(getattr(hvac, "valid", True))
-        row = self.plant.step(self.dt_s, accel_mps2, hvac)
-        if self._rows is not None:
+        row = self.plant.step(self.dt_s, accel_mps2, hvac, row=self._rows is not None)
+        if row is not None:
             row["v_target_mps"] = target(row["t_s"]) if target is not None else float("nan")
             row["hvac_valid"] = cmd_valid
             self._rows.append(row)

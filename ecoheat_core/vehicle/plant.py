@@ -256,9 +256,11 @@ class Prius:
         self.soc -= e_j / self._e_batt_j
 
     # ------------------------------------------------------------------ one step
-    def step(self, dt_s: float, accel_cmd_mps2: float, hvac: HvacCommand | None = None) -> dict:
+    def step(self, dt_s: float, accel_cmd_mps2: float, hvac: HvacCommand | None = None, *,
+             row: bool = True) -> dict | None:
         """Advance the plant by ``dt_s`` under a longitudinal acceleration request (m/s^2; the
-        driver's pedals) and an HVAC command. Returns one trace row (SI, units in names).
+        driver's pedals) and an HVAC command. Returns one trace row (SI, units in names), or
+        None with ``row=False`` (a loop that keeps no trace).
 
         The order matters (each stage reads the state the previous ones left): kinematics first
         (the step's average speed carries every power of the step), then the supervisor (which
@@ -276,7 +278,7 @@ class Prius:
         heat = self._thermal(dt_s, mo.v_avg_mps, fuel.q_coolant_w)
         self._book(dt_s, mo, el, p_chem, p_batt_loss, fuel, heat)
         self._commit(dt_s, mo, eng, el, fuel, heat)
-        return self._row(eng, el, w_ring, fuel, heat)
+        return self._row(eng, el, w_ring, fuel, heat) if row else None
 
     # ------------------------------------------------------------------ kinematics
     def _accel_request(self, accel_cmd_mps2: float) -> float:

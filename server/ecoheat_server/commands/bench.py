@@ -49,21 +49,70 @@ def register(sub) -> None:
     common.argparse_register(sub, NAME, command, SHORT_HELP, run)
 
 
-def bench_plant(repeats: int = 3) -> dict:
-    from ecoheat_core.heating.constant import ConstantHeating
-    from ecoheat_core.loop.run import simulate_profile
+def _profile_600s():
+    """The benchmarks' 600 s profile: 13 +- 4 m/s, a 120 s period, from standstill."""
     import numpy as np
 
     t = np.arange(0.0, 601.0, 1.0)
     v = 13.0 + 4.0 * np.sin(2 * np.pi * t / 120.0)
     v[:5] = np.linspace(0, v[5], 5)
-    walls = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        simulate_profile(t, v, ambient_c=-8.0, heating=ConstantHeating(), seed=0)
-        walls.append(time.perf_counter() - t0)
+    return t, v
+
+
+def _bare_trip(t, v, inputs: list | None = None) -> None:
+    """Driver + plant + heating controller on a profile, nothing else (the loop ``simulate``
+    ran before the shared loop); ``inputs`` collects the plant's (pedal, HVAC command) per step."""
+    from ecoheat_core.heating.constant import ConstantHeating
+    from ecoheat_core.profiles import ProfileTarget, preview_from_profile
+    from ecoheat_core.vehicle.driver import DriverModel
+    from ecoheat_core.vehicle.plant import Prius
+
+    car, drv, ctl, f = Prius(ambient_c=-8.0), DriverModel(seed=0), ConstantHeating(), ProfileTarget(t, v)
+    cmd = None
+    for k in range(6000):
+        if k % 10 == 0:
+            cmd = ctl.command(car.sensors(), preview_from_profile(t, v, k * 0.1, 40.0, target=f))
+        a = drv.accel_cmd(k * 0.1, car.v_mps, f)
+        if inputs is not None:
+            inputs.append((a, cmd))
+        car.step(0.1, a, cmd, row=False)
+
+
+def bench_plant(repeats: int = 5) -> dict:
+    """The plant's 600 s trip (-8 C, constant heating, 6000 steps of 0.1 s), three ways, each
+    the best of ``repeats`` wall times (this machine's speed varies: see docs/performance.md):
+    ``plant_600s_wall_s``, the plant alone stepping the recorded pedal and HVAC inputs of the
+    trip; ``plant_driver_controller_600s_wall_s``, with the driver model and the heating
+    controller computing them (the loop ``simulate`` ran before the shared loop, on which
+    issue 10's 0.15 s target was set); ``shared_loop_600s_wall_s``, the product's loop
+    (``simulate_profile``: sources, stack, trip meter, plant trace)."""
+    from ecoheat_core.loop.run import simulate_profile
+    from ecoheat_core.vehicle.plant import Prius
+
+    t, v = _profile_600s()
+    inputs: list = []
+    _bare_trip(t, v, inputs)
+
+    def plant_only():
+        car = Prius(ambient_c=-8.0)
+        for a, cmd in inputs:
+            car.step(0.1, a, cmd, row=False)
+
+    def best(fn):
+        walls = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            walls.append(time.perf_counter() - t0)
+        return round(min(walls), 4), round(sorted(walls)[len(walls) // 2], 4)
+
+    w_plant, m_plant = best(plant_only)
+    w_bare, m_bare = best(lambda: _bare_trip(t, v))
+    w_loop, m_loop = best(lambda: simulate_profile(t, v, ambient_c=-8.0, heating="constant", seed=0))
     rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"trip_600s_wall_s": round(min(walls), 4), "trip_600s_wall_s_median": round(sorted(walls)[len(walls) // 2], 4),
+    return {"plant_600s_wall_s": w_plant, "plant_driver_controller_600s_wall_s": w_bare,
+            "shared_loop_600s_wall_s": w_loop, "shared_loop_600s_wall_s_median": m_loop,
+            "shared_loop_over_plant_driver_controller": round(w_loop / w_bare, 3),
             "steps": 6000, "peak_rss_mb": round(rss_kb / 1024.0, 1)}
 
 
@@ -134,45 +183,10 @@ def _corridor_trip(*, heating: str = "eco", can: bool = False, max_ticks: int | 
 
 
 def bench_loop() -> dict:
-    """The shared loop: a headless corridor trip (SUMO, EAD planner, eco MPC, plant, compressed
-    tick log; no CAN, no Rerun), the same with the CAN codec on; and on a 600 s profile the
-    loop (constant heating, no log) against a bare driver + plant + controller loop, the cost
-    of the loop's stack, meter and records."""
-    import numpy as np
-
-    from ecoheat_core.heating.constant import ConstantHeating
-    from ecoheat_core.loop.run import simulate_profile
-    from ecoheat_core.profiles import ProfileTarget, preview_from_profile
-    from ecoheat_core.vehicle.driver import DriverModel
-    from ecoheat_core.vehicle.plant import Prius
-
-    out = {"corridor": _corridor_trip(), "corridor_can": _corridor_trip(can=True)}
-    t = np.arange(0.0, 601.0, 1.0)
-    v = 13.0 + 4.0 * np.sin(2 * np.pi * t / 120.0)
-    v[:5] = np.linspace(0, v[5], 5)
-
-    def bare():
-        car, drv, ctl, f = Prius(ambient_c=-8.0), DriverModel(seed=0), ConstantHeating(), ProfileTarget(t, v)
-        cmd = None
-        for k in range(6000):
-            if k % 10 == 0:
-                cmd = ctl.command(car.sensors(), preview_from_profile(t, v, k * 0.1, 40.0, target=f))
-            car.step(0.1, drv.accel_cmd(k * 0.1, car.v_mps, f), cmd)
-
-    def best(fn, n=3):
-        walls = []
-        for _ in range(n):
-            t0 = time.perf_counter()
-            fn()
-            walls.append(time.perf_counter() - t0)
-        return min(walls)
-
-    w_bare = best(bare)
-    w_loop = best(lambda: simulate_profile(t, v, ambient_c=-8.0, heating="constant"))
-    out["profile_600s"] = {"bare_plant_loop_wall_s": round(w_bare, 4),
-                           "shared_loop_wall_s": round(w_loop, 4),
-                           "shared_loop_over_bare": round(w_loop / w_bare, 3)}
-    return out
+    """The shared loop on the corridor: a headless trip (SUMO, EAD planner, eco MPC, plant,
+    compressed tick log; no CAN, no Rerun), and the same with the CAN codec on. (Its cost on a
+    profile against the bare plant: the ``plant`` section.)"""
+    return {"corridor": _corridor_trip(), "corridor_can": _corridor_trip(can=True)}
 
 
 def bench_replay() -> dict:
