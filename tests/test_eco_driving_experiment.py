@@ -21,7 +21,8 @@ def one_pair(tmp_path_factory):
 def test_pair_physics_and_every_trip_replays(one_pair):
     r, _ = one_pair
     rows = {x["driving"]: x for x in r["runs"]}
-    assert set(rows) == {"normal", "eco", "optimal", "optimal_unconstrained"}
+    assert set(rows) == {"normal", "eco", "optimal", "optimal_unconstrained", "eco_followed",
+                         "normal_followed"}
     # the driving alone: no heating load (20 C, the constant baseline hardly heats)
     assert r["ambient_c"] == 20.0 and r["heating"] == "constant"
     for d in ("normal", "eco"):
@@ -30,8 +31,13 @@ def test_pair_physics_and_every_trip_replays(one_pair):
         # the whole corridor is driven, and no faster than the limit allows on average
         assert x["distance_m"] == pytest.approx(3540.0, abs=40.0)
         assert x["travel_time_s"] > x["distance_m"] / SPEED_LIMIT_MPS
-    for d in ("optimal", "optimal_unconstrained"):  # driven as profiles: the route within 1 %
+    for d in ("optimal", "optimal_unconstrained", "eco_followed", "normal_followed"):
+        # driven as profiles: the route within 1 %
         assert rows[d]["distance_m"] == pytest.approx(3540.0, rel=0.01)
+    # followed again as a fixed line, the eco trajectory shows the person's offset, which the
+    # live advice absorbs (each plan starts from the car's own speed)
+    assert rows["eco_followed"]["speed_error_mean_abs_mph"] > rows["eco"]["speed_error_mean_abs_mph"]
+    assert r["paper_protocol"]["pairs"] == 1
     fd = r["figure_data"]
     # the advice keeps the limit (each plan starts from the car's own speed, then at most the
     # limit); the person wanders a little over it

@@ -29,7 +29,8 @@ def test_named_grids_hold_the_experiments_settings():
     assert (g.single("ambient_c"), g.single("heating"), g.single("penetration")) == \
         (20.0, "constant", 0.3)
     assert (ed.AMBIENT_C, ed.HEATING) == (20.0, "constant")
-    assert set(g.axes["driving"]) == {"normal", "eco", "optimal", "optimal_unconstrained"}
+    assert set(g.axes["driving"]) == {"normal", "eco", "optimal", "optimal_unconstrained",
+                                      "eco_followed", "normal_followed"}
     c = load_grid("combined")
     assert c.axes["seed"] == list(range(10)) and c.single("ambient_c") == -8.0
     assert {(s["driving"], s["heating"]) for s in c.settings()} == {
@@ -39,7 +40,7 @@ def test_named_grids_hold_the_experiments_settings():
 def test_eco_driving_flags_become_axis_overrides_and_the_dp_waits_for_its_eco_trip():
     g = ed.grid(runs=2, seed=3, penetration=0.5, soak_min=30.0)
     tasks = g.tasks()
-    assert len(tasks) == 8  # 2 seeds x (normal, eco, two DP optima)
+    assert len(tasks) == 12  # 2 seeds x (normal, eco, two DP optima, two followed trajectories)
     by_key = {t.key: t for t in tasks}
     for t in tasks:
         s = t.as_dict()
@@ -49,6 +50,8 @@ def test_eco_driving_flags_become_axis_overrides_and_the_dp_waits_for_its_eco_tr
             dep = by_key[t.depends_on].as_dict()
             # the eco trip of the same seed and settings, not of other defaults
             assert dep == {**s, "driving": "eco"}
+        elif s["driving"].endswith("_followed"):  # the trip whose trace it follows
+            assert by_key[t.depends_on].as_dict() == {**s, "driving": s["driving"].split("_")[0]}
         else:
             assert t.depends_on is None
     with pytest.raises(ValueError, match="runs"):
@@ -114,7 +117,9 @@ def test_eco_driving_aggregate_savings_failures_and_infeasible_optima():
                     error="DpInfeasible: no feasible DP trajectory for the eco trip (infeasible)"),
             _ed_row(1, "optimal_unconstrained", 5.0),
             _ed_row(2, "normal", 10.0), _ed_row(2, "eco", None, status="failed",
-                                                 error="TripFailed: SUMO stopped")]
+                                                 error="TripFailed: SUMO stopped"),
+            _ed_row(0, "eco_followed", 8.5), _ed_row(0, "normal_followed", 9.5),
+            _ed_row(1, "eco_followed", 9.0), _ed_row(1, "normal_followed", 9.0)]
     r = ed.aggregate(g, rows, {"workers": 2, "wall_s": 1.0})
     # seed 2's eco trip failed: the seed is left out, with its reason
     assert r["failed"] == [{"seed": 2, "error": "TripFailed: SUMO stopped"}]
@@ -129,8 +134,15 @@ def test_eco_driving_aggregate_savings_failures_and_infeasible_optima():
     assert r["unconstrained_saving_pct"] == pytest.approx((40.0 + 50.0) / 2)
     assert r["dp_windows"] == ["truth-queue windows", "infeasible"]
     assert [x["driving"] for x in r["runs"]] == ["normal", "eco", "optimal",
-                                                 "optimal_unconstrained", "normal", "eco",
-                                                 "optimal_unconstrained"]
+                                                 "optimal_unconstrained", "eco_followed",
+                                                 "normal_followed", "normal", "eco",
+                                                 "optimal_unconstrained", "eco_followed",
+                                                 "normal_followed"]
+    # the paper's protocol: the followed eco trajectory against the followed normal one
+    pp = r["paper_protocol"]
+    assert pp["pairs"] == 2
+    assert pp["saving_pct_mean"] == pytest.approx((100.0 * (1 - 8.5 / 9.5) + 0.0) / 2)
+    assert pp["worst_pair_saving_pct"] == pytest.approx(0.0, abs=1e-12)
     assert r["figure_data"]["seed"] == 0 and set(r["figure_data"]) >= {"normal", "eco", "optimal"}
     assert (r["ambient_c"], r["heating"], r["penetration"]) == (20.0, "constant", 0.3)
 

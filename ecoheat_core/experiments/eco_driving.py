@@ -33,7 +33,9 @@ from ecoheat_core.planner.dp import drivability
 AMBIENT_C = 20.0   # the driving alone: no heating load (item 5 of issue 11)
 HEATING = "constant"  # no "off" mode exists; at 20 C it never keeps the engine on for heat
 GRID = "eco-driving"  # its grid (sweep/grids/eco-driving.toml)
-DRIVINGS = ("normal", "eco", "optimal", "optimal_unconstrained")  # one seed's trips, in order
+DP_DRIVINGS = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima
+FOLLOWED = ("eco_followed", "normal_followed")  # the paper's protocol (sweep.grid.FOLLOWED_DRIVING)
+DRIVINGS = ("normal", "eco", *DP_DRIVINGS, *FOLLOWED)  # one seed's trips, in order
 
 
 def _row(driving: str, seed: int, run) -> dict:
@@ -67,6 +69,14 @@ def _profile_row(driving: str, seed: int, dp, note: str, opt) -> dict:
             "tick_log": s.get("tick_log")}
 
 
+def _followed_row(driving: str, seed: int, run) -> dict:
+    s = run.summary
+    return {"driving": driving, "seed": seed, "e_eq_mj": float(s["e_eq_mj"]),
+            "travel_time_s": float(s["duration_s"]), "distance_m": float(s["distance_m"]),
+            "stops": int(s["stops"]), "speed_error_mean_abs_mph": float(s["speed_error_mean_abs_mph"]),
+            "speed_error_std_mph": float(s["speed_error_std_mph"]), "tick_log": s.get("tick_log")}
+
+
 def _signals(run) -> list[dict]:
     return [{"id": it.id, "position_m": it.position_m, "cycle_s": it.plan.cycle_s,
              "green_s": it.plan.green_s, "yellow_s": it.plan.yellow_s, "offset_s": it.plan.offset_s}
@@ -89,6 +99,8 @@ class _Experiment:
                 fig["signals"] = _signals(run)
                 fig["length_m"] = float(run.source.traffic.corridor.length_m)
             return {"row": _row(d, seed, run), "figure": fig}
+        if d in FOLLOWED:
+            return {"row": _followed_row(d, seed, run), "figure": {}}
         dp = info["dp"]
         return {"row": _profile_row(d, seed, dp, info["dp_note"], run),
                 "figure": {"t_s": dp.t_s.tolist(), "v_mps": dp.v_mps.tolist()}}
@@ -182,7 +194,7 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
             continue
         recs = {d: record_of(got[d]) for d in DRIVINGS if d in got and got[d]["status"] == "ok"}
         notes = {d: recs[d]["row"]["windows"] if d in recs else
-                 ("infeasible" if d in got else "not in the grid") for d in DRIVINGS[2:]}
+                 ("infeasible" if d in got else "not in the grid") for d in DP_DRIVINGS}
         good.append({"seed": sd, "recs": recs, "notes": notes})
     if not good:
         raise RuntimeError(f"every trip pair failed: {failed}")
@@ -205,6 +217,7 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
 
     opt_mean, opt_std, share = bound("optimal")
     unc_mean, unc_std, share_unc = bound("optimal_unconstrained")
+    paper = _paper_protocol(by)
     dist = np.array([b[d]["distance_m"] for b in by for d in b])
     from ecoheat_core.traffic.corridor import load_corridor
 
@@ -231,6 +244,7 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
         "speed_error_mph": {d: {"mean_abs": _mean_of(by, d, "speed_error_mean_abs_mph"),
                                 "std": _mean_of(by, d, "speed_error_std_mph")}
                             for d in DRIVINGS},
+        "paper_protocol": paper,
         "distance_m_range": [float(dist.min()), float(dist.max())],
         "corridor_length_m": length,
         "travel_time_s_mean": {d: _mean_of(by, d, "travel_time_s") for d in ("normal", "eco")},
@@ -248,6 +262,27 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
         "wall_s": meta.get("wall_s"),
         "figure_data": _figure_data(first) if first is not None else None,
     }
+
+
+def _paper_protocol(by: list[dict]) -> dict | None:
+    """The paper's test protocol: each pair's eco and normal trips driven again as fixed
+    profiles by the same advice-following person (the driver follows a recorded trajectory on
+    the tablet, as in the paper's road tests): the saving of the followed eco trajectory over
+    the followed normal one, and the person's speed error on each (against the paper's table:
+    eco 1.1-1.4 / 1.9-2.2 mph, normal 1.5-1.9 / 2.4-3.3 mph, mean abs / std)."""
+    both = [b for b in by if all(d in b for d in FOLLOWED)]
+    if not both:
+        return None
+    sav = np.array([100.0 * (1.0 - b["eco_followed"]["e_eq_mj"] / b["normal_followed"]["e_eq_mj"])
+                    for b in both])
+    st = pair_statistics(sav)
+    return {"pairs": st["n"], "saving_pct_mean": st["mean"], "saving_pct_std": st["std"],
+            "saving_pct_ci95": st["ci95"], "worst_pair_saving_pct": st["worst"],
+            "speed_error_mph": {d.split("_")[0]: {"mean_abs": _mean_of(both, d, "speed_error_mean_abs_mph"),
+                                                  "std": _mean_of(both, d, "speed_error_std_mph")}
+                                for d in FOLLOWED},
+            "paper_speed_error_mph": {"eco": {"mean_abs": [1.1, 1.4], "std": [1.9, 2.2]},
+                                      "normal": {"mean_abs": [1.5, 1.9], "std": [2.4, 3.3]}}}
 
 
 def _figure_data(pair: dict) -> dict:
@@ -279,10 +314,15 @@ def _pair_table(by: list[dict]) -> list[dict]:
                "normal_time_s": n["travel_time_s"], "eco_time_s": e["travel_time_s"],
                "normal_stops": n["stops"], "eco_stops": e["stops"],
                "normal_v_max_mps": n["v_max_mps"], "eco_v_max_mps": e["v_max_mps"]}
-        for d in ("optimal", "optimal_unconstrained"):
+        for d in DP_DRIVINGS:
             if d in b:
                 row[f"{d}_saving_pct"] = _saving(b, d)
                 row[f"{d}_stops"] = b[d]["stops"]
+        if all(d in b for d in FOLLOWED):
+            row["followed_saving_pct"] = 100.0 * (1.0 - b["eco_followed"]["e_eq_mj"]
+                                                  / b["normal_followed"]["e_eq_mj"])
+            for d in FOLLOWED:
+                row[f"{d}_speed_error_mean_abs_mph"] = b[d]["speed_error_mean_abs_mph"]
         out.append(row)
     return out
 

@@ -121,23 +121,26 @@ def trip_windows(run, *, truth: bool = True, queues: bool = True):
     return out
 
 
-def eco_trip_payload(run) -> dict | None:
-    """What the tasks that need a corridor eco trip take from it (JSON-ready): its 1 Hz speed
-    trace (the eco trajectory), its time, the corridor's length and limit, and the DP
-    benchmark's windows (SUMO's true queues; the plain signal windows)."""
+def corridor_trip_payload(run, *, windows: bool = True) -> dict | None:
+    """What the tasks that need a corridor trip take from it (JSON-ready): its 1 Hz speed
+    trace (the eco trajectory; the trace a followed-trajectory task drives), its time, the
+    corridor's length and limit, and (``windows``, the eco trip's, for the DP benchmark) the
+    windows from SUMO's true queues and the plain signal windows."""
     src = run.source
     if getattr(src, "traffic", None) is None or run.trace is None:
         return None
     corr = src.traffic.corridor
     t, v, _ = trace_1hz(run.trace)
-    return {"t_s": t.tolist(), "v_mps": v.tolist(), "travel_time_s": float(run.summary["duration_s"]),
-            "length_m": float(corr.length_m), "v_lim_mps": float(corr.speed_limit_mps),
-            "windows_truth": trip_windows(run, queues=True),
-            "windows_signal": trip_windows(run, queues=False)}
+    out = {"t_s": t.tolist(), "v_mps": v.tolist(), "travel_time_s": float(run.summary["duration_s"]),
+           "length_m": float(corr.length_m), "v_lim_mps": float(corr.speed_limit_mps)}
+    if windows:
+        out["windows_truth"] = trip_windows(run, queues=True)
+        out["windows_signal"] = trip_windows(run, queues=False)
+    return out
 
 
 def dp_optimum(eco: dict, *, drivable: bool = True):
-    """The DP optimum of an eco trip from its payload (``eco_trip_payload``): ``drivable``, the
+    """The DP optimum of an eco trip from its payload (``corridor_trip_payload``): ``drivable``, the
     planner's limits and no pulse-and-glide (``planner.dp.drivable_profile``); else
     unconstrained (``optimal_profile``). Truth-queue windows at the eco trip's time first. The
     window rule counts the whole standing queue, and a car that is itself in that queue can

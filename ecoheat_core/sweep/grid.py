@@ -19,7 +19,9 @@ Axes: ``seed``, ``ambient_c``, ``heating``, ``driving``, ``penetration``, ``cold
 ``extend_stop_s`` (the eco-heating profile: the third stop made this much longer; eco-trajectory
 trips default to 60 s). Values are checked against their registries and ranges; errors name the
 TOML line. ``driving = "optimal"`` is the eco trip's drivable DP optimum, ``"optimal_unconstrained"``
-the unconstrained one (``experiments.trips.dp_optimum``).
+the unconstrained one (``experiments.trips.dp_optimum``); ``"eco_followed"`` / ``"normal_followed"``
+the eco / normal trip's speed trace driven again as a fixed profile by the advice-following person
+(the paper's protocol: the driver follows a recorded trajectory on the tablet).
 
 ``cases = [{ driving = "normal", heating = "constant" }, ...]`` is an axis whose values each set
 several axes at once (the combined experiment's four cases rather than the full product).
@@ -48,6 +50,10 @@ AXES = ("seed", "ambient_c", "heating", "driving", "penetration", "cold_start", 
 KEY_OPTIONAL = ("trip_seed", "extend_stop_s")
 TRIPS = ("corridor", "eco-trajectory", "profile", "file")
 DP_DRIVING = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima (drivable, not)
+# a corridor trip's speed trace driven again as a fixed profile by the advice-following person:
+# the paper's test protocol (a recorded trajectory on the tablet), the trip it follows first
+FOLLOWED_DRIVING = {"eco_followed": "eco", "normal_followed": "normal"}
+DERIVED_DRIVING = (*DP_DRIVING, *FOLLOWED_DRIVING)  # corridor drivings that need another trip
 EXPERIMENTS = ("eco-driving", "combined", "eco-heating")  # grids that name one (their modules:
 # commands/experiment.py's table, each with an ``EXPERIMENT`` spec)
 DEFAULTS = {"seed": 0, "ambient_c": -5.0, "heating": "constant", "driving": "eco",
@@ -127,9 +133,9 @@ class Grid:
     def _task(self, s: dict, trip: str, out: dict) -> Task:
         dep = None
         if self.depends_on and any(s.get(a, DEFAULTS[a]) != v for a, v in self.depends_on.items()):
-            if s.get("driving") in DP_DRIVING:
+            if s.get("driving") in DERIVED_DRIVING:
                 raise GridError(f"{self.name}: a task has one dependency: depends_on cannot be "
-                                "combined with the DP optima")
+                                "combined with the DP optima or the followed trajectories")
             d = self._task({**s, **self.depends_on}, trip, out)
         elif trip == "eco-trajectory":
             ts = s.get("trip_seed")
@@ -140,6 +146,9 @@ class Grid:
                           experiment=self.experiment)
         elif s.get("driving") in DP_DRIVING:
             d = make_task({**s, "driving": "eco"}, "corridor", experiment=self.experiment)
+        elif s.get("driving") in FOLLOWED_DRIVING:
+            d = make_task({**s, "driving": FOLLOWED_DRIVING[s["driving"]]}, "corridor",
+                          experiment=self.experiment)
         else:
             d = None
         if d is not None:
@@ -220,8 +229,8 @@ def _check_value(axis: str, v, where: str):
         if v not in HEATING_MODES:
             bad(f"unknown heating mode (known: {', '.join(HEATING_MODES)})")
     elif axis == "driving":
-        if v not in (*DRIVING_MODES, *DP_DRIVING):
-            bad(f"unknown driving mode (known: {', '.join((*DRIVING_MODES, *DP_DRIVING))})")
+        if v not in (*DRIVING_MODES, *DERIVED_DRIVING):
+            bad(f"unknown driving mode (known: {', '.join((*DRIVING_MODES, *DERIVED_DRIVING))})")
     elif axis == "penetration":
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= 1.0:
             bad("outside (0, 1]")

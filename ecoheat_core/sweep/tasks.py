@@ -23,7 +23,7 @@ import time
 import traceback
 from pathlib import Path
 
-from ecoheat_core.sweep.grid import DP_DRIVING, Task
+from ecoheat_core.sweep.grid import DERIVED_DRIVING, FOLLOWED_DRIVING, Task
 
 ROW_FIXED = ("key", "trip", "status", "error", "wall_s", "tick_log", "depends_on", "record", "code")
 _CODE_SUFFIXES = (".py", ".toml", ".json", ".csv", ".dbc")
@@ -52,12 +52,19 @@ def _params(task: Task, payload: dict | None) -> tuple:
     s = task.as_dict()
     extra = {"cold_start": bool(s["cold_start"]), "soak_min": s["soak_min"]}
     kind, _, arg = task.trip.partition(":")
-    if kind == "corridor" and s["driving"] not in DP_DRIVING:
+    if kind == "corridor" and s["driving"] not in DERIVED_DRIVING:
         p = corridor_params(s["driving"], int(s["seed"]), ambient_c=float(s["ambient_c"]),
                             heating=s["heating"], penetration=float(s["penetration"]))
         import dataclasses
 
         return dataclasses.replace(p, **extra), {}
+    if kind == "corridor" and s["driving"] in FOLLOWED_DRIVING:  # a trip's trace, followed again
+        if not payload or "t_s" not in payload:
+            raise RuntimeError(f"{s['driving']} needs its {FOLLOWED_DRIVING[s['driving']]} trip's result")
+        label = f"{s['driving'].replace('_', '-')}-seed{s['seed']}"
+        return profile_params(payload["t_s"], payload["v_mps"], ambient_c=float(s["ambient_c"]),
+                              heating=s["heating"], seed=int(s["seed"]), label=label,
+                              **extra), {"followed": FOLLOWED_DRIVING[s["driving"]]}
     if kind == "corridor":  # a DP optimum of the eco trip, driven as a profile
         from ecoheat_core.experiments.trips import DpInfeasible, dp_optimum
 
@@ -112,7 +119,7 @@ def run_task(task: Task, payload: dict | None = None, *, out_dir: str | None = N
              keep_logs: bool = False, experiment=None) -> dict:
     """Run one task; returns ``{"row": {...}, "payload": {...} | None}``, never raises.
     ``experiment``: the grid's experiment spec (its record goes into the row)."""
-    from ecoheat_core.experiments.trips import eco_trip_payload, run_keyed
+    from ecoheat_core.experiments.trips import corridor_trip_payload, run_keyed
 
     w0 = time.perf_counter()
     row = {"key": task.key, "trip": task.trip, "depends_on": task.depends_on, **task.as_dict(),
@@ -123,8 +130,8 @@ def run_task(task: Task, payload: dict | None = None, *, out_dir: str | None = N
         run = run_keyed(params, out_dir=out_dir if keep_logs else None, key=task.key,
                         record_trace=True)
         row.update({k: v for k, v in _flat(run.summary).items() if k not in row or k == "tick_log"})
-        if task.trip == "corridor" and task.get("driving") == "eco":
-            pay = eco_trip_payload(run)
+        if task.trip == "corridor" and task.get("driving") in ("eco", "normal"):
+            pay = corridor_trip_payload(run, windows=task.get("driving") == "eco")
         if experiment is not None:
             record = experiment.record(task, run, info, payload)
             row["record"] = json.dumps(record, allow_nan=True, default=_json_default)

@@ -130,13 +130,24 @@ def _call(name: str, args) -> dict:
     return mod.run(**kw)
 
 
+def _paper_protocol_lines(pp: dict | None) -> list[str]:
+    if not pp:
+        return []
+    e, n = pp["speed_error_mph"]["eco"], pp["speed_error_mph"]["normal"]
+    return [f"  the paper's protocol (both trajectories followed by one person): saving "
+            f"{pp['saving_pct_mean']:.1f} +/- {pp['saving_pct_std']:.1f} %; speed error eco "
+            f"{e['mean_abs']:.2f} / {e['std']:.2f} mph, normal {n['mean_abs']:.2f} / {n['std']:.2f} mph "
+            f"(paper: eco 1.1-1.4 / 1.9-2.2, normal 1.5-1.9 / 2.4-3.3)"]
+
+
 def _summary_lines(name: str, r: dict) -> list[str]:
     if name == "eco-driving":
         return [f"eco-driving over {len([x for x in r['runs'] if x['driving'] == 'eco'])} seeded trip pairs "
                 f"at {r['ambient_c']:+.0f} C (constant heating):",
                 f"  E_eq normal {r['normal_e_eq_mj_mean']:.2f} MJ, eco {r['eco_e_eq_mj_mean']:.2f} MJ",
                 f"  saving {r['saving_pct_mean']:.1f} +/- {r['saving_pct_std']:.1f} %  (paper: 14.5 % measured, 13-18 % simulated)",
-                f"  optimal (DP) saving {r['optimal_saving_pct']:.1f} %; planner reaches {r['share_of_optimal']:.2f} of it"]
+                f"  optimal (DP) saving {r['optimal_saving_pct']:.1f} %; planner reaches {r['share_of_optimal']:.2f} of it"] \
+            + _paper_protocol_lines(r.get("paper_protocol"))
     if name == "eco-heating":
         lines = [f"eco-heating over {len(r['pairs'])} pairs (constant vs eco vs eco-predictive), eco-trajectory with a stop extended:"]
         for p in r["pairs"]:
