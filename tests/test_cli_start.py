@@ -63,6 +63,8 @@ def test_soak_lies_between_warm_and_cold_and_cools_with_time(tmp_path, capsys):
     (["experiment", "eco-driving", "--soak-min", "-5"], "--soak-min"),
     (["experiment", "eco-heating", "--soak-min", "30"], "--soak-min"),
     (["experiment", "queue-error", "--cold-start"], "queue-error"),
+    (["experiment", "queue-error", "--runs", "0"], "--runs"),
+    (["experiment", "queue-error", "--runs", "2", "--seed", "-1"], "--seed"),
     (["serve", "--soak-min", "-1"], "--soak-min"),
     (["serve", "--mode", "replay", "--replay", "x.jsonl", "--cold-start"], "--mode sim"),
 ])

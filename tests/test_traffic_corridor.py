@@ -80,6 +80,25 @@ def test_queue_error_shrinks_with_penetration():
 
 
 @pytest.mark.slow
+def test_queue_error_over_seeds_pools_and_summarises_each_seeds_run():
+    from ecoheat_core.experiments.queue_error import run, run_seeds
+    r = run_seeds(seed=3, runs=2, workers=2, penetrations=(0.25, 1.0), duration_s=700.0)
+    assert r["seeds"] == [3, 4] and set(r["per_seed"]) == {"3", "4"}
+    # each seed's result is the single-seed run's (deterministic in the seed)
+    assert r["per_seed"]["4"] == run(seed=4, penetrations=(0.25, 1.0), duration_s=700.0)
+    for pen in ("25%", "100%"):
+        st = r["by_penetration"][pen]["queue_now_rel_pct"]
+        xs = [r["per_seed"][s][pen]["queue_now_rel_pct"] for s in ("3", "4")]
+        assert st["mean"] == pytest.approx(sum(xs) / 2) and st["min"] <= st["mean"] <= st["max"]
+        # pooled over both seeds' samples: between the two seeds' own ratios
+        assert min(xs) - 0.1 <= r["by_penetration"][pen]["queue_now_rel_pct_pooled"] <= max(xs) + 0.1
+    assert r["by_penetration"]["100%"]["queue_now_rel_pct_pooled"] < \
+        r["by_penetration"]["25%"]["queue_now_rel_pct_pooled"]
+    with pytest.raises(ValueError, match="runs"):
+        run_seeds(runs=0)
+
+
+@pytest.mark.slow
 def test_the_sumocfg_opens_the_corridor_and_demand_files_do_not_pile_up(capsys, tmp_path):
     import os
     import subprocess

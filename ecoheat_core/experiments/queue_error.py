@@ -65,10 +65,15 @@ def _mean(x, scale=1.0):
 
 def _rel(pairs) -> float:
     """MAE over the samples with a true queue of at least one car / their mean true queue, %."""
+    err, true, _ = _rel_sums(pairs)
+    return round(100.0 * err / true, 1) if true > 0.0 else float("nan")
+
+
+def _rel_sums(pairs) -> tuple[float, float, int]:
+    """The sums behind ``_rel``: (absolute error, true queue, samples) over the samples with a
+    true queue of at least one car (a multi-seed run pools them)."""
     e = [(abs(est - tru), tru) for est, tru in pairs if tru >= ONE_CAR_M]
-    if not e:
-        return float("nan")
-    return round(100.0 * float(np.mean([a for a, _ in e])) / float(np.mean([b for _, b in e])), 1)
+    return float(sum(a for a, _ in e)), float(sum(b for _, b in e)), len(e)
 
 
 def _score(frames, t_truth, q_truth, inters, pen: float, params: QueueParams) -> dict:
@@ -125,7 +130,10 @@ def _score(frames, t_truth, q_truth, inters, pen: float, params: QueueParams) ->
         if L_true >= REL_MIN_M:
             g_rel.append(abs(L_est - L_true) / L_true)
 
+    rel_err, rel_true, rel_n = _rel_sums(now_pairs)
     return {
+        "queue_now_rel_abs_err_sum_m": rel_err, "queue_now_rel_true_sum_m": rel_true,
+        "queue_now_rel_samples": rel_n,
         "queue_now_mae_m": _mean(now_err), "queue_now_rel_pct": _rel(now_pairs),
         "queue_now_mare_pct": _mean(now_rel, 100.0), "queue_now_samples": len(now_err),
         "cycle_max_mae_m": _mean(errs), "cycle_max_rel_pct": _rel(max_pairs),
@@ -147,6 +155,71 @@ def run(*, seed: int = 0, progress: bool = False, penetrations=PENETRATIONS,
     qp = params or QueueParams(lanes=corr.params.main_lanes)
     return {f"{round(pen * 100)}%": _score(frames, t_truth, q_truth, inters, pen, qp)
             for pen in penetrations}
+
+
+SEED_STATS = ("queue_now_rel_pct", "queue_now_mae_m", "green_start_mae_m", "green_start_rel_pct",
+              "green_start_bias_m", "cycle_max_rel_pct")  # summarised over seeds
+
+
+def _one_seed(kw: dict) -> dict:
+    return run(**kw)
+
+
+def run_seeds(*, seed: int = 0, runs: int = 1, workers: int | None = None, progress: bool = False,
+              penetrations=PENETRATIONS, duration_s: float = 1500.0) -> dict:
+    """``run`` for seeds ``seed .. seed + runs - 1`` (one SUMO run each, in worker processes,
+    one per core by default). Per penetration: each of ``SEED_STATS`` over the seeds (mean, std,
+    95 % bootstrap CI, median, min, max, and the values by seed); the standing queue's relative
+    error also pooled over every seed's samples (``queue_now_rel_pct_pooled``); the green-start
+    forecast's error at the highest penetration over that at the lowest, by seed and of the
+    means (issue 11: at most 0.5). ``per_seed``: each seed's ``run`` result."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from ecoheat_core.experiments.trips import check_seed_range, pair_statistics
+
+    check_seed_range(runs, seed)
+    build_network(load_corridor())  # once, before the workers read it
+    seeds = list(range(seed, seed + runs))
+    kws = [{"seed": s, "penetrations": penetrations, "duration_s": duration_s} for s in seeds]
+    n_workers = max(1, min(workers or os.cpu_count() or 1, len(seeds)))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(seeds), desc="queue-error seeds", unit="seed")
+    results = []
+    with ProcessPoolExecutor(n_workers, mp_context=get_context("spawn")) as pool:
+        for r in pool.map(_one_seed, kws):
+            results.append(r)
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    by_pen = {}
+    for pen_key in results[0]:
+        stats = {}
+        for metric in SEED_STATS:
+            xs = np.array([r[pen_key][metric] for r in results], float)
+            xs = xs[np.isfinite(xs)]
+            if not xs.size:
+                continue
+            st = pair_statistics(xs)
+            stats[metric] = {"mean": st["mean"], "std": st["std"], "ci95": st["ci95"],
+                             "median": st["median"], "min": float(xs.min()), "max": float(xs.max())}
+        err = sum(r[pen_key]["queue_now_rel_abs_err_sum_m"] for r in results)
+        true = sum(r[pen_key]["queue_now_rel_true_sum_m"] for r in results)
+        stats["queue_now_rel_pct_pooled"] = round(100.0 * err / true, 1) if true > 0 else float("nan")
+        by_pen[pen_key] = stats
+    lo, hi = next(iter(results[0])), list(results[0])[-1]
+    ratio = [r[hi]["green_start_mae_m"] / r[lo]["green_start_mae_m"] for r in results
+             if r[lo]["green_start_mae_m"] > 0]
+    return {"seeds": seeds, "by_penetration": by_pen,
+            "green_start_mae_ratio": {"of": f"{hi} / {lo}", "by_seed": [round(x, 3) for x in ratio],
+                                      "seeds_at_most_half": int(sum(x <= 0.5 for x in ratio)),
+                                      "of_means": round(float(np.mean([r[hi]["green_start_mae_m"] for r in results])
+                                                              / np.mean([r[lo]["green_start_mae_m"] for r in results])), 3)},
+            "per_seed": {str(s): r for s, r in zip(seeds, results)}}
 
 
 def queue_error_by_penetration(penetrations=PENETRATIONS, **kw) -> dict:

@@ -94,7 +94,11 @@ def _call(name: str, args) -> dict:
     if name == "queue-error":
         if start["cold_start"] or start["soak_min"] is not None:
             raise CliError("--cold-start/--soak-min do not apply to queue-error (no plant)")
-        return mod.run(seed=args.seed, progress=progress)
+        if args.runs is None:
+            return mod.run(seed=args.seed, progress=progress)
+        if args.runs < 1:
+            raise CliError(f"--runs {args.runs} must be >= 1")
+        return mod.run_seeds(seed=args.seed, runs=args.runs, progress=progress)
     # with --out, every trip writes its tick log under OUT/ticks/ (each replays with `ecoheat replay`)
     kw = {"seed": args.seed, "progress": progress, "out_dir": args.out}
     if name == "eco-heating":
@@ -159,6 +163,17 @@ def _summary_lines(name: str, r: dict) -> list[str]:
         return lines
     if name == "combined":
         return [f"combined (normal + constant vs eco-driving + eco-heating): saving {r['saving_pct']:.1f} % (paper: > 19 %)"]
+    if name == "queue-error" and "by_penetration" in r:
+        lines = [f"queue estimator vs SUMO's truth over seeds {r['seeds'][0]}-{r['seeds'][-1]}:"]
+        for pen, st in r["by_penetration"].items():
+            q, g = st["queue_now_rel_pct"], st["green_start_mae_m"]
+            lines.append(f"  {pen:>4}: standing queue {q['mean']:.1f} +/- {q['std']:.1f} % relative "
+                         f"(CI {q['ci95'][0]:.1f}-{q['ci95'][1]:.1f}, pooled {st['queue_now_rel_pct_pooled']:.1f} %); "
+                         f"green start 30 s ahead {g['mean']:.1f} m")
+        gr = r["green_start_mae_ratio"]
+        lines.append(f"  green-start error {gr['of']}: {gr['of_means']:.2f} of the means; "
+                     f"<= 0.5 on {gr['seeds_at_most_half']} of {len(gr['by_seed'])} seeds")
+        return lines
     if "saving_pct" in r:
         return [f"{name}: saving {r['saving_pct']:.1f} %"]
     if "saving_pct_mean" in r:
