@@ -169,7 +169,7 @@ def run_seeds(*, seed: int = 0, runs: int = 1, workers: int | None = None, progr
               penetrations=PENETRATIONS, duration_s: float = 1500.0) -> dict:
     """``run`` for seeds ``seed .. seed + runs - 1`` (one SUMO run each, in worker processes,
     one per core by default). Per penetration: each of ``SEED_STATS`` over the seeds (mean, std,
-    95 % bootstrap CI, median, min, max, and the values by seed); the standing queue's relative
+    95 % bootstrap CI, median, min, max); the standing queue's relative
     error also pooled over every seed's samples (``queue_now_rel_pct_pooled``); the green-start
     forecast's error at the highest penetration over that at the lowest, by seed and of the
     means (issue 11: at most 0.5). ``per_seed``: each seed's ``run`` result."""
