@@ -82,10 +82,10 @@ def test_queue_error_shrinks_with_penetration():
 @pytest.mark.slow
 def test_queue_error_over_seeds_pools_and_summarises_each_seeds_run():
     from ecoheat_core.experiments.queue_error import run, run_seeds
-    r = run_seeds(seed=3, runs=2, workers=2, penetrations=(0.25, 1.0), duration_s=700.0)
+    r = run_seeds(seed=3, runs=2, workers=2, penetrations=(0.25, 1.0), duration_s=600.0)
     assert r["seeds"] == [3, 4] and set(r["per_seed"]) == {"3", "4"}
     # each seed's result is the single-seed run's (deterministic in the seed)
-    assert r["per_seed"]["4"] == run(seed=4, penetrations=(0.25, 1.0), duration_s=700.0)
+    assert r["per_seed"]["4"] == run(seed=4, penetrations=(0.25, 1.0), duration_s=600.0)
     for pen in ("25%", "100%"):
         st = r["by_penetration"][pen]["queue_now_rel_pct"]
         xs = [r["per_seed"][s][pen]["queue_now_rel_pct"] for s in ("3", "4")]

@@ -38,15 +38,20 @@ FOLLOWED = ("eco_followed", "normal_followed")  # the paper's protocol (sweep.gr
 DRIVINGS = ("normal", "eco", *DP_DRIVINGS, *FOLLOWED)  # one seed's trips, in order
 
 
+def _trip_fields(driving: str, seed: int, s: dict) -> dict:
+    """What every trip's row carries from its summary ``s``."""
+    return {"driving": driving, "seed": seed, "e_eq_mj": float(s["e_eq_mj"]),
+            "distance_m": float(s["distance_m"]),
+            "speed_error_mean_abs_mph": float(s["speed_error_mean_abs_mph"]),
+            "speed_error_std_mph": float(s["speed_error_std_mph"]), "tick_log": s.get("tick_log")}
+
+
 def _row(driving: str, seed: int, run) -> dict:
     s = run.summary
     v = np.asarray(run.trace["v_mps"], float) if run.trace is not None else np.zeros(1)
-    row = {"driving": driving, "seed": seed, "e_eq_mj": float(s["e_eq_mj"]),
-           "travel_time_s": float(s["duration_s"]), "distance_m": float(s["distance_m"]),
+    row = {**_trip_fields(driving, seed, s), "travel_time_s": float(s["duration_s"]),
            "stops": int(s["stops"]), "completed": bool(getattr(run.source, "arrived", True)),
-           "v_max_mps": float(v.max()), "tick_log": s.get("tick_log"),
-           "speed_error_mean_abs_mph": float(s["speed_error_mean_abs_mph"]),
-           "speed_error_std_mph": float(s["speed_error_std_mph"])}
+           "v_max_mps": float(v.max())}
     stats = getattr(run.source, "stats", None)
     if callable(stats):
         row["coupling"] = st = stats()
@@ -59,22 +64,15 @@ def _row(driving: str, seed: int, run) -> dict:
 
 
 def _profile_row(driving: str, seed: int, dp, note: str, opt) -> dict:
-    s = opt.summary
-    return {"driving": driving, "seed": seed, "e_eq_mj": float(s["e_eq_mj"]),
-            "travel_time_s": dp.travel_time_s, "distance_m": float(s["distance_m"]),
+    return {**_trip_fields(driving, seed, opt.summary), "travel_time_s": dp.travel_time_s,
             "stops": count_stops(dp.v_mps), "windows": note, "dp_energy_mj": dp.energy_j * 1e-6,
-            "v_max_mps": float(np.max(dp.v_mps)), "drivability": drivability(dp.t_s, dp.v_mps),
-            "speed_error_mean_abs_mph": float(s["speed_error_mean_abs_mph"]),
-            "speed_error_std_mph": float(s["speed_error_std_mph"]),
-            "tick_log": s.get("tick_log")}
+            "v_max_mps": float(np.max(dp.v_mps)), "drivability": drivability(dp.t_s, dp.v_mps)}
 
 
 def _followed_row(driving: str, seed: int, run) -> dict:
     s = run.summary
-    return {"driving": driving, "seed": seed, "e_eq_mj": float(s["e_eq_mj"]),
-            "travel_time_s": float(s["duration_s"]), "distance_m": float(s["distance_m"]),
-            "stops": int(s["stops"]), "speed_error_mean_abs_mph": float(s["speed_error_mean_abs_mph"]),
-            "speed_error_std_mph": float(s["speed_error_std_mph"]), "tick_log": s.get("tick_log")}
+    return {**_trip_fields(driving, seed, s), "travel_time_s": float(s["duration_s"]),
+            "stops": int(s["stops"])}
 
 
 def _signals(run) -> list[dict]:

@@ -80,12 +80,13 @@ def _bare_trip(t, v, inputs: list | None = None) -> None:
 
 def bench_plant(repeats: int = 5) -> dict:
     """The plant's 600 s trip (-8 C, constant heating, 6000 steps of 0.1 s), three ways, each
-    the best of ``repeats`` wall times (this machine's speed varies: see docs/performance.md):
-    ``plant_600s_wall_s``, the plant alone stepping the recorded pedal and HVAC inputs of the
-    trip; ``plant_driver_controller_600s_wall_s``, with the driver model and the heating
-    controller computing them (the loop ``simulate`` ran before the shared loop, on which
-    issue 10's 0.15 s target was set); ``shared_loop_600s_wall_s``, the product's loop
-    (``simulate_profile``: sources, stack, trip meter, plant trace)."""
+    the best of ``repeats`` wall times and their median (``..._median``; this machine's speed
+    varies: see docs/performance.md): ``plant_600s_wall_s``, the plant alone stepping the
+    recorded pedal and HVAC inputs of the trip; ``plant_driver_controller_600s_wall_s``, with
+    the driver model and the heating controller computing them (the loop ``simulate`` ran
+    before the shared loop, on which issue 10's 0.15 s target was set);
+    ``shared_loop_600s_wall_s``, the product's loop (``simulate_profile``: sources, stack, trip
+    meter, plant trace)."""
     from ecoheat_core.loop.run import simulate_profile
     from ecoheat_core.vehicle.plant import Prius
 
@@ -110,7 +111,9 @@ def bench_plant(repeats: int = 5) -> dict:
     w_bare, m_bare = best(lambda: _bare_trip(t, v))
     w_loop, m_loop = best(lambda: simulate_profile(t, v, ambient_c=-8.0, heating="constant", seed=0))
     rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"plant_600s_wall_s": w_plant, "plant_driver_controller_600s_wall_s": w_bare,
+    return {"plant_600s_wall_s": w_plant, "plant_600s_wall_s_median": m_plant,
+            "plant_driver_controller_600s_wall_s": w_bare,
+            "plant_driver_controller_600s_wall_s_median": m_bare,
             "shared_loop_600s_wall_s": w_loop, "shared_loop_600s_wall_s_median": m_loop,
             "shared_loop_over_plant_driver_controller": round(w_loop / w_bare, 3),
             "steps": 6000, "peak_rss_mb": round(rss_kb / 1024.0, 1)}
