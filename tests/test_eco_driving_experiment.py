@@ -84,8 +84,12 @@ def test_write_figures(tmp_path):
 def test_the_same_json_through_sweep_as_through_experiment(one_pair, tmp_path, capsys):
     """The experiment's named grid run by ``ecoheat sweep`` gives the JSON that ``experiment``
     (``ed.run``, the fixture's pair) gave, apart from wall times, worker counts and tick-log
-    paths; and the drivable optimum has no pulse-and-glide and less energy than the eco trip."""
+    paths; and the drivable optimum has no pulse-and-glide and less energy than the eco trip.
+    The sweep resumes a copy of the experiment's folder: the same grid file gives the same task
+    keys, so every trip is found done (rerunning a trip gives the same figures: the replay
+    tests), and the JSON comes from the sweep's own rows, Parquet and aggregation."""
     import json
+    import shutil
     from pathlib import Path
 
     from ecoheat_core.sweep.grid import load_grid
@@ -97,13 +101,16 @@ def test_the_same_json_through_sweep_as_through_experiment(one_pair, tmp_path, c
     def strip(x):
         return strip_volatile(x, extra=("tick_log",))
 
-    r, _ = one_pair
+    r, out = one_pair
     text = (Path(load_grid("eco-driving").path).read_text()
             .replace("seed = { start = 0, stop = 30 }", "seed = [1]"))
     grid = tmp_path / "ed.toml"
     grid.write_text(text)
-    assert main(["sweep", str(grid), "--out", str(tmp_path / "sw"), "-q"]) == 0
+    shutil.copytree(out, tmp_path / "sw")
     capsys.readouterr()
+    assert main(["sweep", str(grid), "--out", str(tmp_path / "sw"), "-q", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert printed["ran"] == 0 and printed["skipped"] == len(ed.DRIVINGS)
     a = json.loads(result_json(r))  # as `experiment --json` prints it
     b = json.loads((tmp_path / "sw" / "result.json").read_text())
     assert a["failed"] == [] and a["pairs"] == 1
