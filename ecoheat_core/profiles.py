@@ -9,7 +9,6 @@ second (its lines are counted before any is parsed), a GB-sized one by its size 
 
 from __future__ import annotations
 
-import bisect
 import csv
 import io
 import math
@@ -19,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ecoheat_core.lookup import interp_held
+from ecoheat_core.lookup import interp_held, interp_held_run
 from ecoheat_core.types import SpeedPreview
 
 HEADER = ("t_s", "v_mps")
@@ -187,27 +186,8 @@ class ProfileTarget:
         return interp_held(t_s, self.t, self.v)
 
     def sample(self, t0_s: float, dt_s: float, n: int) -> tuple[float, ...]:
-        """``self(t0_s + k dt_s)`` for k = 0 .. n-1 (dt_s > 0), the same values, with one search
-        for the whole run of increasing times instead of one per sample."""
-        if not dt_s > 0.0:
-            return tuple(self(t0_s + k * dt_s) for k in range(n))
-        ts, vs = self.t, self.v
-        last = len(ts) - 1
-        out = []
-        i = None
-        for k in range(n):
-            x = t0_s + k * dt_s
-            if x <= ts[0]:
-                out.append(vs[0])
-            elif x >= ts[-1]:
-                out.append(vs[-1])
-            else:
-                if i is None:
-                    i = bisect.bisect_right(ts, x) - 1
-                while i + 1 < last and ts[i + 1] <= x:  # i: the last knot at or before x
-                    i += 1
-                out.append(vs[i] + (x - ts[i]) / (ts[i + 1] - ts[i]) * (vs[i + 1] - vs[i]))
-        return tuple(out)
+        """``self(t0_s + k dt_s)`` for k = 0 .. n-1, in one pass (``lookup.interp_held_run``)."""
+        return interp_held_run(t0_s, dt_s, n, self.t, self.v)
 
 
 def preview_from_profile(t_s, v_mps, t_now_s: float, horizon_s: float, dt_s: float = 1.0,

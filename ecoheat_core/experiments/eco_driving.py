@@ -271,8 +271,7 @@ def _paper_protocol(by: list[dict]) -> dict | None:
     both = [b for b in by if all(d in b for d in FOLLOWED)]
     if not both:
         return None
-    sav = np.array([100.0 * (1.0 - b["eco_followed"]["e_eq_mj"] / b["normal_followed"]["e_eq_mj"])
-                    for b in both])
+    sav = np.array([_saving(b, "eco_followed", base="normal_followed") for b in both])
     st = pair_statistics(sav)
     return {"pairs": st["n"], "saving_pct_mean": st["mean"], "saving_pct_std": st["std"],
             "saving_pct_ci95": st["ci95"], "worst_pair_saving_pct": st["worst"],
@@ -293,11 +292,11 @@ def _figure_data(pair: dict) -> dict:
     return fd
 
 
-def _saving(b: dict, d: str, per_km: bool = False) -> float:
-    """Saving of trip ``d`` over the pair's normal trip, % (per trip or per km)."""
-    e, e_n = b[d]["e_eq_mj"], b["normal"]["e_eq_mj"]
+def _saving(b: dict, d: str, per_km: bool = False, base: str = "normal") -> float:
+    """Saving of trip ``d`` over the pair's ``base`` trip (its normal one), % (per trip or per km)."""
+    e, e_n = b[d]["e_eq_mj"], b[base]["e_eq_mj"]
     if per_km:
-        e, e_n = e / b[d]["distance_m"], e_n / b["normal"]["distance_m"]
+        e, e_n = e / b[d]["distance_m"], e_n / b[base]["distance_m"]
     return 100.0 * (1.0 - e / e_n)
 
 
@@ -317,8 +316,7 @@ def _pair_table(by: list[dict]) -> list[dict]:
                 row[f"{d}_saving_pct"] = _saving(b, d)
                 row[f"{d}_stops"] = b[d]["stops"]
         if all(d in b for d in FOLLOWED):
-            row["followed_saving_pct"] = 100.0 * (1.0 - b["eco_followed"]["e_eq_mj"]
-                                                  / b["normal_followed"]["e_eq_mj"])
+            row["followed_saving_pct"] = _saving(b, "eco_followed", base="normal_followed")
             for d in FOLLOWED:
                 row[f"{d}_speed_error_mean_abs_mph"] = b[d]["speed_error_mean_abs_mph"]
         out.append(row)

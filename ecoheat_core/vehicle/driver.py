@@ -78,8 +78,6 @@ class DriverModel:
         self._last_t_s: float | None = None
         self._gap_m = 0.0  # where the line would have taken the car - where it is (m)
         self._last_slip: float | None = None  # target - own speed at the last call
-        self._coef_dt: float | None = None
-        self._coef = (0.0, 0.0, 0.0)
 
     @property
     def position_gap_m(self) -> float:
@@ -96,12 +94,14 @@ class DriverModel:
         first = self._last_t_s is None
         self._last_t_s = t_s
         # personal offset: exact discretisation of the OU process
-        phi, noise, lag_gain = self._wander_coefficients(dt)
+        phi = math.exp(-dt / p.wander_time_constant_s)
         if p.wander_smoothing_s > 0.0:  # OU through a first-order lag, its std kept
-            self._ou_mps = phi * self._ou_mps + noise * self._rng.gauss(0, 1)
-            self._wander_mps += (self._ou_mps - self._wander_mps) * lag_gain
+            tau, lag = p.wander_time_constant_s, p.wander_smoothing_s
+            sd = p.wander_std_mps * math.sqrt((tau + lag) / tau)
+            self._ou_mps = phi * self._ou_mps + sd * math.sqrt(1 - phi * phi) * self._rng.gauss(0, 1)
+            self._wander_mps += (self._ou_mps - self._wander_mps) * (1.0 - math.exp(-dt / lag))
         else:
-            self._wander_mps = phi * self._wander_mps + noise * self._rng.gauss(0, 1)
+            self._wander_mps = phi * self._wander_mps + p.wander_std_mps * math.sqrt(1 - phi * phi) * self._rng.gauss(0, 1)
         v_now = target(t_s)
         slip = (v_now if math.isfinite(v_now) else v_mps) - v_mps
         if not first and self._last_slip is not None:
@@ -121,21 +121,6 @@ class DriverModel:
         a_want = min(max(a_want, -p.decel_max_mps2), p.accel_max_mps2)
         self._pedal_mps2 += (a_want - self._pedal_mps2) * min(dt / p.pedal_time_constant_s, 1.0)
         return self._pedal_mps2
-
-    def _wander_coefficients(self, dt: float) -> tuple[float, float, float]:
-        """The OU step's decay, its noise gain and the smoothing lag's gain for a step ``dt``
-        (computed once per step length: the loop's steps are all 0.1 s)."""
-        if self._coef_dt != dt:
-            p = self.p
-            phi = math.exp(-dt / p.wander_time_constant_s)
-            if p.wander_smoothing_s > 0.0:
-                tau, lag = p.wander_time_constant_s, p.wander_smoothing_s
-                sd = p.wander_std_mps * math.sqrt((tau + lag) / tau)
-                self._coef = (phi, sd * math.sqrt(1 - phi * phi), 1.0 - math.exp(-dt / lag))
-            else:
-                self._coef = (phi, p.wander_std_mps * math.sqrt(1 - phi * phi), 0.0)
-            self._coef_dt = dt
-        return self._coef
 
     def brake_to(self, accel_mps2: float) -> None:
         """The foot went to the brake harder than the driver's own pedal (a car ahead, a red
