@@ -13,6 +13,14 @@ Per eastbound approach and signal cycle (red start t_r, green start t_g):
   (1 - p)/p); the model's excess beyond that counts with the weight (1 - p)^k of its k cars all
   being unconnected; no stopped probe where the model sees a queue of N cars lowers it by
   (1 - p)^N;
+* the standing queue now (``current_queue_m``, where the planner stands a stop), car by car
+  from the loop counts: each lane's counted cars stand at its tail (in green only once they
+  have had time to reach it, ``stop_lag_s + (adv - L) / approach_mps``, measured), the busiest
+  lane is the queue, and it stands until the discharge wave (``wave_start_s + L / wave_mps``,
+  measured on SUMO's cars) reaches its tail or anything seen standing farther back this cycle
+  (a probe, a loop held occupied in red); no stopped probe among the cars behind the wave
+  drops it when that is likelier than not given ``counted_prior`` (the errors count in metres,
+  so the median);
 * the standing queue at green start (what the planner's windows use): arrivals too late to have
   stopped by then are left out, and in the current cycle the connected cars on the approach are
   counted per lane (the busiest lane), blended with the model by p (``_green_queue``); its
@@ -23,7 +31,12 @@ Per eastbound approach and signal cycle (red start t_r, green start t_g):
   what cannot discharge before green end carries over as the next cycle's initial queue.
 
 Parameters are per-lane traffic constants (*estimates*: SUMO's vehicles in this corridor show a
-saturation headway of ~2.1 s, i.e. ~1700 veh/h/lane, and 7.3 m jam spacing).
+saturation headway of ~2.1 s, i.e. ~1700 veh/h/lane, and 7.3 m jam spacing). The discharge wave
+and the loop-to-tail lag were measured on SUMO's cars (seeds 0-5, background traffic): a car
+standing d m back at green start moves off 1.2 s + d / 4.69 m/s after it (3,033 cars); a car
+crossing the advance loop stands at a tail L m back 3.38 s + (120 - L) / 18.45 m/s later
+(5,402 cars, residual std 1.0 s). ``counted_prior`` was chosen on the estimator's own error
+against SUMO's true queue (0.5-0.95 tried; docs/eco-driving.md).
 """
 
 from __future__ import annotations
@@ -38,8 +51,6 @@ from ecoheat_core.types import QueueEstimate, SignalPlan, V2IFrame
 
 STOPPED_MPS = 1.4  # a probe slower than this has joined the queue (same threshold as truth)
 ADVANCE_M = 120.0  # advance loop distance before the stop bar until the first loop event says
-APPROACH_MPS = 12.0  # mean speed from the advance loop to the queue tail (slowing down)
-STOP_LAG_S = 2.0  # a car that reaches the tail of the queue stands still about this much later
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -50,6 +61,15 @@ class QueueParams:
     sat_flow_vphpl: float = bounded(1700.0, lo=800.0, hi=2600.0, doc="saturation flow per lane")
     free_speed_mps: float = bounded(17.88, lo=5.0, hi=40.0)
     lost_time_s: float = bounded(2.0, lo=0.0, hi=6.0, doc="start-up lost time")
+    wave_mps: float = bounded(4.69, lo=1.0, hi=15.0, doc="discharge wave speed, measured: a car "
+                              "standing d m back moves off ~ start + d / wave after green start")
+    wave_start_s: float = bounded(1.2, lo=0.0, hi=6.0, doc="the first car's start-up delay")
+    approach_mps: float = bounded(18.45, lo=3.0, hi=40.0, doc="a car crossing the advance "
+                                  "loop stands at a tail L m from the stop bar stop_lag + "
+                                  "(adv - L) / approach s later (measured)")
+    stop_lag_s: float = bounded(3.38, lo=0.0, hi=15.0)
+    counted_prior: float = bounded(0.9, lo=0.5, hi=0.99, doc="belief that a standing queue "
+                                   "built from loop counts stands, before the probes are heard")
     lanes: float = bounded(2, lo=1, hi=4)
     arrival_tau_s: float = bounded(120.0, lo=10.0, hi=900.0, doc="EMA time constant of q_a")
     approach_m: float = bounded(400.0, lo=50.0, hi=2000.0, doc="probe range upstream of stop bar")
@@ -88,8 +108,10 @@ class _Approach:
     profile_raw: np.ndarray | None = None
     profile_n: np.ndarray | None = None
     arr_since_red: float = 0.0
+    arr_log: list = field(default_factory=list)  # (t, loop id, cars) counted since red start
     cur_obs_m: float = 0.0
     n0_corr: float = 0.0  # probe correction of the initial queue, veh per lane
+    now_corr_m: float = 0.0  # probe correction of the standing queue now (its busiest lane), m
     cv_cross: float = 0.0
     det_cross: float = 0.0
     last_x: dict = field(default_factory=dict)
@@ -132,6 +154,8 @@ class ShockwaveQueueEstimator:
         for ev in frame.detectors:
             if ev.kind == "advance" and ev.intersection_id in self._a:
                 counts[ev.intersection_id] = counts.get(ev.intersection_id, 0) + max(ev.count, 0)
+                if ev.count > 0:
+                    self._a[ev.intersection_id].arr_log.append((t, ev.detector_id, ev.count))
                 adv_occ.setdefault(ev.intersection_id, []).append((ev.detector_id, ev.occupied))
                 self._a[ev.intersection_id].adv_x = ev.position_m
         for iid, a in self._a.items():
@@ -204,8 +228,16 @@ class ShockwaveQueueEstimator:
                 a.stopped_since.pop(b.vehicle_id, None)
         for a in self._a.values():
             if a.plan is not None and a.cycle is not None:
-                # Keep the probe correction current: the model tail now vs what probes show.
-                a.n0_corr = self._probe_correction(a)
+                # Keep the probe corrections current: the model tail now vs what probes show
+                # (per lane for the cycle model, the busiest lane for the standing queue now).
+                n0 = a.q0_m / p.jam_spacing_m
+                model = self._model_tail_now(a, n0)
+                a.n0_corr = self._probe_correction(a, model, model) / p.jam_spacing_m
+                # the standing queue: only the cars behind the discharge wave stand to be seen
+                standing = self._standing_now(a, n0)
+                a.now_corr_m = self._probe_correction(a, standing,
+                                                      max(standing - self._wave_m(a), 0.0),
+                                                      prior=p.counted_prior)
 
     def _approach_start(self, iid: str) -> float:
         """Where the probe range of an approach begins (past the upstream stop line, at most
@@ -221,6 +253,36 @@ class ShockwaveQueueEstimator:
             return 0.0
         return min(a.cv_cross / a.det_cross, 1.0)
 
+    def _wave_m(self, a: _Approach) -> float:
+        """How far back from the stop bar the current cycle's discharge has come (0 in red)."""
+        p = self.p
+        _, t_g, _ = a.plan.cycle_times(a.cycle)
+        return max(p.wave_mps * (a.last_t - t_g - p.wave_start_s), 0.0)
+
+    def _standing_now(self, a: _Approach, n0: float) -> float:
+        """Standing queue now (m) in the busiest lane: the carried-over queue plus the cars each
+        advance loop counted since red start that have had time to reach the tail and stop
+        (the last few seconds' are still rolling towards it). It stands until the discharge
+        wave (measured speed and start-up delay) reaches it or anything seen this cycle
+        farther back (a probe standing there, a loop held occupied in red)."""
+        p = self.p
+        adv = (a.stop_m - a.adv_x) if a.adv_x is not None else ADVANCE_M
+        _, t_g, _ = a.plan.cycle_times(a.cycle)
+        green = a.last_t >= t_g
+        lanes: dict = {}
+        for _ in range(2 if green else 1):  # the lag depends on where the tail is
+            tail = n0 + max(lanes.values(), default=0.0)
+            lag = (max(adv - tail * p.jam_spacing_m, 0.0) / p.approach_mps
+                   + p.stop_lag_s) if green else -1.0
+            lanes = {}
+            for tc, did, c in a.arr_log:
+                if tc <= a.last_t - lag:
+                    lanes[did] = lanes.get(did, 0.0) + c
+        tail = max((n0 + max(lanes.values(), default=0.0)) * p.jam_spacing_m, a.max_obs_m,
+                   a.adv_bound_m)
+        wave = self._wave_m(a)
+        return 0.0 if 0.0 < wave >= tail else tail
+
     def _model_tail_now(self, a: _Approach, n0: float) -> float:
         """Stopped queue length now by the model: arrivals since red start stack up until the
         discharge wave reaches the tail, then nothing is standing any more."""
@@ -232,12 +294,16 @@ class ShockwaveQueueEstimator:
             return 0.0
         return tail
 
-    def _probe_correction(self, a: _Approach) -> float:
-        """Vehicles per lane to add to (or remove from) the model's initial queue so that the
-        tail now agrees with the probes, weighted by how many probes there are (p_hat)."""
+    def _probe_correction(self, a: _Approach, model: float, unseen_m: float,
+                          prior: float | None = None) -> float:
+        """Metres to add to (or remove from) the model's tail now, ``model``, so that it agrees
+        with the probes, weighted by how many probes there are (p_hat). ``unseen_m``: the part
+        of ``model`` that would stand as cars a stopped probe could show. ``prior``: none, the
+        model's tail is scaled by the chance that no probe is among those cars (the cycle
+        model's correction); given, the belief that the tail stands, and a probe-less tail is
+        kept or dropped by which is likelier (the median, since the errors count in metres)."""
         p = self.p
         ph = self.penetration_estimate(a.iid)
-        model = self._model_tail_now(a, a.q0_m / p.jam_spacing_m)
         if a.cur_obs_m > 0.0:
             # Behind the last stopped probe stand the unconnected cars that arrived since it
             # stopped: Poisson arrivals thinned by p, so, given none of them is connected, on
@@ -257,17 +323,19 @@ class ShockwaveQueueEstimator:
                 target = max(a.cur_obs_m, min(target, seen)) if model < a.cur_obs_m else target
         else:
             # No stopped probe: with many probes that is evidence of no queue.
-            n_cars = model / p.jam_spacing_m
-            target = model * (1.0 - ph) ** max(n_cars, 0.0)
-        return (target - model) / p.jam_spacing_m if model > 0.0 or target > 0.0 else 0.0
+            x = (1.0 - ph) ** max(unseen_m / p.jam_spacing_m, 0.0)  # P(no probe | queue)
+            if prior is None:
+                target = model * x
+            else:
+                target = model if prior * x >= 1.0 - prior else 0.0  # P(queue | none) >= 0.5
+        return target - model if model > 0.0 or target > 0.0 else 0.0
 
     def current_queue_m(self, iid: str) -> float:
         """Estimated standing queue now (m from the stop bar), probe-corrected."""
         a = self._a[iid]
         if a.plan is None or a.cycle is None or a.last_t is None:
             return 0.0
-        n0 = a.q0_m / self.p.jam_spacing_m
-        return max(self._model_tail_now(a, n0) + a.n0_corr * self.p.jam_spacing_m, 0.0)
+        return max(self._standing_now(a, a.q0_m / self.p.jam_spacing_m) + a.now_corr_m, 0.0)
 
     def _roll(self, a: _Approach, n: int) -> None:
         """Close cycle ``a.cycle`` and open ``n`` with the carried-over queue."""
@@ -277,7 +345,9 @@ class ShockwaveQueueEstimator:
         a.q0_m = left_veh_lane * self.p.jam_spacing_m
         a.cycle = n
         a.arr_since_red = 0.0
+        a.arr_log = []
         a.n0_corr = 0.0
+        a.now_corr_m = 0.0
         a.max_obs_m = 0.0
         a.adv_bound_m = 0.0
         a.adv_runs = {}
@@ -329,7 +399,7 @@ class ShockwaveQueueEstimator:
 
         The model: a car counted at the advance loop stands in the queue only after it has
         driven to the tail and stopped, so arrivals later than ``t_g`` minus that lag (loop to
-        tail at ``APPROACH_MPS``, plus ``STOP_LAG_S``) are still rolling at green start
+        tail, ``stop_lag_s + (adv - L) / approach_mps``) are still rolling at green start
         (counting them biased the forecast high). In the current cycle the probes add a count:
         per lane, the connected cars standing or reaching the lane's tail before that, scaled
         up by the estimated penetration p, in the busiest lane (a queue is as long as its
@@ -340,14 +410,14 @@ class ShockwaveQueueEstimator:
         adv = (a.stop_m - a.adv_x) if a.adv_x is not None else ADVANCE_M
         Lg = 0.0
         for _ in range(2):  # the lag depends on where the tail is
-            t_cut = t_g - max(adv - Lg, 0.0) / APPROACH_MPS - STOP_LAG_S
+            t_cut = t_g - max(adv - Lg, 0.0) / p.approach_mps - p.stop_lag_s
             Lg = max((n0 + float(np.sum(arr[ts <= t_cut]))) * p.jam_spacing_m, 0.0)
         if not observed:
             return Lg
         ph = self.penetration_estimate(a.iid)
         if ph <= 0.0:
             return Lg
-        t_cut = t_g - max(adv - Lg, 0.0) / APPROACH_MPS - STOP_LAG_S
+        t_cut = t_g - max(adv - Lg, 0.0) / p.approach_mps - p.stop_lag_s
         lo = self._approach_start(a.iid)
         # the probes see the cars that reach the stop line zone until t_cov; the model's
         # arrivals (per lane, at the loop) beyond that
