@@ -13,8 +13,8 @@ Per eastbound approach and signal cycle (red start t_r, green start t_g):
   (1 - p)/p); the model's excess beyond that counts with the weight (1 - p)^k of its k cars all
   being unconnected; no stopped probe where the model sees a queue of N cars lowers it by
   (1 - p)^N;
-* the standing queue now (``current_queue_m``, where the planner stands a stop), car by car
-  from the loop counts: each lane's counted cars stand at its tail (in green only once they
+* the standing queue now (``current_queue_m``, where the planner stands a stop), from the
+  loop counts per lane: each lane's counted cars stand at its tail (in green only once they
   have had time to reach it, ``stop_lag_s + (adv - L) / approach_mps``, measured), the busiest
   lane is the queue, and it stands until the discharge wave (``wave_start_s + L / wave_mps``,
   measured on SUMO's cars) reaches its tail or anything seen standing farther back this cycle
