@@ -5,7 +5,9 @@ Per eastbound approach and signal cycle (red start t_r, green start t_g):
 * queuing wave: the queue tail ``(N0 + A(t)) * spacing`` from the advance-loop arrivals A (per
   lane, measured so far this cycle, a cyclic arrival profile beyond: platoons from the upstream
   signal are in it); for uniform arrivals this is the classic ``w1 = q_a / (k_j - k_a)``;
-* discharge wave ``w2 = q_m / (k_j - q_m / v_f)`` from the triangular fundamental diagram;
+* discharge wave ``w2``: it reaches L m back ``wave_start_s + L / wave_mps`` after green start,
+  both measured on SUMO's cars (below; the triangular fundamental diagram's
+  ``q_m / (k_j - q_m / v_f)`` = 4.3 m/s after 2 s reached a 100 m tail 3 s late);
 * maximum queue where the two meet (``L_max = |w1||w2| R / (|w2| - |w1|)`` for uniform arrivals);
 * probe correction (p: connected cars crossing the advance loop / loop counts): the queue
   reaches at least the rear of the farthest stopped connected car (BSM); behind it stand the
@@ -85,11 +87,6 @@ class QueueParams:
     @property
     def q_sat_vps(self) -> float:
         return self.sat_flow_vphpl / 3600.0
-
-    @property
-    def w2_mps(self) -> float:
-        kc = self.q_sat_vps / self.free_speed_mps
-        return self.q_sat_vps / (self.k_jam - kc)
 
     def w1_from_arrivals(self, q_lane_vps: float) -> float:
         ka = q_lane_vps / self.free_speed_mps
@@ -290,7 +287,7 @@ class ShockwaveQueueEstimator:
         t_r, t_g, _ = a.plan.cycle_times(a.cycle)
         now = a.last_t
         tail = (n0 + a.arr_since_red) * p.jam_spacing_m
-        if now > t_g + p.lost_time_s and p.w2_mps * (now - t_g - p.lost_time_s) >= tail:
+        if now > t_g + p.wave_start_s and p.wave_mps * (now - t_g - p.wave_start_s) >= tail:
             return 0.0
         return tail
 
@@ -360,7 +357,8 @@ class ShockwaveQueueEstimator:
 
         Horizontal shockwave construction with a measured arrival profile: the tail is
         ``(N0 + A(t)) * spacing`` (A: cumulative arrivals per lane since red start, measured up
-        to now and from the cyclic profile beyond), the discharge wave ``w2 (t - t_g)``; where
+        to now and from the cyclic profile beyond), the measured discharge wave
+        ``wave_mps (t - t_g - wave_start_s)``; where
         they meet is the maximum queue. A stopped probe farther back than the model's tail
         raises N0 (the residual was under-counted)."""
         p = self.p
@@ -383,7 +381,7 @@ class ShockwaveQueueEstimator:
             if obs > model_tail:
                 n0 += (obs - model_tail) / p.jam_spacing_m
         tail = (n0 + np.cumsum(arr)) * p.jam_spacing_m
-        wave = p.w2_mps * np.maximum(ts - t_g - p.lost_time_s, 0.0)
+        wave = p.wave_mps * np.maximum(ts - t_g - p.wave_start_s, 0.0)
         met = np.nonzero((ts > t_g) & (wave >= tail))[0]
         L = float(tail[met[0]]) if met.size else float(tail[-1])
         L = min(max(L, 0.0), p.approach_m)
