@@ -250,6 +250,11 @@ class ShockwaveQueueEstimator:
             return 0.0
         return min(a.cv_cross / a.det_cross, 1.0)
 
+    @staticmethod
+    def _advance_m(a: _Approach) -> float:
+        """How far before the stop bar the approach's advance loop lies."""
+        return (a.stop_m - a.adv_x) if a.adv_x is not None else ADVANCE_M
+
     def _wave_m(self, a: _Approach) -> float:
         """How far back from the stop bar the current cycle's discharge has come (0 in red)."""
         p = self.p
@@ -263,7 +268,7 @@ class ShockwaveQueueEstimator:
         wave (measured speed and start-up delay) reaches it or anything seen this cycle
         farther back (a probe standing there, a loop held occupied in red)."""
         p = self.p
-        adv = (a.stop_m - a.adv_x) if a.adv_x is not None else ADVANCE_M
+        adv = self._advance_m(a)
         _, t_g, _ = a.plan.cycle_times(a.cycle)
         green = a.last_t >= t_g
         lanes: dict = {}
@@ -283,13 +288,8 @@ class ShockwaveQueueEstimator:
     def _model_tail_now(self, a: _Approach, n0: float) -> float:
         """Stopped queue length now by the model: arrivals since red start stack up until the
         discharge wave reaches the tail, then nothing is standing any more."""
-        p = self.p
-        t_r, t_g, _ = a.plan.cycle_times(a.cycle)
-        now = a.last_t
-        tail = (n0 + a.arr_since_red) * p.jam_spacing_m
-        if now > t_g + p.wave_start_s and p.wave_mps * (now - t_g - p.wave_start_s) >= tail:
-            return 0.0
-        return tail
+        tail = (n0 + a.arr_since_red) * self.p.jam_spacing_m
+        return 0.0 if 0.0 < self._wave_m(a) >= tail else tail
 
     def _probe_correction(self, a: _Approach, model: float, unseen_m: float,
                           prior: float | None = None) -> float:
@@ -405,7 +405,7 @@ class ShockwaveQueueEstimator:
         beyond the probes' reach; the two are blended by p, so the forecast sharpens as more
         cars are connected (at 100 % it counts the cars)."""
         p = self.p
-        adv = (a.stop_m - a.adv_x) if a.adv_x is not None else ADVANCE_M
+        adv = self._advance_m(a)
         Lg = 0.0
         for _ in range(2):  # the lag depends on where the tail is
             t_cut = t_g - max(adv - Lg, 0.0) / p.approach_mps - p.stop_lag_s
