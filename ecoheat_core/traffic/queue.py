@@ -108,7 +108,8 @@ class _Approach:
     arr_log: list = field(default_factory=list)  # (t, loop id, cars) counted since red start
     cur_obs_m: float = 0.0
     n0_corr: float = 0.0  # probe correction of the initial queue, veh per lane
-    now_corr_m: float = 0.0  # probe correction of the standing queue now (its busiest lane), m
+    standing_m: float = 0.0  # the standing queue now by the loop counts (``_standing_now``), m
+    now_corr_m: float = 0.0  # its probe correction, m
     cv_cross: float = 0.0
     det_cross: float = 0.0
     last_x: dict = field(default_factory=dict)
@@ -231,7 +232,7 @@ class ShockwaveQueueEstimator:
                 model = self._model_tail_now(a, n0)
                 a.n0_corr = self._probe_correction(a, model, model) / p.jam_spacing_m
                 # the standing queue: only the cars behind the discharge wave stand to be seen
-                standing = self._standing_now(a, n0)
+                a.standing_m = standing = self._standing_now(a, n0)
                 a.now_corr_m = self._probe_correction(a, standing,
                                                       max(standing - self._wave_m(a), 0.0),
                                                       prior=p.counted_prior)
@@ -332,7 +333,7 @@ class ShockwaveQueueEstimator:
         a = self._a[iid]
         if a.plan is None or a.cycle is None or a.last_t is None:
             return 0.0
-        return max(self._standing_now(a, a.q0_m / self.p.jam_spacing_m) + a.now_corr_m, 0.0)
+        return max(a.standing_m + a.now_corr_m, 0.0)  # both as of the last update
 
     def _roll(self, a: _Approach, n: int) -> None:
         """Close cycle ``a.cycle`` and open ``n`` with the carried-over queue."""
