@@ -70,3 +70,39 @@ def test_seeded():
     t, v = corridor_like_profile()
     assert drive(t, v, ADVICE, 3) == drive(t, v, ADVICE, 3)
     assert drive(t, v, ADVICE, 3) != drive(t, v, ADVICE, 4)
+
+
+def _launch_time(params, line, *, replan_s=None, seed=0):
+    """When the plant first moves (> 0.3 m/s) under the driver following ``line(t, v_car, t0)``
+    (``replan_s``: the line restarts from the car's own speed every so often, as the live
+    advice does)."""
+    car, drv = Prius(ambient_c=20.0), DriverModel(seed=seed, params=params)
+    t0, v0 = 0.0, 0.0
+    for k in range(300):
+        tk = k * 0.1
+        if replan_s is not None and k % int(round(replan_s / 0.1)) == 0:
+            t0, v0 = tk, car.v_mps
+        car.step(0.1, drv.accel_cmd(tk, car.v_mps, lambda t: line(t, t0, v0)), None)
+        if car.v_mps > 0.3:
+            return tk + 0.1
+    return float("inf")
+
+
+def test_a_person_moves_off_later_than_the_line_by_the_reaction_time():
+    # a line standing until t = 5 s, then 1.5 m/s^2: the driver anticipates a moving line by
+    # its look-ahead, but from standstill it waits for the line itself, plus its reaction
+    line = lambda t, t0, v0: max(0.0, 1.5 * (t - 5.0))  # noqa: E731
+    no_reaction = dataclasses.replace(ADVICE, launch_reaction_s=0.0, wander_std_mps=0.0)
+    slow = dataclasses.replace(no_reaction, launch_reaction_s=ADVICE.launch_reaction_s)
+    t_fast, t_slow = _launch_time(no_reaction, line), _launch_time(slow, line)
+    assert t_fast < 5.0  # without it the look-ahead (1.2 s) moves the car off before the line
+    assert t_slow > 5.0 + ADVICE.launch_reaction_s  # after the line plus the reaction
+    assert t_slow - t_fast == pytest.approx(ADVICE.lookahead_s + ADVICE.launch_reaction_s, abs=0.5)
+
+
+def test_a_line_replanned_from_the_standing_car_still_launches():
+    # the live advice restarts from the car's own speed (0 at a stop) every second: a reaction
+    # timer restarted by each plan would keep the car standing for ever
+    line = lambda t, t0, v0: min(v0 + 1.0 * max(t - t0, 0.0), 15.0)  # noqa: E731
+    t = _launch_time(ADVICE, line, replan_s=1.0)
+    assert ADVICE.launch_reaction_s < t < 3.0, t

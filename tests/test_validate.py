@@ -379,4 +379,6 @@ def test_epa_tests_are_driven_within_the_speed_tolerance_and_the_advice_driver_i
     rp = profile_params(udds.t_s, udds.v_mps, ambient_c=24.0, heating="constant", seed=0, cold_start=True)
     advice = run_trip(rp, heating=OFF, record_trace=True)
     tol_advice = V.trace_tolerance(advice.trace, udds)
-    assert not tol_advice["within"] and tol_advice["share_outside"] > 0.1
+    # seconds at a time: 14 s in one excursion (seed 0), outside the band 10 % of the drive
+    assert not tol_advice["within"] and tol_advice["longest_excursion_s"] > 5.0
+    assert tol_advice["share_outside"] > 0.05

@@ -17,10 +17,19 @@ personal offset (3.32-3.65 km for the 3.54 km corridor's DP trip); with it, with
 that is replanned from the car's own state every second (the live EAD advice) carries no
 position to keep: its driver is built with ``position_gain_per_s=0``.
 
+From standstill the driver does not anticipate: the foot leaves the brake ``launch_reaction_s``
+(0.7 s) after the line itself moves off, not when the look-ahead point does. 0.7 s is the
+perception-response time of a driver who expects the event (M. Green, "How long does it take to
+stop?", Transportation Human Factors 2(3), 2000: about 0.7-0.75 s when fully aware); before it,
+the driver's anticipation moved the car off 1 s ahead of the line at every launch.
+
 Two calibrated presets, each to the paper's tracking-error table (mean absolute / standard
 deviation of the speed error, mph): ``ADVICE`` (following the advice: 1.1-1.4 / 1.9-2.2), the
 default, and ``NORMAL`` (driving normally, here the person at the wheel of SUMO's human-model car:
-1.5-1.9 / 2.4-3.3). ``tests/test_driver_tracking.py`` checks both.
+1.5-1.9 / 2.4-3.3). The paper's protocol (one person following the recorded eco and normal
+corridor trajectories, docs/eco-driving.md) is where the table applies; with the launch reaction
+fixed by its source, ``ADVICE``'s wander (1.0 m/s) is the one value fitted to it (1.25 before).
+``tests/test_driver_tracking.py`` checks both presets.
 """
 
 from __future__ import annotations
@@ -42,7 +51,7 @@ class DriverParams:
     pedal_time_constant_s: float = bounded(0.6, lo=0.05, hi=3.0)
     accel_max_mps2: float = bounded(2.0, lo=0.5, hi=4.0)
     decel_max_mps2: float = bounded(3.5, lo=0.5, hi=8.0)
-    wander_std_mps: float = bounded(1.25, lo=0.0, hi=5.0, doc="std of the personal speed offset")
+    wander_std_mps: float = bounded(1.0, lo=0.0, hi=5.0, doc="std of the personal speed offset")
     wander_time_constant_s: float = bounded(10.0, lo=0.5, hi=120.0)
     wander_full_speed_mps: float = bounded(6.0, lo=0.1, hi=30.0, doc="offset scales up to full here")
     wander_smoothing_s: float = bounded(3.0, lo=0.0, hi=30.0,
@@ -50,6 +59,8 @@ class DriverParams:
     position_gain_per_s: float = bounded(0.1, lo=0.0, hi=2.0,
                                          doc="gap to the line's position -> speed correction")
     position_corr_max_mps: float = bounded(2.0, lo=0.0, hi=10.0)
+    launch_reaction_s: float = bounded(0.7, lo=0.0, hi=5.0,
+                                       doc="standing, the foot leaves the brake this long after the line moves off")
 
 
 ADVICE = DriverParams()  # following the advice (the paper's advice-following drives)
@@ -58,14 +69,19 @@ NORMAL = dataclasses.replace(ADVICE, accel_max_mps2=3.0, decel_max_mps2=4.5, wan
 # The EPA tests' dynamometer driver, who must follow the schedule within the procedure's speed
 # tolerance (40 CFR 86.115, cited from memory: within 2 mph of the highest / lowest point of the
 # trace within 1 s of the given time; excursions beyond it allowed for less than 2 s each). The
-# advice follower above, with its personal wander, is outside that tolerance on the UDDS 30 % of
-# the time (1.46 mph mean absolute error, 7.5 mph worst, seed 0) and would void the test. This is
-# the same driver model without the personal wander, closing the speed error faster (gain 2 /s)
-# on a shorter look-ahead (0.5 s): on the UDDS 0.32 mph mean absolute error, 2.2 mph worst, no
-# excursion beyond the band of 2 s or more (experiments.validate.trace_tolerance).
-DYNO = dataclasses.replace(ADVICE, wander_std_mps=0.0, gain_per_s=2.0, lookahead_s=0.5)
+# advice follower above, with its personal wander, is outside that tolerance on the UDDS 10 % of
+# the time (1.34 mph mean absolute error, 7.1 mph worst, 14 s in one excursion, seed 0) and would
+# void the test. This is the same driver model without the personal wander or the launch
+# reaction, closing the speed error faster (gain 2 /s) on a shorter look-ahead (0.5 s): on the
+# UDDS 0.32 mph mean absolute error, 2.2 mph worst, no excursion beyond the band of 2 s or more
+# (experiments.validate.trace_tolerance).
+DYNO = dataclasses.replace(ADVICE, wander_std_mps=0.0, gain_per_s=2.0, lookahead_s=0.5,
+                           launch_reaction_s=0.0)
 # the presets a run can name (RunParams.driver)
 DRIVER_PRESETS = {"advice": ADVICE, "normal": NORMAL, "dyno": DYNO}
+
+
+LAUNCH_STANDING_MPS = 0.3  # below this the car counts as standing for the launch reaction
 
 
 class DriverModel:
@@ -78,6 +94,7 @@ class DriverModel:
         self._last_t_s: float | None = None
         self._gap_m = 0.0  # where the line would have taken the car - where it is (m)
         self._last_slip: float | None = None  # target - own speed at the last call
+        self._launch_at_s: float | None = None  # when the line moved off while the car stood
 
     @property
     def position_gap_m(self) -> float:
@@ -116,7 +133,18 @@ class DriverModel:
         corr = min(max(p.position_gain_per_s * gap, -p.position_corr_max_mps), p.position_corr_max_mps)
         v_want = max(v_aim + scale * (self._wander_mps + corr), 0.0)
         a_want = p.gain_per_s * (v_want - v_mps) + p.feedforward * slope
-        if v_aim <= 0.0 and v_mps < 0.5:
+        hold = v_aim <= 0.0 and v_mps < 0.5
+        if v_mps < LAUNCH_STANDING_MPS and p.launch_reaction_s > 0.0:
+            # standing, the person does not anticipate a launch: the foot leaves the brake
+            # launch_reaction_s after the line itself moves off (not the look-ahead point)
+            if v_aim <= LAUNCH_STANDING_MPS:
+                self._launch_at_s = None
+            elif self._launch_at_s is None and v_now > LAUNCH_STANDING_MPS:
+                self._launch_at_s = t_s
+            hold = hold or self._launch_at_s is None or t_s - self._launch_at_s < p.launch_reaction_s
+        else:
+            self._launch_at_s = None
+        if hold:
             a_want = -1.0  # hold the brake at a stop
         a_want = min(max(a_want, -p.decel_max_mps2), p.accel_max_mps2)
         self._pedal_mps2 += (a_want - self._pedal_mps2) * min(dt / p.pedal_time_constant_s, 1.0)
