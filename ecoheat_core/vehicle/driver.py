@@ -64,8 +64,12 @@ class DriverParams:
 
 
 ADVICE = DriverParams()  # following the advice (the paper's advice-following drives)
+# the person at the wheel of SUMO's human-model car: that car (Krauss, its reaction time tau) already
+# moves off with a human's delay (a queue's measured discharge: 1.2 s, then 4.69 m/s back along the
+# queue, docs/eco-driving.md), so no second launch reaction on top of it
 NORMAL = dataclasses.replace(ADVICE, accel_max_mps2=3.0, decel_max_mps2=4.5, wander_std_mps=2.0,
-                             position_gain_per_s=0.3, position_corr_max_mps=4.0)
+                             position_gain_per_s=0.3, position_corr_max_mps=4.0,
+                             launch_reaction_s=0.0)
 # The EPA tests' dynamometer driver, who must follow the schedule within the procedure's speed
 # tolerance (40 CFR 86.115, cited from memory: within 2 mph of the highest / lowest point of the
 # trace within 1 s of the given time; excursions beyond it allowed for less than 2 s each). The
