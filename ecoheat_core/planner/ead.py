@@ -63,10 +63,10 @@ class EadParams:
     stop_margin_m: float = bounded(1.0, lo=0.0, hi=10.0)
     approach_range_m: float = bounded(250.0, lo=50.0, hi=2000.0, doc="crawl allowed within")
     far_floor_frac: float = bounded(0.5, lo=0.1, hi=1.0, doc="min speed share farther out")
-    # The car's steady-speed energy (the plant at 20 C with the driver model, J/m): 720 at
-    # 10 m/s, 763 at 12, 817 at 14, 898 at 16, 1005 at the 17.9 m/s limit (docs/eco-driving.md).
-    # Between signals the advice cruises at 12 m/s, near the best while keeping to 2/3 of the
-    # limit so as not to crawl in traffic.
+    # The car's steady-speed energy (the plant at 20 C with the advice-following driver, J/m of
+    # SOC-corrected E_eq, scripts/identify_planner_energy.py): 1127 at 2 m/s, 792 at 4, 699 at
+    # 6, 652 at 10, 641 at 12, 676 at 15, 761 at the 17.9 m/s limit; standing 1295 W.
+    # The advice cruises at 15 m/s, the corridor's progression speed (docs/eco-driving.md).
     eco_speed_mps: float = bounded(15.0, lo=3.0, hi=40.0, doc="cruise speed the advice aims for")
     late_margin_s: float = bounded(5.0, lo=0.0, hi=20.0,
                                    doc="an arrival chosen late keeps this to the window's end")
@@ -74,15 +74,18 @@ class EadParams:
                                  doc="queue uncertainty (std) allowed for in the windows")
     min_window_s: float = bounded(3.0, lo=0.5, hi=30.0, doc="shortest useful window")
     # The planner's energy estimate of a plan, to choose between cruise speeds (identified on
-    # the car, fuel-equivalent): steady cruise e(v) = c0 + c2 v^2 J/m (590 + 1.3 v^2 fits the
-    # table above within 4 %), speeding up costs accel_cost x the kinetic energy gained, slowing
-    # down earns regen_credit x the kinetic energy lost, standing costs idle_w.
-    energy_c0_jpm: float = bounded(590.0, lo=0.0, hi=5000.0)
-    energy_c2_jpm: float = bounded(1.3, lo=0.0, hi=20.0, doc="J/m per (m/s)^2")
+    # the car, fuel-equivalent, by scripts/identify_planner_energy.py): steady cruise
+    # e(v) = c0 + c2 v^2 + time_w / v J/m (457 + 0.63 v^2 + 1295 / v fits the table above
+    # within 4 %), standing costs time_w (what the car draws per second whatever its speed: the
+    # 12 V and HVAC loads, charged back through the engine), speeding up costs accel_cost x the
+    # kinetic energy gained, slowing down earns regen_credit x the kinetic energy lost.
+    energy_c0_jpm: float = bounded(457.0, lo=0.0, hi=5000.0)
+    energy_c2_jpm: float = bounded(0.63, lo=0.0, hi=20.0, doc="J/m per (m/s)^2")
     mass_kg: float = bounded(1550.0, lo=500.0, hi=5000.0)
     accel_cost: float = bounded(2.5, lo=1.0, hi=10.0, doc="fuel J per kinetic J gained")
     regen_credit: float = bounded(1.0, lo=0.0, hi=5.0, doc="fuel J per kinetic J braked away")
-    idle_w: float = bounded(500.0, lo=0.0, hi=5000.0)
+    time_w: float = bounded(1295.0, lo=0.0, hi=10000.0,
+                            doc="drawn per second whatever the speed, standing or moving")
     switch_margin_j: float = bounded(30e3, lo=0.0, hi=1e6,
                                      doc="a new cruise speed must save this much to be taken")
 
@@ -377,15 +380,16 @@ class EadPlanner:
 
     def _cost(self, t: float, x: float, v: float, segs: list[_Seg]) -> float:
         """The planner's estimate of a plan's energy (J) to the trip end: cruising at each
-        segment's speed (``energy_c0_jpm + energy_c2_jpm v^2`` per m), the kinetic energy of
-        each speed change (``accel_cost`` up, ``regen_credit`` back down), standing at
-        ``idle_w``. A plan that ends in a stop with no window to leave in costs the rest of
+        segment's speed (``energy_c0_jpm + energy_c2_jpm v^2 + time_w / v`` per m), the kinetic
+        energy of each speed change (``accel_cost`` up, ``regen_credit`` back down), standing at
+        ``time_w``: so a plan that takes longer pays for its time. A plan that ends in a stop with no window to leave in costs the rest of
         the horizon standing plus a launch."""
         p = self.p
         half_m = 0.5 * p.mass_kg
 
         def e_cruise(vc: float, d: float) -> float:
-            return max(d, 0.0) * (p.energy_c0_jpm + p.energy_c2_jpm * vc * vc)
+            vc = max(vc, p.crawl_mps)
+            return max(d, 0.0) * (p.energy_c0_jpm + p.energy_c2_jpm * vc * vc + p.time_w / vc)
 
         def change(v1: float, v2: float) -> float:
             dk = half_m * (v2 * v2 - v1 * v1)
@@ -397,9 +401,9 @@ class EadPlanner:
             if sg.stop:
                 cost += change(sg.v_c, 0.0)
                 if not math.isfinite(sg.t_dep):
-                    return cost + p.idle_w * p.horizon_s + change(0.0, self.v_eco) * 2.0
+                    return cost + p.time_w * p.horizon_s + change(0.0, self.v_eco) * 2.0
                 t_arr = t0 + max(sg.x_m - x0, 0.0) / max(sg.v_c, p.crawl_mps)
-                cost += p.idle_w * max(sg.t_dep - t_arr, 0.0)
+                cost += p.time_w * max(sg.t_dep - t_arr, 0.0)
                 t0, x0, v0 = sg.t_dep, sg.x_m, 0.0
             else:
                 t0, x0, v0 = sg.t_dep, sg.x_m, sg.v_c

@@ -1,0 +1,82 @@
+"""The EAD planner's energy estimate of cruising (``EadParams.energy_c0_jpm``, ``energy_c2_jpm``,
+``time_w``), measured on the car the way a test engineer would on a test track.
+
+The loop drives a profile (speed up at 1 m/s^2, hold the speed, stop) with the advice-following
+driver at 20 C (the eco-driving experiment's conditions: constant heating, which at 20 C draws no
+engine heat), twice, with holds of two lengths; the difference of the two trips' SOC-corrected
+E_eq over the difference of their distances is the energy per metre of the hold alone (launch
+and stop cancel). Two trips with a stop of two lengths give what standing costs per second: what
+the car draws whatever its speed (the 12 V and HVAC loads, charged back through the engine). The
+fit is ``e(v) = c0 + c2 v^2 + time_w / v`` (J/m) with the measured ``time_w``: rolling and
+drivetrain losses, aerodynamic drag, and the per-second draw, which dominates at a crawl.
+
+``scripts/identify_planner_energy.py`` prints the table and the fit; the planner's defaults are
+its figures. ``tests/test_planner_energy_model.py`` checks the defaults against the plant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SPEEDS_MPS = (2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 13.0, 14.0, 15.0, 16.0, 17.9)
+HOLD_M = (600.0, 1800.0)  # the two holds' lengths
+STOPS_S = (20.0, 120.0)  # the two stops' lengths
+AMBIENT_C = 20.0
+
+
+def _hold_profile(v_mps: float, hold_m: float) -> tuple[np.ndarray, np.ndarray]:
+    t_up = t_down = v_mps / 1.0
+    t_hold = hold_m / v_mps
+    t = np.arange(0.0, t_up + t_hold + t_down + 10.0, 1.0)
+    v = np.interp(t, [0.0, t_up, t_up + t_hold, t_up + t_hold + t_down], [0.0, v_mps, v_mps, 0.0])
+    return t, v
+
+
+def _e_eq_j(t, v, seed: int) -> tuple[float, float]:
+    from ecoheat_core.loop.run import simulate_profile
+
+    s = simulate_profile(t, v, ambient_c=AMBIENT_C, seed=seed).summary
+    return s["e_eq_mj"] * 1e6, s["distance_m"]
+
+
+def steady_energy_per_m(v_mps: float, seed: int = 0) -> float:
+    """The car's E_eq per metre cruising at ``v_mps`` (J/m), by the two-hold difference."""
+    (e1, d1), (e2, d2) = (_e_eq_j(*_hold_profile(v_mps, h), seed) for h in HOLD_M)
+    return (e2 - e1) / (d2 - d1)
+
+
+def standing_power_w(seed: int = 0, v_mps: float = 10.0) -> float:
+    """What standing costs per second (W of E_eq): two trips of two 500 m legs at ``v_mps`` with a
+    stop of two lengths between them."""
+    t1, v1 = _hold_profile(v_mps, 500.0)
+    t1, v1 = t1[:-10], v1[:-10]  # a leg that ends standing
+    out = []
+    for stop in STOPS_S:
+        t = np.concatenate([t1, t1[-1] + stop + t1 + 1.0])
+        out.append(_e_eq_j(t, np.concatenate([v1, v1]), seed)[0])
+    return (out[1] - out[0]) / (STOPS_S[1] - STOPS_S[0])
+
+
+@dataclass(frozen=True)
+class PlannerEnergyFit:
+    speeds_mps: tuple[float, ...]
+    measured_jpm: tuple[float, ...]
+    energy_c0_jpm: float
+    energy_c2_jpm: float
+    time_w: float
+
+    def jpm(self, v_mps: float) -> float:
+        return self.energy_c0_jpm + self.energy_c2_jpm * v_mps ** 2 + self.time_w / v_mps
+
+
+def identify(seeds: int = 3, speeds_mps=SPEEDS_MPS) -> PlannerEnergyFit:
+    """Measure the table over ``seeds`` driver seeds and fit c0 and c2 with the standing draw."""
+    v = np.asarray(speeds_mps, float)
+    e = np.array([np.mean([steady_energy_per_m(float(x), s) for s in range(seeds)]) for x in v])
+    p_t = float(np.mean([standing_power_w(s) for s in range(seeds)]))
+    A = np.stack([np.ones_like(v), v ** 2], axis=1)
+    (c0, c2), *_ = np.linalg.lstsq(A, e - p_t / v, rcond=None)
+    return PlannerEnergyFit(tuple(float(x) for x in v), tuple(float(x) for x in e),
+                            float(c0), float(c2), p_t)

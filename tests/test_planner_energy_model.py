@@ -1,0 +1,34 @@
+"""The EAD planner prices its plans with an energy model identified on the car
+(``EadParams``: ``energy_c0_jpm + energy_c2_jpm v^2 + time_w / v`` J/m cruising, ``time_w``
+standing). Here the plant itself, driven through the loop on a test-track profile, is the
+independent answer: if the plant changes and the planner's model goes stale (as it had: it priced
+a crawl at half its cost and standing at 40 %), this fails."""
+
+import pytest
+
+from ecoheat_core.identify.planner_energy import standing_power_w, steady_energy_per_m
+from ecoheat_core.planner.ead import EadParams
+
+
+def planner_jpm(v):
+    p = EadParams()
+    return p.energy_c0_jpm + p.energy_c2_jpm * v * v + p.time_w / v
+
+
+# driver seeds other than the identification's (0-2): a measurement the defaults were not fitted on
+@pytest.mark.parametrize("v_mps", [3.0, 10.0, 15.0, 17.9])
+def test_the_planners_cruise_energy_is_the_cars(v_mps):
+    measured = sum(steady_energy_per_m(v_mps, seed=s) for s in (3, 4)) / 2
+    assert planner_jpm(v_mps) == pytest.approx(measured, rel=0.06)
+
+
+def test_the_planners_standing_cost_is_the_cars():
+    # one stop's cost varies with the battery's state (seeds 0-5: 1070-1450 W)
+    measured = sum(standing_power_w(seed=s) for s in (3, 4, 5)) / 3
+    assert EadParams().time_w == pytest.approx(measured, rel=0.15)
+
+
+def test_a_crawl_costs_more_per_metre_than_the_eco_cruise():
+    # the physics the model must carry: at a crawl the per-second draw dominates
+    assert steady_energy_per_m(3.0) > 1.2 * steady_energy_per_m(15.0)
+    assert planner_jpm(3.0) > 1.2 * planner_jpm(15.0)
