@@ -29,6 +29,8 @@ def main() -> int:
     print(f"standing: {f.time_w:.0f} W (EadParams.time_w)")
     print(f"fit: energy_c0_jpm = {f.energy_c0_jpm:.0f}, energy_c2_jpm = {f.energy_c2_jpm:.3f} "
           f"(J/m per (m/s)^2), with time_w / v; worst misfit {100 * worst:.1f} %")
+    print(f"a stop costs {f.stop_cost_ratio:.2f} x its kinetic energy: regen_credit = "
+          f"accel_cost - that = {f.regen_credit:.2f}")
     return 0
 
 

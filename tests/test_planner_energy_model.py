@@ -6,7 +6,8 @@ a crawl at half its cost and standing at 40 %), this fails."""
 
 import pytest
 
-from ecoheat_core.identify.planner_energy import standing_power_w, steady_energy_per_m
+from ecoheat_core.identify.planner_energy import (standing_power_w, steady_energy_per_m,
+                                                 stop_cost_ratio)
 from ecoheat_core.planner.ead import EadParams
 
 
@@ -32,3 +33,11 @@ def test_a_crawl_costs_more_per_metre_than_the_eco_cruise():
     # the physics the model must carry: at a crawl the per-second draw dominates
     assert steady_energy_per_m(3.0) > 1.2 * steady_energy_per_m(15.0)
     assert planner_jpm(3.0) > 1.2 * planner_jpm(15.0)
+
+
+def test_the_planners_stop_cost_is_the_cars():
+    # a stop and go at a cruise speed, on the car, over the kinetic energy braked away (seeds
+    # 0-5 at 10 and 15 m/s: 0.29-0.98; the planner's accel_cost - regen_credit)
+    p = EadParams()
+    measured = sum(stop_cost_ratio(v, seed=s) for v in (10.0, 15.0) for s in (3, 4)) / 4
+    assert p.accel_cost - p.regen_credit == pytest.approx(measured, abs=0.25)

@@ -10,6 +10,13 @@ the car draws whatever its speed (the 12 V and HVAC loads, charged back through 
 fit is ``e(v) = c0 + c2 v^2 + time_w / v`` (J/m) with the measured ``time_w``: rolling and
 drivetrain losses, aerodynamic drag, and the per-second draw, which dominates at a crawl.
 
+A stop costs the planner ``(accel_cost - regen_credit) x`` the kinetic energy (the speed braked
+away and gained again). Two trips at a cruise speed, one of them with a stop half-way (braking
+and speeding up at the planner's comfortable rates, 1 s standing), give that ratio ``k`` on the
+car: the hybrid brakes into its battery, so a stop costs far less than the kinetic energy's fuel.
+Only the difference is identifiable this way (every speed change a plan makes is undone later);
+``accel_cost`` keeps its value and ``regen_credit = accel_cost - k``.
+
 ``scripts/identify_planner_energy.py`` prints the table and the fit; the planner's defaults are
 its figures. ``tests/test_planner_energy_model.py`` checks the defaults against the plant.
 """
@@ -59,6 +66,29 @@ def standing_power_w(seed: int = 0, v_mps: float = 10.0) -> float:
     return (out[1] - out[0]) / (STOPS_S[1] - STOPS_S[0])
 
 
+STOP_SPEEDS_MPS = (10.0, 15.0)
+
+
+def stop_cost_ratio(v_mps: float, seed: int = 0, length_m: float = 2000.0) -> float:
+    """The E_eq a stop adds to a cruise at ``v_mps``, over the kinetic energy braked away."""
+    from ecoheat_core.planner.ead import EadParams
+
+    p = EadParams()
+    up, down, v = p.accel_comf_mps2, p.decel_comf_mps2, v_mps
+    out = []
+    for stop in (False, True):
+        pts, t, x = [(0.0, 0.0), (v / up, v)], v / up, 0.5 * v * v / up
+        if stop:
+            t += (0.5 * length_m - x - 0.5 * v * v / down) / v
+            pts += [(t, v), (t + v / down, 0.0), (t + v / down + 1.0, 0.0), (t + v / down + 1.0 + v / up, v)]
+            t, x = t + v / down + 1.0 + v / up, 0.5 * length_m + 0.5 * v * v / up
+        t += (length_m - x) / v
+        pts += [(t, v), (t + v / down, 0.0), (t + v / down + 10.0, 0.0)]
+        tt = np.arange(0.0, pts[-1][0], 1.0)
+        out.append(_e_eq_j(tt, np.interp(tt, [a for a, _ in pts], [b for _, b in pts]), seed)[0])
+    return (out[1] - out[0]) / (0.5 * p.mass_kg * v * v)
+
+
 @dataclass(frozen=True)
 class PlannerEnergyFit:
     speeds_mps: tuple[float, ...]
@@ -66,17 +96,23 @@ class PlannerEnergyFit:
     energy_c0_jpm: float
     energy_c2_jpm: float
     time_w: float
+    stop_cost_ratio: float  # accel_cost - regen_credit
+    regen_credit: float
 
     def jpm(self, v_mps: float) -> float:
         return self.energy_c0_jpm + self.energy_c2_jpm * v_mps ** 2 + self.time_w / v_mps
 
 
 def identify(seeds: int = 3, speeds_mps=SPEEDS_MPS) -> PlannerEnergyFit:
-    """Measure the table over ``seeds`` driver seeds and fit c0 and c2 with the standing draw."""
+    """Measure the table over ``seeds`` driver seeds, fit c0 and c2 with the standing draw, and
+    the stop's cost ratio."""
     v = np.asarray(speeds_mps, float)
     e = np.array([np.mean([steady_energy_per_m(float(x), s) for s in range(seeds)]) for x in v])
     p_t = float(np.mean([standing_power_w(s) for s in range(seeds)]))
     A = np.stack([np.ones_like(v), v ** 2], axis=1)
     (c0, c2), *_ = np.linalg.lstsq(A, e - p_t / v, rcond=None)
+    from ecoheat_core.planner.ead import EadParams
+
+    k = float(np.mean([stop_cost_ratio(x, s) for x in STOP_SPEEDS_MPS for s in range(seeds)]))
     return PlannerEnergyFit(tuple(float(x) for x in v), tuple(float(x) for x in e),
-                            float(c0), float(c2), p_t)
+                            float(c0), float(c2), p_t, k, EadParams().accel_cost - k)

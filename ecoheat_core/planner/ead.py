@@ -78,12 +78,14 @@ class EadParams:
     # e(v) = c0 + c2 v^2 + time_w / v J/m (457 + 0.63 v^2 + 1295 / v fits the table above
     # within 4 %), standing costs time_w (what the car draws per second whatever its speed: the
     # 12 V and HVAC loads, charged back through the engine), speeding up costs accel_cost x the
-    # kinetic energy gained, slowing down earns regen_credit x the kinetic energy lost.
+    # kinetic energy gained, slowing down earns regen_credit x the kinetic energy lost: a stop
+    # and go costs 0.50 x its kinetic energy on the car (the hybrid brakes into its battery),
+    # so regen_credit = 2.5 - 0.5 (it was 1.0: a stop priced at three times its cost).
     energy_c0_jpm: float = bounded(457.0, lo=0.0, hi=5000.0)
     energy_c2_jpm: float = bounded(0.63, lo=0.0, hi=20.0, doc="J/m per (m/s)^2")
     mass_kg: float = bounded(1550.0, lo=500.0, hi=5000.0)
     accel_cost: float = bounded(2.5, lo=1.0, hi=10.0, doc="fuel J per kinetic J gained")
-    regen_credit: float = bounded(1.0, lo=0.0, hi=5.0, doc="fuel J per kinetic J braked away")
+    regen_credit: float = bounded(2.0, lo=0.0, hi=5.0, doc="fuel J per kinetic J braked away")
     time_w: float = bounded(1295.0, lo=0.0, hi=10000.0,
                             doc="drawn per second whatever the speed, standing or moving")
     switch_margin_j: float = bounded(30e3, lo=0.0, hi=1e6,
