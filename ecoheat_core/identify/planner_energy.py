@@ -33,12 +33,17 @@ STOPS_S = (20.0, 120.0)  # the two stops' lengths
 AMBIENT_C = 20.0
 
 
+def _trace(points) -> tuple[np.ndarray, np.ndarray]:
+    """A 1 Hz speed trace through the (t, v) breakpoints, linear between them."""
+    t = np.arange(0.0, points[-1][0], 1.0)
+    return t, np.interp(t, [a for a, _ in points], [b for _, b in points])
+
+
 def _hold_profile(v_mps: float, hold_m: float) -> tuple[np.ndarray, np.ndarray]:
-    t_up = t_down = v_mps / 1.0
-    t_hold = hold_m / v_mps
-    t = np.arange(0.0, t_up + t_hold + t_down + 10.0, 1.0)
-    v = np.interp(t, [0.0, t_up, t_up + t_hold, t_up + t_hold + t_down], [0.0, v_mps, v_mps, 0.0])
-    return t, v
+    t_up = t_down = v_mps / 1.0  # at 1 m/s^2
+    t_held = t_up + hold_m / v_mps
+    t_end = t_held + t_down
+    return _trace([(0.0, 0.0), (t_up, v_mps), (t_held, v_mps), (t_end, 0.0), (t_end + 10.0, 0.0)])
 
 
 def _e_eq_j(t, v, seed: int) -> tuple[float, float]:
@@ -84,8 +89,7 @@ def stop_cost_ratio(v_mps: float, seed: int = 0, length_m: float = 2000.0) -> fl
             t, x = t + v / down + 1.0 + v / up, 0.5 * length_m + 0.5 * v * v / up
         t += (length_m - x) / v
         pts += [(t, v), (t + v / down, 0.0), (t + v / down + 10.0, 0.0)]
-        tt = np.arange(0.0, pts[-1][0], 1.0)
-        out.append(_e_eq_j(tt, np.interp(tt, [a for a, _ in pts], [b for _, b in pts]), seed)[0])
+        out.append(_e_eq_j(*_trace(pts), seed)[0])
     return (out[1] - out[0]) / (0.5 * p.mass_kg * v * v)
 
 
