@@ -25,6 +25,10 @@ from ecoheat_core.types import HvacCommand, SpeedPreview, TickInput, TickOutput,
 
 from ecoheat_core.loop import PLAN_PERIOD_S  # planner and MPC rate: the paper's dt
 PREVIEW_HORIZON_S = 40.0  # > 30 s so that, between two plans, >= 30 s remain ahead of "now"
+# A recorded profile is known to its end: its preview reaches as far as the EAD planner's does
+# (EadParams.horizon_s), so the heating MPC sees how long a stop beyond its own horizon lasts
+# (EcoHeatingMPC.stop_end_s) on a profile trip as on the corridor
+PROFILE_PREVIEW_S = 300.0
 MAX_INPUT_AGE_S = 0.5  # vehicle state older than this (5 ticks at 10 Hz) is stale
 _T_EPS_S = 1e-6  # float slack on the planning schedule (t_s is k * 0.1 in floating point)
 
@@ -54,7 +58,7 @@ class ProfilePreview:
     name = "profile"
 
     def __init__(self, t_s: Sequence[float], v_mps: Sequence[float], *,
-                 horizon_s: float = PREVIEW_HORIZON_S, dt_s: float = PLAN_PERIOD_S) -> None:
+                 horizon_s: float = PROFILE_PREVIEW_S, dt_s: float = PLAN_PERIOD_S) -> None:
         if len(t_s) != len(v_mps) or len(t_s) < 2:
             raise ValueError("profile needs matching t_s and v_mps arrays with >= 2 points")
         self.t_s = t_s
