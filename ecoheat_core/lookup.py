@@ -1,9 +1,12 @@
-"""Scalar table lookup shared by the plant and the controllers (plain floats, no numpy: hot path)."""
+"""Table lookup shared by the plant and the controllers: scalar on plain floats (no numpy: the
+hot path), and one vectorized run of points."""
 
 from __future__ import annotations
 
 import bisect
 from typing import Sequence
+
+import numpy as np
 
 
 def interp_held(x: float, xs: Sequence[float], ys: Sequence[float]) -> float:
@@ -16,24 +19,15 @@ def interp_held(x: float, xs: Sequence[float], ys: Sequence[float]) -> float:
     return ys[i] + (x - xs[i]) / (xs[i + 1] - xs[i]) * (ys[i + 1] - ys[i])
 
 
-def interp_held_run(t0: float, dt: float, n: int, xs: Sequence[float], ys: Sequence[float]) -> tuple[float, ...]:
-    """``interp_held(t0 + k dt, xs, ys)`` for k = 0 .. n-1, the same values, with one search for
-    the whole run of increasing points (dt > 0) instead of one per point."""
-    if not dt > 0.0:
-        return tuple(interp_held(t0 + k * dt, xs, ys) for k in range(n))
-    last = len(xs) - 1
-    out = []
-    i = None
-    for k in range(n):
-        x = t0 + k * dt
-        if x <= xs[0]:
-            out.append(ys[0])
-        elif x >= xs[-1]:
-            out.append(ys[-1])
-        else:
-            if i is None:
-                i = bisect.bisect_right(xs, x) - 1
-            while i + 1 < last and xs[i + 1] <= x:  # i: the last knot at or before x
-                i += 1
-            out.append(ys[i] + (x - xs[i]) / (xs[i + 1] - xs[i]) * (ys[i + 1] - ys[i]))
-    return tuple(out)
+def interp_held_run(t0: float, dt: float, n: int, xs, ys) -> tuple[float, ...]:
+    """``interp_held(t0 + k dt, xs, ys)`` for k = 0 .. n-1, the same values bit for bit, in one
+    vectorized pass (a profile's 300 s preview every second). ``xs``, ``ys``: sequences or, to
+    skip the conversion, float arrays (``ProfileTarget`` keeps them)."""
+    xa, ya = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
+    if not dt > 0.0 or len(xa) < 2:
+        return tuple(float(interp_held(t0 + k * dt, xa, ya)) for k in range(n))
+    x = t0 + np.arange(n) * dt  # the scalar path's t0 + k * dt, the same IEEE operations
+    i = np.clip(np.searchsorted(xa, x, side="right") - 1, 0, len(xa) - 2)  # last knot <= x
+    with np.errstate(divide="ignore", invalid="ignore"):  # only where the ends are held
+        mid = ya[i] + (x - xa[i]) / (xa[i + 1] - xa[i]) * (ya[i + 1] - ya[i])
+    return tuple(np.where(x <= xa[0], ya[0], np.where(x >= xa[-1], ya[-1], mid)).tolist())

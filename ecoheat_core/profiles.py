@@ -181,13 +181,14 @@ class ProfileTarget:
     def __init__(self, t_s, v_mps) -> None:
         self.t = [float(x) for x in t_s]
         self.v = [float(x) for x in v_mps]
+        self._ta, self._va = np.asarray(self.t), np.asarray(self.v)  # for sample()
 
     def __call__(self, t_s: float) -> float:
         return interp_held(t_s, self.t, self.v)
 
     def sample(self, t0_s: float, dt_s: float, n: int) -> tuple[float, ...]:
         """``self(t0_s + k dt_s)`` for k = 0 .. n-1, in one pass (``lookup.interp_held_run``)."""
-        return interp_held_run(t0_s, dt_s, n, self.t, self.v)
+        return interp_held_run(t0_s, dt_s, n, self._ta, self._va)
 
 
 def preview_from_profile(t_s, v_mps, t_now_s: float, horizon_s: float, dt_s: float = 1.0,
