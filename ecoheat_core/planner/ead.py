@@ -384,8 +384,8 @@ class EadPlanner:
         """The planner's estimate of a plan's energy (J) to the trip end: cruising at each
         segment's speed (``energy_c0_jpm + energy_c2_jpm v^2 + time_w / v`` per m), the kinetic
         energy of each speed change (``accel_cost`` up, ``regen_credit`` back down), standing at
-        ``time_w``: so a plan that takes longer pays for its time. A plan that ends in a stop with no window to leave in costs the rest of
-        the horizon standing plus a launch."""
+        ``time_w``: so a plan that takes longer pays for its time. A plan that ends in a stop
+        with no window to leave in costs the rest of the horizon standing plus a launch."""
         p = self.p
         half_m = 0.5 * p.mass_kg
 

@@ -59,8 +59,8 @@ class DriverParams:
     position_gain_per_s: float = bounded(0.1, lo=0.0, hi=2.0,
                                          doc="gap to the line's position -> speed correction")
     position_corr_max_mps: float = bounded(2.0, lo=0.0, hi=10.0)
-    launch_reaction_s: float = bounded(0.7, lo=0.0, hi=5.0,
-                                       doc="standing, the foot leaves the brake this long after the line moves off")
+    launch_reaction_s: float = bounded(
+        0.7, lo=0.0, hi=5.0, doc="standing, the foot leaves the brake this long after the line moves off")
 
 
 ADVICE = DriverParams()  # following the advice (the paper's advice-following drives)
