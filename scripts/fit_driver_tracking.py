@@ -4,8 +4,8 @@
 The paper's table (mean absolute / std of the speed error, mph: following the eco trajectory
 1.1-1.4 / 1.9-2.2, the normal one 1.5-1.9 / 2.4-3.3) is for one person following the recorded
 eco and normal profiles, the paper's protocol. This script drives the 1 s speed traces of an
-eco-driving experiment's eco and normal trips (its ``--out DIR``: ``payload/`` and
-``results.parquet``) again through the loop, as the grid's ``eco_followed`` / ``normal_followed``
+eco-driving experiment's eco and normal trips (its ``--out DIR``: the rows and payloads the
+sweep wrote) again through the loop, as the grid's ``eco_followed`` / ``normal_followed``
 tasks do (each seeded like its pair), for each wander given, and prints the four figures beside
 the paper's ranges and how far outside them they are in all.
 
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -32,16 +31,15 @@ PAPER = {"eco": ((1.1, 1.4), (1.9, 2.2)), "normal": ((1.5, 1.9), (2.4, 3.3))}
 
 
 def _traces(out_dir: Path) -> list[tuple[str, int, list, list]]:
-    import pyarrow.parquet as pq
+    """The eco and normal trips' 1 s traces, by the sweep's own readers of its output."""
+    from ecoheat_core.sweep.run import read_rows
+    from ecoheat_core.sweep.tasks import load_payload
 
-    rows = pq.read_table(out_dir / "results.parquet").select(["key", "driving", "seed"]).to_pylist()
-    keys = {r["key"]: (r["driving"], int(r["seed"])) for r in rows}
     out = []
-    for f in sorted((out_dir / "payload").glob("*.json")):
-        driving, seed = keys.get(f.stem, (None, None))
-        if driving in PAPER:
-            p = json.loads(f.read_text())
-            out.append((driving, seed, p["t_s"], p["v_mps"]))
+    for r in sorted(read_rows(out_dir), key=lambda r: r["key"]):
+        p = load_payload(out_dir, r["key"]) if r.get("driving") in PAPER else None
+        if p and "t_s" in p:
+            out.append((r["driving"], int(r["seed"]), p["t_s"], p["v_mps"]))
     return out
 
 
