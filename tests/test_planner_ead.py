@@ -248,3 +248,40 @@ def test_planner_does_not_depend_on_the_sumo_adapter():
             "print(sorted(m for m in sys.modules if 'sumo' in m))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def _two_frame(t, signals):
+    return V2IFrame(t_s=t, spat=tuple(
+        Spat(t_s=t, intersection_id=iid, position_m=pos, state=plan.state_at(t)[0],
+             time_to_change_s=plan.state_at(t)[1], plan=plan) for iid, pos, plan in signals))
+
+
+def test_a_far_stop_waits_for_the_first_green_it_can_reach():
+    # Greens at 40-70, 200-230, 360-390 s; the line 1500 m ahead. At the limit the car is there
+    # after ~85 s (too late for the first green); it cannot be slower than half the limit that
+    # far out, so it arrives by ~170 s and waits: the green it leaves in is the one at 200 s,
+    # the first that starts after it can be at the line (not one a cycle later).
+    plan = SignalPlan(cycle_s=160.0, green_s=30.0, yellow_s=3.0, offset_s=40.0)
+    pv = _planner(1500.0, plan, trip_end_m=1900.0).plan(0.0, 0.0, 15.0, _frame(0.0, plan, 1500.0))
+    ip = pv.intersections[0]
+    assert pv.valid and ip.strategy == "stop"
+    assert ip.window is not None and ip.window.start_s == pytest.approx(200.0, abs=1.0)
+
+
+def test_it_hurries_for_one_green_and_cruises_at_the_eco_speed_after_it():
+    # A (500 m) and C (3000 m) are green nearly all the time; B (1800 m) is green until 102 s,
+    # then red until 210 s. At the limit from now the car is at B after ~101 s; at the eco speed
+    # (15 m/s) to A and the limit after it, not before ~106 s. The cheapest plan drives at the
+    # limit to B and then at the eco speed: no stop at B (a 100 s wait) and no limit cruise
+    # after it.
+    a = SignalPlan(cycle_s=100.0, green_s=95.0, yellow_s=3.0, offset_s=0.0)
+    b = SignalPlan(cycle_s=200.0, green_s=92.0, yellow_s=3.0, offset_s=10.0)
+    signals = (("A", 500.0, a), ("B", 1800.0, b), ("C", 3000.0, a))
+    pl = EadPlanner([PlannedIntersection(id=i, position_m=p, plan=s) for i, p, s in signals],
+                    speed_limit_mps=V_LIM, trip_end_m=3400.0, use_queues=False)
+    pv = pl.plan(0.0, 0.0, 15.0, _two_frame(0.0, signals))
+    assert pv.valid and pv.intersections[1].strategy != "stop"
+    t_b, v, x = _arrival(pv, 0.0, 1800.0)
+    assert t_b <= 103.0
+    after = v[(x > 2100.0) & (x < 2900.0)]
+    assert after.size and np.all(np.abs(after - EadParams().eco_speed_mps) < 0.3)

@@ -181,7 +181,9 @@ class EadPlanner:
         self.use_queues = use_queues
         self._last_frame_t: float | None = None
         self._prev_spat: dict[str, Spat] = {}
-        self._v_ref: float | None = None  # the cruise speed of the last plan
+        # the cruise choice of the last plan: (speed, None) for the whole chain, or (speed,
+        # id) for that speed up to intersection id and the eco speed after it
+        self._choice: tuple | None = None
 
     @classmethod
     def for_corridor(cls, corridor, intersections: Sequence, *, params: EadParams | None = None,
@@ -332,20 +334,33 @@ class EadPlanner:
         """The plan over all intersections ahead at the cheapest cruise speed that still makes
         the windows: the chain of decisions (``_chain``) for the eco speed, and for faster ones
         up to the limit, each scored by the planner's energy estimate (``_cost``); the eco speed
-        unless a faster cruise saves a stop that costs more (a green missed downstream)."""
+        unless a faster cruise saves a stop that costs more (a green missed downstream). Where
+        the eco chain stops, the faster cruises are also tried up to that stop line only, the
+        eco speed after it (hurrying for one green need not mean hurrying to the trip's end)."""
         t_to = t + self.p.horizon_s
         wins = [self._windows(it, spat[it.id], t, t_to, x) for it in ahead]
         scored = []
         for v_ref in self._cruise_candidates():
             segs, plans = self._chain(t, x, v, ahead, wins, v_ref)
-            scored.append((self._cost(t, x, v, segs), v_ref, segs, plans))
+            scored.append((self._cost(t, x, v, segs), (v_ref, None), segs, plans))
+        # hurry up to: the eco chain's first stop, and the last plan's choice while its
+        # intersection is ahead (else the choice would vanish once it has made up the time)
+        ids = [it.id for it in ahead]
+        ends = {next((i for i, sg in enumerate(scored[0][2]) if sg.stop), None)}
+        if self._choice is not None and self._choice[1] in ids:
+            ends.add(ids.index(self._choice[1]))
+        for j in sorted(e for e in ends if e is not None and e + 1 < len(ahead)):
+            for v_ref in self._cruise_candidates()[1:]:
+                refs = [v_ref] * (j + 1) + [self.v_eco] * (len(ahead) - j - 1)
+                segs, plans = self._chain(t, x, v, ahead, wins, refs)
+                scored.append((self._cost(t, x, v, segs), (v_ref, ids[j]), segs, plans))
         best = min(scored, key=lambda c: c[0])
-        # hysteresis: the cruise speed of the last plan is kept unless another one saves
+        # hysteresis: the cruise choice of the last plan is kept unless another one saves
         # ``switch_margin_j`` (a plan that changes its mind every second is not followed)
-        prev = next((c for c in scored if c[1] == self._v_ref), None)
+        prev = next((c for c in scored if c[1] == self._choice), None)
         if prev is not None and prev[0] <= best[0] + self.p.switch_margin_j:
             best = prev
-        self._v_ref = best[1]
+        self._choice = best[1]
         return best[2], best[3]
 
     def _cruise_candidates(self) -> tuple[float, ...]:
@@ -354,16 +369,18 @@ class EadPlanner:
             return (lo,)
         return (lo, 0.5 * (lo + hi), hi)
 
-    def _chain(self, t: float, x: float, v: float, ahead: list, wins: list, v_ref: float
-               ) -> tuple[list[_Seg], list[IntersectionPlan]]:
+    def _chain(self, t: float, x: float, v: float, ahead: list, wins: list,
+               v_ref: float | Sequence[float]) -> tuple[list[_Seg], list[IntersectionPlan]]:
         """One segment per intersection ahead, each starting from the previous one's exit
         (pass: its arrival time and speed; stop: its departure from rest), cruising at
-        ``v_ref`` where the windows allow. Ends after a stop with no window to leave in."""
+        ``v_ref`` where the windows allow (one speed, or one per intersection ahead). Ends
+        after a stop with no window to leave in."""
         segs: list[_Seg] = []
         plans: list[IntersectionPlan] = []
         t0, x0, v0 = t, x, v
+        refs = [v_ref] * len(ahead) if isinstance(v_ref, (int, float)) else list(v_ref)
         for i, it in enumerate(ahead):
-            r = self._reach(it.position_m - x0, t0, v0, v_ref)
+            r = self._reach(it.position_m - x0, t0, v0, refs[i])
             chosen = self._pick_window(wins[i], r)
             if chosen is not None:
                 seg, ip = self._pass_segment(it, r, t0, v0, *chosen)
@@ -403,7 +420,8 @@ class EadPlanner:
             if sg.stop:
                 cost += change(sg.v_c, 0.0)
                 if not math.isfinite(sg.t_dep):
-                    return cost + p.time_w * p.horizon_s + change(0.0, self.v_eco) * 2.0
+                    return (cost + p.time_w * p.horizon_s + change(0.0, self.v_eco) * 2.0
+                            + e_cruise(self.v_eco, self.trip_end_m - sg.x_m))
                 t_arr = t0 + max(sg.x_m - x0, 0.0) / max(sg.v_c, p.crawl_mps)
                 cost += p.time_w * max(sg.t_dep - t_arr, 0.0)
                 t0, x0, v0 = sg.t_dep, sg.x_m, 0.0
@@ -480,8 +498,12 @@ class EadPlanner:
         no window to leave in)."""
         p = self.p
         D = r.d_m
-        t_ready = t0 + time_to_cover(D, v0, p.crawl_mps, p.decel_comf_mps2) if v0 > 0.1 \
+        # the soonest the car can stand at the line at comfortable rates: crawling there (a car
+        # near the line, or standing in the queue) or driving at the limit and braking (a far
+        # line: crawling the whole way put the departure a cycle or more too late)
+        t_crawl = t0 + time_to_cover(D, v0, p.crawl_mps, p.decel_comf_mps2) if v0 > 0.1 \
             else t0 + time_to_cover(D, v0, p.crawl_mps, p.accel_comf_mps2)
+        t_ready = min(t_crawl, r.t_cruise + 0.5 * self.v_lim / p.decel_comf_mps2)
         w_dep = next((w for w in wins if w.end_s - p.buffer_s >= t_ready), None)
         t_dep = max(w_dep.start_s, t_ready) if w_dep is not None else math.inf
         # Approach no faster than needed to reach the line by t_dep: the stop is short
