@@ -340,7 +340,8 @@ class EadPlanner:
         t_to = t + self.p.horizon_s
         wins = [self._windows(it, spat[it.id], t, t_to, x) for it in ahead]
         scored = []
-        for v_ref in self._cruise_candidates():
+        cands = self._cruise_candidates()
+        for v_ref in cands:
             segs, plans = self._chain(t, x, v, ahead, wins, v_ref)
             scored.append((self._cost(t, x, v, segs), (v_ref, None), segs, plans))
         # hurry up to: the eco chain's first stop, and the last plan's choice while its
@@ -350,7 +351,7 @@ class EadPlanner:
         if self._choice is not None and self._choice[1] in ids:
             ends.add(ids.index(self._choice[1]))
         for j in sorted(e for e in ends if e is not None and e + 1 < len(ahead)):
-            for v_ref in self._cruise_candidates()[1:]:
+            for v_ref in cands[1:]:
                 refs = [v_ref] * (j + 1) + [self.v_eco] * (len(ahead) - j - 1)
                 segs, plans = self._chain(t, x, v, ahead, wins, refs)
                 scored.append((self._cost(t, x, v, segs), (v_ref, ids[j]), segs, plans))
