@@ -102,3 +102,23 @@ def test_corrupt_line_in_the_middle_is_named_and_earlier_ticks_kept(tmp_path, mu
     log = read_ticklog(p)
     assert "corrupt" in log.error and "line 4" in log.error and word in log.error
     assert len(log.ticks) == 2
+
+
+@pytest.mark.parametrize("bad", ["x", True, None, [1.0]])
+def test_a_preview_array_takes_numbers_only_and_names_the_bad_element(bad):
+    from ecoheat_core.loop.ticklog import from_jsonable
+    from ecoheat_core.types import SpeedPreview
+
+    ok = from_jsonable(SpeedPreview, {"t0_s": 0.0, "dt_s": 1.0, "v_mps": [1.5, 2, 3.0]})
+    assert ok.v_mps == (1.5, 2.0, 3.0) and all(type(x) is float for x in ok.v_mps)
+    with pytest.raises(TickLogError, match=r"SpeedPreview\.v_mps\[1\]: expected a number"):
+        from_jsonable(SpeedPreview, {"t0_s": 0.0, "dt_s": 1.0, "v_mps": [1.5, bad, 3.0]})
+
+
+def test_max_abs_diff_of_equal_and_nan_trees():
+    a = {"x": [1.0, float("nan"), 2.0], "y": {"z": 3}}
+    b = {"x": [1.0, float("nan"), 2.0], "y": {"z": 3}}
+    assert max_abs_diff(a, b) == (0.0, "")
+    b["x"][2] = 2.5
+    assert max_abs_diff(a, b) == (0.5, "x[2]")
+    assert max_abs_diff({"x": [1.0]}, {"x": [1.0], "w": 0})[0] == math.inf

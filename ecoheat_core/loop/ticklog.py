@@ -116,6 +116,9 @@ def _decode(tp: Any, value: Any, where: str) -> Any:
             raise TickLogError(f"{where}: expected a list")
         args = get_args(tp)
         item_tp = args[0] if args else Any
+        if item_tp is float:  # the long arrays (speed previews): plain numbers without the walk
+            return tuple(x if type(x) is float else float(x) if type(x) is int
+                         else _decode(float, x, f"{where}[{i}]") for i, x in enumerate(value))
         return tuple(_decode(item_tp, x, f"{where}[{i}]") for i, x in enumerate(value))
     if origin is dict or tp is dict:
         if not isinstance(value, dict):
@@ -484,6 +487,8 @@ def recover_ticklog(path: str | Path) -> dict:
 
 def max_abs_diff(a: Any, b: Any, path: str = "") -> tuple[float, str]:
     """Largest numeric difference between two jsonable trees and where; inf if shapes differ."""
+    if type(a) is type(b) and type(a) in (dict, list) and a == b:
+        return 0.0, ""  # equal trees (a replay's usual case), compared in C; NaN never equals
     if isinstance(a, dict) and isinstance(b, dict):
         if set(a) != set(b):
             return math.inf, f"{path}: keys differ"
