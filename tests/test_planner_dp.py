@@ -109,3 +109,25 @@ def test_drivable_optimum_keeps_windows_limits_and_speeds_up_only_past_a_stop_li
     t_cross = float(np.interp(pos, x, d.t_s))
     assert any(a0 - 1.5 <= t_cross <= a1 + 1.5 for a0, a1 in wins[0][1])
     assert _glides_then_pulses(d.t_s, d.v_mps, [pos]) == 0
+
+
+def test_dp_benchmark_ends_as_fast_as_the_trip_it_bounds():
+    # A trip that ends at speed (the corridor's do) is bounded by an optimum that ends at speed
+    # too: braking to a stop at the end would leave no kinetic energy over and charge the
+    # battery with it, a gain the trip itself never had.
+    from ecoheat_core.experiments.trips import dp_optimum
+
+    t = np.arange(0.0, 91.0)
+    v = np.minimum(t * 1.5, 15.2)  # from rest, at 15.2 m/s at the end
+    length = float(np.sum(0.5 * (v[1:] + v[:-1])))
+    wins = [(600.0, [(0.0, 200.0)])]
+    payload = {"t_s": t.tolist(), "v_mps": v.tolist(), "travel_time_s": float(t[-1]),
+               "length_m": length, "v_lim_mps": V_LIM, "windows_truth": wins,
+               "windows_signal": wins}
+    for drivable in (True, False):
+        dp, note = dp_optimum(payload, drivable=drivable)
+        assert dp.feasible, note
+        assert dp.v_mps[-1] >= 14.5  # the 1 s trace stops short of the end by < 1 s
+        assert dp.travel_time_s <= t[-1] + 1e-6
+    free = optimal_profile(length, 0.0, wins, float(t[-1]), ds_m=20.0, dt_bin_s=1.0)
+    assert free.v_mps[-1] < 8.0  # left free, the optimum brakes at the end

@@ -147,16 +147,24 @@ def dp_optimum(eco: dict, *, drivable: bool = True):
     leave earlier, so the rule may leave no trajectory within the eco trip's time; then the plain
     signal windows are used, and if SUMO let the ego through a yellow that the grid cannot
     match, the time is relaxed by 5 % steps. Returns ``(DpResult, note)``; the note says which
-    was used ("infeasible" if none)."""
+    was used ("infeasible" if none).
+
+    The optimum ends at least as fast as the eco trip (its trace's last speed, down to the DP's
+    speed grid): the corridor trips end at speed, and one that brakes to a stop at the end
+    has no kinetic energy left over and charges its battery with it, which the SOC term of
+    E_eq credits at 1 / eta_sys (a 15 m/s end is ~0.4 MJ in this plant)."""
     from ecoheat_core.planner.dp import drivable_profile, optimal_profile
 
     solve = drivable_profile if drivable else optimal_profile
+    v_end = float(eco["v_mps"][-1]) if eco.get("v_mps") else 0.0
+    v_end_min = min(np.floor(max(v_end, 0.0) / DP_DV_MPS) * DP_DV_MPS, float(eco["v_lim_mps"]))
     res = None
     for queues, slack in ((True, 1.0), (False, 1.0), (False, 1.05), (False, 1.10)):
         wins = [(pos, [tuple(w) for w in ws])
                 for pos, ws in eco["windows_truth" if queues else "windows_signal"]]
         res = solve(eco["length_m"], 0.0, wins, eco["travel_time_s"] * slack,
-                    v_lim_mps=eco["v_lim_mps"], ds_m=DP_DS_M, dv_mps=DP_DV_MPS, dt_bin_s=DP_BIN_S)
+                    v_lim_mps=eco["v_lim_mps"], ds_m=DP_DS_M, dv_mps=DP_DV_MPS, dt_bin_s=DP_BIN_S,
+                    v_end_min_mps=v_end_min)
         if res.feasible:
             note = ("truth-queue windows" if queues else "signal-only windows") + \
                 (f", trip time +{round(100 * (slack - 1))} %" if slack > 1 else "")

@@ -7,7 +7,8 @@ cost is the plant's fuel-equivalent power (``ecoheat_core.vehicle.quasistatic.fu
 trapezoid over the move) times its duration. At standstill the car may wait (idle power per
 second). At each stop line the time must lie in one of that intersection's green windows (the
 same queue-aware windows the planner uses, here with perfect hindsight of the recorded queue
-estimates). The trip time is matched: arrival no later than ``t_max_s``.
+estimates). The trip time is matched: arrival no later than ``t_max_s``; and the end speed,
+with ``v_end_min_mps`` (the trip the benchmark bounds ends at speed).
 
 Two benchmarks:
 
@@ -156,14 +157,17 @@ def _optimal_profile(length_m: float, v0_mps: float, windows: Sequence[tuple[flo
                      t_max_s: float, *, energy_fn: EnergyFn | None = None, v_lim_mps: float = 17.88,
                      a_max_mps2: float = 2.0, b_max_mps2: float = 3.0, ds_m: float = 10.0,
                      dv_mps: float = 0.5, dt_bin_s: float = 0.5, v_end_free: bool = True,
-                     mu_w: float = 3000.0, hold_stages: int = 0) -> DpResult:
-    """One DP pass with a fixed in-bin time price ``mu_w`` (W)."""
+                     v_end_min_mps: float = 0.0, mu_w: float = 3000.0,
+                     hold_stages: int = 0) -> DpResult:
+    """One DP pass with a fixed in-bin time price ``mu_w`` (W). ``v_end_min_mps``: the
+    trip ends at least that fast (a benchmark of a trip that ends at speed must not brake
+    to a stop at its end: see ``experiments.trips.dp_optimum``)."""
     f = energy_fn or _default_energy()
     g = _make_grid(length_m, t_max_s, v_lim_mps, ds_m, dv_mps, dt_bin_s)
     mv = _make_moves(g, f, a_max_mps2, b_max_mps2)
     cl = _Classes.make(hold_stages)
     fw = _forward(g, mv, cl, _stage_windows(windows, g), v0_mps, mu_w)
-    end = _best_end(fw, t_max_s, v_end_free)
+    end = _best_end(fw, t_max_s, v_end_free, g.vg >= v_end_min_mps - 1e-9)
     if end is None:
         return DpResult(feasible=False, energy_j=np.inf, travel_time_s=np.inf, t_s=np.zeros(0),
                         v_mps=np.zeros(0), reason="no feasible trajectory within the windows")
@@ -452,12 +456,14 @@ def _inside_windows(J2: np.ndarray, T2: np.ndarray, ws: list[tuple[float, float]
 
 
 # ---------------------------------------------------------------------- the optimal path
-def _best_end(fw: _Forward, t_max_s: float, v_end_free: bool) -> tuple[int, int, int, float] | None:
-    """The cheapest final state on time (at standstill unless ``v_end_free``): (class, speed
-    index, bin, energy), or None."""
+def _best_end(fw: _Forward, t_max_s: float, v_end_free: bool,
+              speed_ok: np.ndarray) -> tuple[int, int, int, float] | None:
+    """The cheapest final state on time (at standstill unless ``v_end_free``; at a speed
+    where ``speed_ok``): (class, speed index, bin, energy), or None."""
     Tok = np.where(fw.T <= t_max_s + 1e-9, fw.J, np.inf)
     if not v_end_free:
         Tok[:, 1:] = np.inf
+    Tok[:, ~speed_ok] = np.inf
     if not np.isfinite(Tok).any():
         return None
     c, j, b = np.unravel_index(int(np.argmin(Tok)), Tok.shape)
