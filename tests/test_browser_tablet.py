@@ -313,12 +313,14 @@ class _FrameSink:
 
 @pytest.fixture(scope="module")
 def drive_frames():
-    """Every frame of the drive ``ecoheat serve --scenario corridor --driving eco`` simulates
-    (its defaults: eco heating, -5 C, seed 0), free-running instead of paced."""
+    """Every frame of the drive ``ecoheat serve --scenario corridor --driving eco --seed 2``
+    simulates (its other defaults: eco heating, -5 C), free-running instead of paced. Seed 2:
+    its eco car slows down and also stands at a red light (at I1 and I4); seed 0's no longer
+    stands at a red since the planner keeps its glides."""
     from ecoheat_core.loop.params import RunParams
     from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
 
-    params = RunParams(scenario="corridor", driving="eco", heating="eco", ambient_c=-5.0, seed=0)
+    params = RunParams(scenario="corridor", driving="eco", heating="eco", ambient_c=-5.0, seed=2)
     stack, scen = make_stack(params)
     sink = _FrameSink()
     TickLoop(params=params, stack=stack, source=make_sim_source(params, scen),

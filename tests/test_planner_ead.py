@@ -285,3 +285,28 @@ def test_it_hurries_for_one_green_and_cruises_at_the_eco_speed_after_it():
     assert t_b <= 103.0
     after = v[(x > 2100.0) & (x < 2900.0)]
     assert after.size and np.all(np.abs(after - EadParams().eco_speed_mps) < 0.3)
+
+
+def test_a_glide_to_the_line_is_not_turned_into_a_speed_up_by_a_sooner_window():
+    # Green 40-100 s, 600 m ahead at 15 m/s (the eco speed arrives at 40 s). A 60 m queue
+    # opens the window ~20 s later: the car slows down to pass after it. A second later the
+    # estimate says the queue has gone: a planner without memory would cruise again
+    # (arriving at ~41 s), a speed-up after a slow-down before the line, the pulse the
+    # drivable benchmark forbids (and the queue it slowed for may well still be there).
+    plan = SignalPlan(cycle_s=120.0, green_s=60.0, yellow_s=3.0, offset_s=40.0)
+    pl = _queue_planner(plan, 60.0, 0.0)
+    pv0 = pl.plan(0.0, 0.0, 15.0, _frame(0.0, plan, 600.0))
+    assert pv0.intersections[0].strategy == "slow_down"
+    t0_arr, v0, _ = _arrival(pv0, 0.0, 600.0)
+    assert t0_arr > 55.0
+    x1, v1 = 0.5 * (v0[0] + v0[1]), float(v0[1])
+    pl.estimator.q = 0.0  # the estimate clears
+    pv1 = pl.plan(1.0, x1, v1, _frame(1.0, plan, 600.0))
+    t1_arr, v, x = _arrival(pv1, x1, 600.0)
+    assert pv1.intersections[0].strategy == "slow_down"
+    assert t1_arr >= t0_arr - 1.0
+    assert v[x < 600.0].max() <= v1 + 0.05  # no speed-up before the line
+    # the same state and estimate, no glide before: the planner cruises (the memory decides)
+    fresh = _queue_planner(plan, 0.0, 0.0)
+    t_f, vf, xf = _arrival(fresh.plan(1.0, x1, v1, _frame(1.0, plan, 600.0)), x1, 600.0)
+    assert t_f < t0_arr - 10.0 and vf[xf < 600.0].max() > v1 + 0.5

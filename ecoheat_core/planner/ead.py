@@ -184,6 +184,9 @@ class EadPlanner:
         # the cruise choice of the last plan: (speed, None) for the whole chain, or (speed,
         # id) for that speed up to intersection id and the eco speed after it
         self._choice: tuple | None = None
+        # the glide of the last plan: (intersection id, window end, planned arrival) while it
+        # slows down to pass the next stop line, else None (``_pick_window``)
+        self._glide: tuple[str, float, float] | None = None
 
     @classmethod
     def for_corridor(cls, corridor, intersections: Sequence, *, params: EadParams | None = None,
@@ -362,6 +365,10 @@ class EadPlanner:
         if prev is not None and prev[0] <= best[0] + self.p.switch_margin_j:
             best = prev
         self._choice = best[1]
+        self._glide = None
+        if best[3] and best[3][0].strategy == "slow_down" and not best[2][0].stop:
+            ip = best[3][0]
+            self._glide = (ip.intersection_id, ip.window.end_s, best[2][0].t_dep)
         return best[2], best[3]
 
     def _cruise_candidates(self) -> tuple[float, ...]:
@@ -382,7 +389,8 @@ class EadPlanner:
         refs = [v_ref] * len(ahead) if isinstance(v_ref, (int, float)) else list(v_ref)
         for i, it in enumerate(ahead):
             r = self._reach(it.position_m - x0, t0, v0, refs[i])
-            chosen = self._pick_window(wins[i], r)
+            glide = self._glide if i == 0 and self._glide and self._glide[0] == it.id else None
+            chosen = self._pick_window(wins[i], r, glide)
             if chosen is not None:
                 seg, ip = self._pass_segment(it, r, t0, v0, *chosen)
                 segs.append(seg)
@@ -449,11 +457,18 @@ class EadPlanner:
         return _Reach(d_m=D, t_cruise=t_cruise, t_eco=t_eco, v_ref=v_eco, t_min=t_min,
                       t_max=t_max, v_floor=v_floor)
 
-    def _pick_window(self, wins: list[GreenWindow], r: _Reach
+    def _pick_window(self, wins: list[GreenWindow], r: _Reach, glide: tuple | None = None
                      ) -> tuple[GreenWindow, float] | None:
         """The first window (shrunk by the buffer) that meets [t_min, t_max], and the arrival
         in it closest to cruising at the eco speed, but at least ``late_margin_s`` before the
-        window's end where the car can make that."""
+        window's end where the car can make that.
+
+        ``glide``: the last plan was slowing down to pass this line in the window ending at
+        ``glide[1]``, at ``glide[2]``. The arrival is then no earlier than that: an estimate
+        that opens the window sooner does not turn the glide into a speed-up before the line
+        (the drivable benchmark's rule, ``planner.dp``: no speed-up after a slow-down before
+        a stop line; the queue behind a green that opened sooner by the estimate is still
+        there for the car to meet)."""
         p = self.p
         for w in wins:
             lo_w, hi_w = w.start_s + p.buffer_s, w.end_s - p.buffer_s
@@ -464,6 +479,8 @@ class EadPlanner:
                 # the eco arrival, unless it is late for this window: then the latest that
                 # keeps the margin (speeding up for it if need be)
                 aim = min(r.t_eco, hi_w - p.late_margin_s)
+                if glide is not None and abs(w.end_s - glide[1]) < 0.5:
+                    aim = max(aim, min(glide[2], hi_w - p.late_margin_s))
                 return w, min(max(aim, lo), hi)
         return None
 
