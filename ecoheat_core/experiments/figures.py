@@ -257,7 +257,16 @@ def eco_driving_speed_time(fd: dict, out_dir) -> list[Path]:
     ax1.set_xlim(0.0, t_end)
     if "length_m" in fd:
         ax1.set_ylim(0.0, float(fd["length_m"]) * 1.02)
-    ax2.set_xlabel("time (s)")
+    _finish_corridor_figure(fig, ax1, ax2, "time (s)",
+                            f"Corridor trip, seed {fd.get('seed', '?')}: speed over time, signal "
+                            "phases at the stop lines")
+    return save(fig, out_dir, "eco_driving_speed_profile")
+
+
+def _finish_corridor_figure(fig, ax1, ax2, x_label: str, title: str) -> None:
+    """The two corridor panels' common finish: the speed axis, grids, one legend outside the
+    data (the traces and the signal phases) and the title."""
+    ax2.set_xlabel(x_label)
     ax2.set_ylabel("speed (mph)")
     ax2.set_ylim(bottom=0.0)
     for a in (ax1, ax2):
@@ -265,9 +274,7 @@ def eco_driving_speed_time(fd: dict, out_dir) -> list[Path]:
     hs, ls_ = unique_handles([ax1, ax2])
     ph = phase_handles()
     legend_outside(fig, hs + ph, ls_ + [h.get_label() for h in ph], ncols=4)
-    ax1.set_title(f"Corridor trip, seed {fd.get('seed', '?')}: speed over time, signal phases at "
-                  "the stop lines", fontsize=10)
-    return save(fig, out_dir, "eco_driving_speed_profile")
+    ax1.set_title(title, fontsize=10)
 
 
 def eco_driving_speed_distance(fd: dict, out_dir) -> list[Path]:
@@ -290,16 +297,9 @@ def eco_driving_speed_distance(fd: dict, out_dir) -> list[Path]:
     ax1.set_ylim(0.0, t_end)
     x_max = float(fd.get("length_m") or max(float(_position(tr)[-1]) for _, tr in traces))
     ax1.set_xlim(0.0, x_max * 1.01)
-    ax2.set_xlabel("position along corridor (m)")
-    ax2.set_ylabel("speed (mph)")
-    ax2.set_ylim(bottom=0.0)
-    for a in (ax1, ax2):
-        a.grid(alpha=0.3)
-    hs, ls_ = unique_handles([ax1, ax2])
-    ph = phase_handles()
-    legend_outside(fig, hs + ph, ls_ + [h.get_label() for h in ph], ncols=4)
-    ax1.set_title(f"Corridor trip, seed {fd.get('seed', '?')}: speed over distance, signal "
-                  "phases at the stop lines", fontsize=10)
+    _finish_corridor_figure(fig, ax1, ax2, "position along corridor (m)",
+                            f"Corridor trip, seed {fd.get('seed', '?')}: speed over distance, "
+                            "signal phases at the stop lines")
     return save(fig, out_dir, "eco_driving_speed_distance")
 
 
