@@ -478,9 +478,10 @@ class EadPlanner:
             if lo <= hi:
                 # the eco arrival, unless it is late for this window: then the latest that
                 # keeps the margin (speeding up for it if need be)
-                aim = min(r.t_eco, hi_w - p.late_margin_s)
+                t_want = r.t_eco
                 if glide is not None and abs(w.end_s - glide[1]) < 0.5:
-                    aim = max(aim, min(glide[2], hi_w - p.late_margin_s))
+                    t_want = max(t_want, glide[2])  # no sooner than the glide's arrival
+                aim = min(t_want, hi_w - p.late_margin_s)
                 return w, min(max(aim, lo), hi)
         return None
 
