@@ -3,16 +3,21 @@
 Limits (a profile is untrusted input; beyond them it is refused at once with a clear error,
 before anything runs): at most ``MAX_PROFILE_ROWS`` = 864,000 samples (24 h at 10 Hz, the loop's
 rate), at most ``MAX_PROFILE_DURATION_S`` = 24 h, and a file of at most ``MAX_PROFILE_BYTES`` =
-32 MiB (the rows, at up to ~38 characters each). A 10^6-row file is refused in well under a
-second (its lines are counted before any is parsed), a GB-sized one by its size alone.
+32 MiB (the rows, at up to ~38 characters each). The file is read streaming: a file whose size
+is over the byte limit is refused without being read, one of too many lines after a count of its
+line ends (1 MiB at a time: a 10^6-row file is refused in milliseconds); then the lines are
+parsed as they are read, and the reading stops at the first line past the row limit or the first
+byte past the byte limit (so a pipe, or a file growing meanwhile, is bounded too). What is held
+is 16 bytes a sample read (at most ~14 MB), never the file.
 """
 
 from __future__ import annotations
 
 import csv
-import io
 import math
 import os
+from array import array
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -89,9 +94,80 @@ def validate(t_s, v_mps, *, source: str = "profile", first_line: int = 2) -> Pro
     return Profile(t_s=t - t[0], v_mps=v, name=source)
 
 
+def _too_many_lines(path: Path, lines: int) -> ProfileError:
+    return ProfileError(f"{path}: {lines} lines or more, more than the header and the "
+                        f"{MAX_PROFILE_ROWS} samples allowed ({_LIMITS})")
+
+
+def _too_many_bytes(path: Path) -> ProfileError:
+    return ProfileError(f"{path}: more than the {MAX_PROFILE_BYTES} bytes allowed")
+
+
+def _count_lines(fh, path: Path) -> None:
+    """A file's lines counted a chunk at a time (no line parsed, 1 MiB held), stopping at the
+    first chunk past the row or the byte limit; then back to the start. So a file of too many
+    rows is refused in milliseconds, without its lines parsed first."""
+    lines, left = 0, MAX_PROFILE_BYTES + 1
+    while chunk := fh.read(min(1 << 20, left)):
+        left -= len(chunk)
+        if not left:
+            raise _too_many_bytes(path)
+        lines += chunk.count(b"\n")
+        if lines > MAX_PROFILE_ROWS + 1:
+            raise _too_many_lines(path, lines)
+    fh.seek(0)
+
+
+def _lines(fh, path: Path) -> Iterator[str]:
+    """The file's lines, decoded, read one at a time; refused as soon as more than
+    ``MAX_PROFILE_BYTES`` have been read (a file growing meanwhile, or a pipe, stays bounded:
+    at most the limit plus one byte is ever asked for, a line without end included)."""
+    left = MAX_PROFILE_BYTES + 1
+    while line := fh.readline(left):
+        left -= len(line)
+        if not left:
+            raise _too_many_bytes(path)
+        try:
+            yield line.decode("utf-8")  # a "\n" never falls inside a UTF-8 character
+        except UnicodeDecodeError as exc:
+            raise ProfileError(f"{path}: cannot read ({exc})") from None
+
+
+def _parse(lines: Iterator[str], path: Path) -> tuple[array, array]:
+    """``(t_s, v_mps)`` from a ``t_s,v_mps`` CSV's lines, parsed as they come: the header, two
+    numbers a row, and at most ``MAX_PROFILE_ROWS`` samples (refused at the first line
+    beyond, so a huge file is never held: 16 bytes a sample)."""
+    rows = csv.reader(lines)
+    first = next(rows, None)
+    if first is None or tuple(c.strip() for c in first) != HEADER:
+        got = ",".join(first) if first else "(empty file)"
+        raise ProfileError(f"{path}:1: header must be 't_s,v_mps', got {got!r}")
+    t, v = array("d"), array("d")
+    limit = MAX_PROFILE_ROWS + 1
+    for row in rows:
+        if rows.line_num > limit:  # physical lines so far, the header and blank lines included
+            raise _too_many_lines(path, rows.line_num)
+        if len(row) == 2:
+            try:
+                ti, vi = float(row[0]), float(row[1])
+            except ValueError:
+                if row[0].strip() or row[1].strip():
+                    raise ProfileError(f"{path}:{rows.line_num}: not a number: "
+                                       f"{','.join(row)!r}") from None
+                continue  # a blank row
+            t.append(ti)
+            v.append(vi)
+        elif row and any(c.strip() for c in row):
+            raise ProfileError(f"{path}:{rows.line_num}: expected 2 columns, got {len(row)}")
+    return t, v
+
+
 def read_profile(path: str | Path) -> Profile:
-    """Read a ``t_s,v_mps`` CSV strictly, within the limits (module doc): the size first, then
-    the line count, before any line is parsed."""
+    """Read a ``t_s,v_mps`` CSV strictly and streaming, within the limits (module doc): a file
+    whose size is over the byte limit is refused before any of it is read, one of too many lines
+    before any line is parsed (``_count_lines``); then the lines are parsed as they are read,
+    and the reading stops at the first line past the row or the byte limit (a pipe, or a file
+    that grew meanwhile)."""
     path = Path(path)
     try:
         with path.open("rb") as fh:
@@ -99,44 +175,18 @@ def read_profile(path: str | Path) -> Profile:
             if size > MAX_PROFILE_BYTES:
                 raise ProfileError(f"{path}: {size} bytes, more than the {MAX_PROFILE_BYTES} "
                                    f"allowed for a profile ({_LIMITS})")
-            data = fh.read(MAX_PROFILE_BYTES + 1)  # a file growing meanwhile stays bounded
+            if fh.seekable():  # a file (not a pipe): refused by its line count before parsing
+                _count_lines(fh, path)
+            t, v = _parse(_lines(fh, path), path)
     except FileNotFoundError:
         raise ProfileError(f"{path}: file not found") from None
     except IsADirectoryError:
         raise ProfileError(f"{path}: is a directory, not a profile") from None
-    except OSError as exc:
-        raise ProfileError(f"{path}: cannot read ({exc})") from None
-    if len(data) > MAX_PROFILE_BYTES:
-        raise ProfileError(f"{path}: more than the {MAX_PROFILE_BYTES} bytes allowed")
-    lines = data.count(b"\n") + (not data.endswith(b"\n"))
-    if lines > MAX_PROFILE_ROWS + 1:
-        raise ProfileError(f"{path}: {lines} lines, more than the header and the "
-                           f"{MAX_PROFILE_ROWS} samples allowed ({_LIMITS})")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ProfileError(f"{path}: cannot read ({exc})") from None
-    del data
-    rows = csv.reader(io.StringIO(text))
-    first = next(rows, None)
-    if first is None or tuple(c.strip() for c in first) != HEADER:
-        got = ",".join(first) if first else "(empty file)"
-        raise ProfileError(f"{path}:1: header must be 't_s,v_mps', got {got!r}")
-    t, v = [], []
-    try:
-        for n, row in enumerate(rows, start=2):
-            if not row or all(not c.strip() for c in row):
-                continue
-            if len(row) != 2:
-                raise ProfileError(f"{path}:{n}: expected 2 columns, got {len(row)}")
-            try:
-                t.append(float(row[0]))
-                v.append(float(row[1]))
-            except ValueError:
-                raise ProfileError(f"{path}:{n}: not a number: {','.join(row)!r}") from None
     except csv.Error as exc:  # e.g. a field beyond csv's size limit
         raise ProfileError(f"{path}: not a t_s,v_mps CSV ({exc})") from None
-    return validate(t, v, source=str(path))
+    except OSError as exc:
+        raise ProfileError(f"{path}: cannot read ({exc})") from None
+    return validate(np.array(t, float), np.array(v, float), source=str(path))
 
 
 def write_profile(path: str | Path, t_s, v_mps) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 import time
 
 import numpy as np
@@ -79,3 +80,48 @@ def test_unreadable_files_are_profile_errors(tmp_path):
     with pytest.raises(ProfileError, match="cannot read"):
         read_profile(tmp_path / "bin.csv")
     assert os.path.exists(tmp_path / "bin.csv")
+
+
+def _feed_fifo(path, head: bytes, unit: bytes, sent: dict) -> threading.Thread:
+    """A pipe at ``path`` that writes ``head`` then ``unit`` over and over without end, until
+    its reader closes it; ``sent["bytes"]`` counts what it could write."""
+    os.mkfifo(path)
+    chunk = unit * max(1, (64 << 10) // len(unit))
+
+    def feed():
+        with open(path, "wb", buffering=0) as fh:
+            try:
+                fh.write(head)  # blocking and unbuffered: each write goes in whole, or raises
+                sent["bytes"] += len(head)
+                while True:
+                    fh.write(chunk)
+                    sent["bytes"] += len(chunk)
+            except BrokenPipeError:
+                pass
+
+    th = threading.Thread(target=feed, daemon=True)
+    th.start()
+    return th
+
+
+@pytest.mark.parametrize("case", ["rows", "bytes", "one_line"])
+def test_an_endless_profile_is_refused_having_read_only_about_the_limit(tmp_path, case):
+    """Streaming: a pipe that never ends (its size unknown: the size check cannot refuse it) is
+    read only up to the first line past the row limit, or the first byte past the byte limit."""
+    head, unit, match = {  # rows: 5 bytes a line, the row limit first; bytes: 200 a line
+        "rows": (b"t_s,v_mps\n", b"0,10\n", r"lines or more, more than the header and the 864000 "),
+        "bytes": (b"t_s,v_mps\n", b"0,10" + b" " * 195 + b"\n", f"more than the {MAX_PROFILE_BYTES} bytes"),
+        "one_line": (b"t_s,v_mps\n0,", b"1" * 100, "bytes allowed"),  # no line end
+    }[case]
+    path = tmp_path / "endless.csv"
+    sent = {"bytes": 0}
+    feeder = _feed_fifo(path, head, unit, sent)
+    with pytest.raises(ProfileError, match=match):
+        read_profile(path)
+    feeder.join(timeout=10)
+    assert not feeder.is_alive()
+    slack = 1 << 20  # the pipe's buffer, the reader's, the last chunk written
+    limit = len(head) + len(unit) * (MAX_PROFILE_ROWS + 1) if case == "rows" else MAX_PROFILE_BYTES
+    # read just past the limit, no further (before: the first 32 MiB whatever the rows); what
+    # is held meanwhile is the samples parsed, 16 bytes each (<= 14 MB), or the one line
+    assert limit < sent["bytes"] <= limit + slack
