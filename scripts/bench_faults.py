@@ -9,12 +9,15 @@ the figures).
 - CAN silence, a stale (repeated) counter, a bad CRC (``test_server_live.fault_response``):
   ticks from the fault to a flagged fallback, how many of them are the frames' DBC timeout,
   what the tablet frame says, whether the car has its own HVAC back;
+- CAN fuzz (``canfuzz``): 100,000 random and mutated frames through the stack's link and
+  decoder: exceptions (target 0), the frames counted by reason, each frame's outcome checked
+  against the one it must get, and that the counts add up to the frames sent;
 - V2I garbage (``test_hardening_v2i`` helpers): datagrams sent, rejections by reason;
 - the churn benchmark (``test_hardening_churn.churn_benchmark``): 200 clients connecting and
   disconnecting, 2 that never read, one healthy tablet; with caps that admit every client (the
   loop's isolation) and at the default limits (how the per-address cap and the rate limit act).
 
-Usage: ``.venv/bin/python scripts/bench_faults.py [--only kill,can,v2i,churn]
+Usage: ``.venv/bin/python scripts/bench_faults.py [--only kill,can,canfuzz,v2i,churn]
 [--churn-seconds 60] [--json]``. The machine's load average is printed with each part: on a
 shared 2-core box it moves the timing figures.
 """
@@ -34,9 +37,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "server")]
 
-PARTS = ("kill", "can", "v2i", "churn")
+PARTS = ("kill", "can", "canfuzz", "v2i", "churn")
 TARGETS = {"kill_lost_s": 1.0, "jitter_p99_ms": 20.0, "healthy_gap_ms": 250.0,
-           "healthy_skipped": 0, "can_ticks_after_timeout": 2}
+           "healthy_skipped": 0, "can_ticks_after_timeout": 2, "canfuzz_exceptions": 0}
 
 
 def load() -> float:
@@ -117,6 +120,186 @@ def v2i_figures() -> dict:
             "load": load()}
 
 
+FUZZ_KINDS = {  # kind -> (weight, the outcome it must get; None: one of ok/counter/range)
+    "random": (50, None), "valid": (20, "ok"), "bad_checksum": (6, "checksum"),
+    "stale_counter": (6, "counter"), "counter_jump": (3, "counter"), "wrong_dlc": (8, "dlc"),
+    "out_of_range": (7, "range")}
+
+
+def _out_of_range_spans(cmsg) -> list[tuple[str, list[tuple[float, float]]]]:
+    """Per signal of a frame with a stated range: the physical values its raw bits can carry
+    beyond that range (what a faulty sender can put on the bus)."""
+    out = []
+    for sg in cmsg.signals:
+        if sg.choices or sg.name in ("Counter", "Checksum"):
+            continue
+        bits = sg.length - sg.is_signed
+        lo, hi = (sg.offset + sg.scale * r for r in (-(1 << bits) if sg.is_signed else 0,
+                                                     (1 << bits) - 1))
+        spans = [(x, y) for x, y in ((lo, sg.minimum - sg.scale), (sg.maximum + sg.scale, hi))
+                 if x <= y]
+        if spans:
+            out.append((sg.name, spans))
+    return out
+
+
+def canfuzz_figures(frames: int = 100_000, seed: int = 13, per_poll: int = 100) -> dict:
+    """``frames`` fuzzed frames through the live stack link (``CanStackLink.poll``: the bus
+    drained, every frame in the BLF drive log, then the decoder): random ones (ids of the DBC
+    and others, standard and extended, DLC 0-64, random data, some remote or error frames, half
+    the 8-byte ones with a good checksum) and mutations of valid frames (one flipped bit, a
+    repeated or jumping counter, a wrong DLC, a value outside its signal's range). Every
+    frame's outcome is checked against the one it must get (for random frames the checksum is
+    judged by the independent bitwise CRC of ``tests/test_can_fuzz``); the counts must add up to
+    the frames sent. The bus is an in-memory queue: what is measured is the stack's code."""
+    import collections
+    import dataclasses
+
+    import can
+
+    from ecoheat_server.can import CanStackLink
+    from ecoheat_server.can.canlog import CanLogWriter, read_can_log
+    from ecoheat_server.can.codec import (DROP_REASONS, STATE_FRAMES, VehicleStateDecoder,
+                                          VehicleStateEncoder, default_db)
+    from ecoheat_server.can.dbc import frame_checksum
+    from tests.test_can_fuzz import BASE, _ref_crc8
+
+    class QueueBus(can.BusABC):  # frames sent are received, in order
+        def __init__(self):
+            self.q: collections.deque = collections.deque()
+            super().__init__(channel="canfuzz")
+
+        def send(self, msg, timeout=None):
+            self.q.append(msg)
+
+        def _recv_internal(self, timeout):
+            return (self.q.popleft() if self.q else None), False
+
+    class Recording(VehicleStateDecoder):  # the link's decoder, with each frame's outcome kept
+        outcomes: list[str]
+
+        def feed(self, msg, t_s=None):
+            out = super().feed(msg, t_s)
+            self.outcomes.append(out)
+            return out
+
+    rng = random.Random(seed)
+    db = default_db()
+    msgs = {n: db.get_message_by_name(n) for n in STATE_FRAMES}
+    state_ids = {m.frame_id: n for n, m in msgs.items()}
+    ids = sorted(state_ids) + [db.get_message_by_name("EH_HvacCommand").frame_id,
+                               0x000, 0x123, 0x555, 0x7FF]
+    enc = VehicleStateEncoder(db)
+    valid: dict[str, list[bytes]] = {n: [] for n in STATE_FRAMES}  # payloads, counter to set
+    bad_value: dict[str, list[bytes]] = {n: [] for n in STATE_FRAMES}
+    for _ in range(64):
+        st = dataclasses.replace(BASE, speed_mps=rng.uniform(0, 70), cabin_c=rng.uniform(-50, 90),
+                                 coolant_c=rng.uniform(-50, 160), soc=rng.uniform(0, 1),
+                                 position_m=rng.uniform(0, 5e7), tsp_c=rng.uniform(10, 35))
+        for m in enc.encode(st):  # values beyond a signal's range clipped to it: all valid
+            name = state_ids[m.arbitration_id]
+            valid[name].append(bytes(m.data))
+            vals = msgs[name].decode(m.data, decode_choices=False)
+            sig, spans = rng.choice(_out_of_range_spans(msgs[name]))
+            vals[sig] = rng.uniform(*rng.choice(spans))
+            bad_value[name].append(msgs[name].encode(vals, strict=False))
+    last_counter: dict[int, int] = {}  # per id: the counter of its last frame past the checksum
+
+    def frame(fid: int, data, **kw) -> can.Message:
+        kw.setdefault("dlc", len(data))
+        kw.setdefault("is_extended_id", False)
+        return can.Message(arbitration_id=fid, data=data, is_fd=len(data) > 8, **kw)
+
+    def random_frame() -> tuple[can.Message, str | None]:
+        ext = rng.random() < 0.1
+        fid = rng.randrange(1 << 29) if ext else rng.choice(ids + [rng.randrange(0x800)])
+        n = 8 if rng.random() < 0.5 else rng.randrange(65)
+        data = bytearray(rng.randbytes(n))
+        if n == 8 and not ext and rng.random() < 0.5:
+            data[7] = frame_checksum(fid, data)
+        error, remote = rng.random() < 0.03, rng.random() < 0.05
+        m = frame(fid, data, is_extended_id=ext, is_error_frame=error,
+                  is_remote_frame=remote and not error)
+        if error:
+            return m, "not_data"
+        if ext or fid not in state_ids:
+            return m, "unknown_id"
+        if remote:
+            return m, "not_data"
+        if n != 8:
+            return m, "dlc"
+        ref = _ref_crc8(bytes([fid & 0xFF, fid >> 8]) + bytes(data[:7]))
+        return m, "checksum" if ref != data[7] else None
+
+    def mutated(kind: str) -> tuple[can.Message, str | None, str]:
+        name = rng.choice(STATE_FRAMES)
+        fid = msgs[name].frame_id
+        if kind in ("stale_counter", "counter_jump") and fid not in last_counter:
+            kind = "valid"  # nothing to repeat yet
+        data = bytearray(rng.choice(bad_value[name] if kind == "out_of_range" else valid[name]))
+        step = {"stale_counter": 0, "counter_jump": rng.randrange(4, 16)}.get(kind, 1)
+        data[6] = (data[6] & 0x0F) | ((last_counter.get(fid, -1) + step) % 16) << 4
+        data[7] = frame_checksum(fid, data)
+        if kind == "bad_checksum":
+            bit = rng.randrange(64)  # a single-bit error, which a CRC-8 always catches
+            data[bit // 8] ^= 1 << (bit % 8)
+        elif kind == "wrong_dlc":
+            if rng.random() < 0.2:  # eight bytes, and a DLC that says otherwise
+                return frame(fid, data, dlc=rng.choice([k for k in range(16) if k != 8])), \
+                    "dlc", kind
+            n = rng.choice([k for k in range(65) if k != 8])
+            data = (data + bytearray(rng.randbytes(64)))[:n]
+        return frame(fid, data), FUZZ_KINDS[kind][1], kind
+
+    kinds = list(FUZZ_KINDS)
+    weights = [FUZZ_KINDS[k][0] for k in kinds]
+    expected: list[tuple[str, str | None]] = []
+    exceptions: list[str] = []
+    bus = QueueBus()
+    with tempfile.TemporaryDirectory(prefix="ecoheat-canfuzz-") as d:
+        log_path = Path(d) / "fuzz.blf"
+        dec = Recording(db)
+        dec.outcomes = []
+        link = CanStackLink(bus, log=CanLogWriter(log_path), decoder=dec, db=db, owns_bus=True)
+        t0 = time.perf_counter()
+        t = 0.0
+        try:
+            for i, kind in enumerate(rng.choices(kinds, weights, k=frames)):
+                msg, want, kind = (*random_frame(), kind) if kind == "random" else mutated(kind)
+                fid = msg.arbitration_id
+                if want in (None, "ok", "counter", "range") and fid in state_ids \
+                        and not msg.is_extended_id:
+                    last_counter[fid] = msg.data[6] >> 4  # where the decoder resyncs
+                expected.append((kind, want))
+                bus.send(msg)
+                if (i + 1) % per_poll == 0 or i + 1 == frames:
+                    t += 0.01  # 10 ms a poll: every state frame well within its timeout
+                    try:
+                        link.poll(t)
+                    except Exception as exc:  # the figure: must stay 0
+                        exceptions.append(f"{type(exc).__name__}: {exc}")
+            wall = time.perf_counter() - t0
+        finally:
+            link.close()
+        logged = read_can_log(log_path, strict=False)
+        log = {"frames": link.log.count, "errors": link.log.errors,
+               "read_back": len(logged.messages), "complete": logged.complete}
+    stats = dec.stats
+    by_kind: dict = {}
+    mismatches = abs(len(expected) - len(dec.outcomes))
+    for (kind, want), got in zip(expected, dec.outcomes):
+        by_kind.setdefault(kind, collections.Counter())[got] += 1
+        mismatches += not (got == want or (want is None and got in ("ok", "counter", "range")))
+    counted = stats.accepted + stats.unknown_id + sum(stats.dropped.values())
+    return {"frames": frames, "exceptions": len(exceptions), "exception_samples": exceptions[:3],
+            "fed": stats.fed, "received": link.link_stats.received, "accepted": stats.accepted,
+            "unknown_id": stats.unknown_id,
+            "dropped": {r: stats.dropped[r] for r in DROP_REASONS},
+            "adds_up": stats.fed == frames == counted == len(dec.outcomes),
+            "outcome_mismatches": mismatches, "by_kind": by_kind, "log": log,
+            "wall_s": round(wall, 2), "frames_per_s": round(frames / wall), "load": load()}
+
+
 def churn_figures(seconds: float) -> dict:
     from tests.test_hardening_churn import ADMIT_ALL, churn_benchmark
 
@@ -146,7 +329,8 @@ def main(argv=None) -> int:
         ap.error(f"unknown parts {sorted(bad)}" if bad else "--churn-seconds 5..600")
     res: dict = {"targets": TARGETS}
     for part in parts:
-        res[part] = {"kill": kill_figures, "can": can_figures, "v2i": v2i_figures,
+        res[part] = {"kill": kill_figures, "can": can_figures, "canfuzz": canfuzz_figures,
+                     "v2i": v2i_figures,
                      "churn": lambda: churn_figures(args.churn_seconds)}[part]()
         if not args.json:
             print(f"{part} (load {res[part].get('load', load())}):", flush=True)
@@ -165,6 +349,13 @@ def main(argv=None) -> int:
                   f"({r['ticks_after_timeout']} after the {res['can']['frame_timeout_ticks']}-tick"
                   f" frame timeout), tablet valid={r['tablet_valid']} {r['tablet_reasons']}, "
                   f"car's own HVAC back: {not r['car_override_at_end']}")
+    if "canfuzz" in res:
+        f = res["canfuzz"]
+        print(f"  CAN fuzz: {f['frames']} frames in {f['wall_s']} s, exceptions {f['exceptions']} "
+              f"(target 0); accepted {f['accepted']}, unknown id {f['unknown_id']}, dropped "
+              f"{f['dropped']}; counts add up to the frames sent: {f['adds_up']}; frames not "
+              f"counted under the reason they must get: {f['outcome_mismatches']}; drive log "
+              f"{f['log']['read_back']} frames read back, complete: {f['log']['complete']}")
     if "v2i" in res:
         v = res["v2i"]
         print(f"  V2I: sent {v['sent']}, received {v['received']}, dropped {v['dropped']}, "

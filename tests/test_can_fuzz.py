@@ -146,3 +146,20 @@ def test_fault_injection_exact_counts(ops):
         assert s.dropped[r] == expect[r], r
     if last_speed is not None:
         assert abs(dec.snapshot(0.001 * len(ops)).state.speed_mps - last_speed) <= 0.01
+
+
+def test_the_canfuzz_bench_counts_every_frame_under_the_reason_it_must_get():
+    """``scripts/bench_faults.py --only canfuzz`` (100,000 frames) at a small size: through the
+    stack's link, no exception, each frame's outcome the one it must get, the counts adding up."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "bench_faults.py"
+    spec = importlib.util.spec_from_file_location("bench_faults", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    r = bench.canfuzz_figures(frames=4000, seed=5)
+    assert r["exceptions"] == 0 and r["adds_up"] and r["outcome_mismatches"] == 0
+    assert set(r["by_kind"]) == set(bench.FUZZ_KINDS)
+    assert all(r["dropped"].values()) and r["accepted"] and r["unknown_id"]
+    assert r["log"]["read_back"] == 4000 and r["log"]["complete"]
