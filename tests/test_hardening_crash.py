@@ -10,6 +10,7 @@ from __future__ import annotations
 import gzip
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -230,3 +231,53 @@ def test_the_next_start_repairs_and_reports_what_a_crash_cut(tmp_path):
     assert rec[0]["can_log"]["repaired"] and "truncated" in rec[0]["can_log"]["error"]
     assert read_ticklog(old).complete and read_can_log(sidecar(old, ".asc")).complete
     assert not read_ticklog(fresh).complete
+
+
+@pytest.mark.parametrize("where", ["container_header", "container_data"])
+def test_the_next_start_repairs_a_blf_cut_mid_container(tmp_path, where):
+    """A BLF whose last container the disk got only part of (a power loss, a full disk: a kill
+    cannot cut the durable writer's one-write containers): cut in the container's 16-byte
+    header python-can's reader fails with ``struct.error``, cut in its data it reads what
+    decompresses and its header's size disagrees. The start-up recovery keeps the frames that
+    were read, in order, and rewrites a BLF that python-can's ``BLFReader`` reads whole."""
+    from ecoheat_server.app import recover_runs
+    from tests.test_server_ticklog import record
+
+    log = tmp_path / "crashed.jsonl.gz"
+    w = TickLogWriter(log, mode="sim", tick_hz=10.0, params={})
+    c = CanLogWriter(sidecar(log, ".blf"))
+    ends: list[tuple[int, int]] = []  # (file size, frames on disk) after each container written
+    for k in range(35):
+        w.tick(k, *record(k))
+        c.log(_frame(k), 0.1 * k)
+        if not ends or c.path.stat().st_size != ends[-1][0]:
+            ends.append((c.path.stat().st_size, c.flushed))
+    assert len(ends) >= 3
+    (start, before), (end, after) = ends[-2], ends[-1]  # the last container: [start, end)
+    cut_at = start + 12 if where == "container_header" else (start + end) // 2
+    on_disk = {p: p.read_bytes() for p in (log, c.path)}
+    w.close()
+    c.close()
+    for p, data in on_disk.items():
+        p.write_bytes(data[:cut_at] if p == c.path else data)
+        os.utime(p, (time.time() - 60.0,) * 2)
+    cut = read_can_log(c.path, strict=False)
+    assert not cut.complete
+    if where == "container_header":
+        assert "corrupt at frame" in cut.error and "error: unpack requires" in cut.error
+        with pytest.raises(struct.error):
+            list(can.BLFReader(str(c.path)))
+
+    rec = recover_runs(tmp_path)
+    assert len(rec) == 1 and rec[0]["tick_log"]["repaired"]
+    rep = rec[0]["can_log"]
+    assert rep["path"] == str(c.path) and rep["repaired"] and rep["error"] == cut.error
+    kept = rep["frames"]
+    assert (kept == before) if where == "container_header" else (before <= kept < after)
+    reader = can.BLFReader(str(c.path))  # python-can's own reader, on the repaired file
+    got = list(reader)
+    assert reader.object_count == len(got) == kept and reader.file_size == c.path.stat().st_size
+    assert [m.data[0] for m in got] == list(range(kept))  # the first frames, in order
+    assert [m.timestamp for m in got] == pytest.approx([0.1 * k for k in range(kept)])
+    assert read_can_log(c.path).complete
+    assert recover_runs(tmp_path) == []  # repaired once: the next start finds nothing to do
