@@ -33,6 +33,7 @@ SCHEMA = {"key": "string", "trip": "string", "status": "string", "wall_s": "doub
           "seed": "int64", "ambient_c": "double", "heating": "string", "driving": "string",
           "penetration": "double", "cold_start": "bool", "e_eq_mj": "double",
           "fuel_g": "double", "e_dahe_mj": "double", "distance_m": "double"}
+TIMING = ("wall_s",)  # the row fields that differ from run to run
 
 
 @pytest.mark.parametrize("text,needle", [
@@ -69,6 +70,7 @@ def test_a_failing_task_is_a_row_and_the_sweep_goes_on(tmp_path):
     assert all(x["status"] == "failed" and "negative speed" in x["error"] for x in r.rows)
 
 
+@pytest.mark.slow
 def test_a_rerun_skips_what_this_code_made_and_recomputes_after_a_code_change(tmp_path, monkeypatch):
     """Resuming trusts a row only if the code that made it is the code running now (every row
     carries the package's fingerprint): unchanged code skips it, changed code runs it again."""
@@ -95,8 +97,10 @@ def test_local_and_dask_give_the_same_rows_and_the_schema(tmp_path):
     a = run_sweep(g, tmp_path / "local", executor="local", workers=2, figures=False)
     b = run_sweep(g, tmp_path / "dask", executor="dask", workers=2, figures=False)
     assert a.failed == b.failed == 0 and a.ran == b.ran == 6
-    ka = {x["key"]: x["e_eq_mj"] for x in a.rows}
-    kb = {x["key"]: x["e_eq_mj"] for x in b.rows}
+    # whole rows, but for the task's own wall time (the one timing field; rows name no host)
+    ka = {x["key"]: {k: v for k, v in x.items() if k not in TIMING} for x in a.rows}
+    kb = {x["key"]: {k: v for k, v in x.items() if k not in TIMING} for x in b.rows}
+    assert set(a.rows[0]) - set(ka[a.rows[0]["key"]]) == set(TIMING)
     assert ka == kb
     table = pq.read_table(tmp_path / "local" / "results.parquet")
     types = {f.name: str(f.type) for f in table.schema}
@@ -137,6 +141,7 @@ def test_a_killed_sweep_resumes_with_every_task_exactly_once(tmp_path):
     assert len(keys) == len(set(keys)) == 12
 
 
+@pytest.mark.slow
 def test_cli_bad_grid_and_unreachable_scheduler_exit_2(tmp_path, capsys):
     from ecoheat_server.cli import main
 
@@ -149,3 +154,4 @@ def test_cli_bad_grid_and_unreachable_scheduler_exit_2(tmp_path, capsys):
     assert main(["sweep", str(good), "--out", str(tmp_path / "o"), "--executor", "dask",
                  "--scheduler", "tcp://127.0.0.1:9"]) == 2
     assert "tcp://127.0.0.1:9" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # checked before anything is written

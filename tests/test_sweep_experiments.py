@@ -167,6 +167,7 @@ def _grid_toml(paths) -> str:
             f'cold_start = [false]\n')
 
 
+@pytest.mark.slow
 def test_combined_on_profiles_is_the_same_through_experiment_and_sweep(tmp_path, capsys):
     """The combined experiment's grid on two short profiles: ``combined.run`` and ``ecoheat
     sweep`` on the same grid as TOML give the same result; its savings are those of the rows'
@@ -227,6 +228,7 @@ def test_combined_on_profiles_dask_gives_the_local_result(tmp_path):
     assert no_logs(a.result) == no_logs(b.result)
 
 
+@pytest.mark.slow
 def test_a_failed_case_fails_its_seed_and_a_rerun_retries_it(tmp_path):
     paths = _profiles(tmp_path)
     bad = tmp_path / "bad.csv"
@@ -248,7 +250,7 @@ def test_a_failed_case_fails_its_seed_and_a_rerun_retries_it(tmp_path):
 # ------------------------------------------------------------------ a worker that dies
 class _DyingSpec:
     """A spec whose record kills its worker process on seed 0's trip: once (a marker file), or
-    always."""
+    always; every death is a line of the marker (``deaths``)."""
 
     name = "dying"
 
@@ -260,7 +262,8 @@ class _DyingSpec:
 
         mark = Path(self.folder) / f"{task.key}.died"
         if task.get("seed") == 0 and (self.always or not mark.exists()):
-            mark.touch()
+            with mark.open("a") as f:
+                f.write("died\n")
             os._exit(3)  # the worker dies mid-task
         return {"e_eq_mj": run.summary["e_eq_mj"]}
 
@@ -271,9 +274,11 @@ class _DyingSpec:
         return {"ok": sorted(r["seed"] for r in rows if r["status"] == "ok"),
                 "failed": sorted(r["seed"] for r in rows if r["status"] != "ok")}
 
+    def deaths(self) -> int:
+        return sum(len(f.read_text().splitlines()) for f in Path(self.folder).glob("*.died"))
 
-@pytest.mark.parametrize("always", [False, True])
-def test_a_dying_worker_is_retried_once_then_recorded(tmp_path, always):
+
+def _dying_sweep(tmp_path, always: bool, **kw):
     import dataclasses
 
     trip = tmp_path / "short.csv"
@@ -281,15 +286,34 @@ def test_a_dying_worker_is_retried_once_then_recorded(tmp_path, always):
     write_profile(trip, p.t_s, p.v_mps)
     g = dataclasses.replace(parse_grid(f'[sweep]\ntrip = "file:{trip}"\n[axes]\nseed = [0, 1]\n'),
                             experiment="dying")
-    r = run_sweep(g, tmp_path / "out", workers=1, figures=False,
-                  experiment=_DyingSpec(str(tmp_path), always))
-    # seed 1's task shared the dead pool: it runs again, and it is fine
+    spec = _DyingSpec(str(tmp_path), always)
+    r = run_sweep(g, tmp_path / "out", figures=False, experiment=spec, **kw)
+    # one retry: seed 0's trip is tried twice when its worker dies every time, else once more
+    assert spec.deaths() == (2 if always else 1)
     if always:  # seed 0's worker died on the retry too: recorded, with the reason
         assert r.result == {"ok": [1], "failed": [0]}
         assert "its worker died, twice" in next(x["error"] for x in r.rows if x["seed"] == 0)
-    else:  # seed 0's first worker died; the retry in a fresh pool ran it
+    else:  # seed 0's first worker died; the retry ran it
         assert r.result == {"ok": [0, 1], "failed": []}
         assert all(math.isfinite(record_of(x)["e_eq_mj"]) for x in r.rows)
+    return r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("always", [False, True])
+def test_a_dying_worker_is_retried_once_then_recorded(tmp_path, always):
+    # seed 1's task shared the dead pool: it runs again (alone, in a fresh pool), and it is fine
+    _dying_sweep(tmp_path, always, workers=1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("always", [False, True])
+def test_a_dying_dask_worker_is_retried_once_then_recorded(tmp_path, always):
+    """The LocalCluster's scheduler allows one death per task (dask's default: three), and
+    dask's ``KilledWorker`` becomes a failed row with its reason."""
+    r = _dying_sweep(tmp_path, always, executor="dask", workers=2)
+    if always:
+        assert "KilledWorker" in next(x["error"] for x in r.rows if x["seed"] == 0)
 
 
 def test_eco_heating_grid_is_the_suite_and_the_flags_override_it():

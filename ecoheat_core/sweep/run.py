@@ -4,8 +4,15 @@ LocalCluster of processes, or an existing scheduler), results as Parquet, one ro
 - Each finished task writes ``OUT/rows/KEY.parquet`` at once (by rename: no half-written file), so
   a sweep killed at any point reruns only what is missing (and what failed); a corridor eco trip also writes the
   payload its dependents need (``OUT/payload/KEY.json``).
-- A failing task is a row with ``status = "failed"`` and its reason; the sweep goes on. On dask a
-  task whose worker died is retried once.
+- A failing task is a row with ``status = "failed"`` and its reason; the sweep goes on.
+- A task whose worker dies is retried once, then recorded as failed ("its worker died, twice").
+  ``local``: the pool is replaced and every task it held is retried alone in a pool of one.
+  ``dask``: the scheduler counts a death against every task the dead worker held (running, or
+  assigned to it and waiting); the LocalCluster's scheduler is started with
+  ``distributed.scheduler.allowed-failures = 1``, so a task's second such death is dask's
+  ``KilledWorker``, recorded as failed with its reason (and its dependents with it). An external
+  scheduler (``scheduler=``) applies its own ``allowed-failures`` (dask's default: 3, so four
+  attempts); start it with ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1`` for one retry.
 - At the end: ``OUT/results.parquet`` (every row), ``OUT/summary.json`` and ``summary.md`` (the
   savings against the grid's baseline, mean and 95 % CI over seeds), and figures (saving vs
   penetration and vs ambient) as 300 dpi PNG and SVG.
@@ -158,8 +165,7 @@ def _run_local(tasks: list[Task], job: _Job, workers: int, on_done) -> None:
                         continue
                     pools["alone"].shutdown(wait=False)
                     pools["alone"] = None
-                    res = {"row": _failed_row(t, f"its worker died, twice: {exc}"),
-                           "payload": None}
+                    res = {"row": _failed_row(t, _worker_died(2, str(exc))), "payload": None}
                 except Exception as exc:  # e.g. a result that does not pickle
                     res = {"row": _failed_row(t, f"{type(exc).__name__}: {exc}"), "payload": None}
                 finish(t, res)
@@ -180,52 +186,68 @@ def _run_local(tasks: list[Task], job: _Job, workers: int, on_done) -> None:
                     "payload": None})
 
 
-def _run_dask(tasks: list[Task], job: _Job, workers: int, scheduler: str | None, on_done,
-              timing: dict) -> None:
+# the LocalCluster's scheduler: a task whose worker dies is retried once (dask's default: 3 times)
+LOCAL_CLUSTER_CONFIG = {"distributed.scheduler.allowed-failures": 1}
+
+
+def _dask_client(scheduler: str | None, workers: int) -> tuple:
+    """``(client, cluster)``: a client of the scheduler at ``scheduler`` (``cluster`` None), or
+    of a new LocalCluster of ``workers`` processes, one thread each; ``SweepError`` when neither
+    can be had."""
     try:
-        from distributed import Client, LocalCluster, as_completed
+        import dask
+        from distributed import Client, LocalCluster
     except ImportError as exc:  # pragma: no cover - a dependency of the project
         raise SweepError(f"--executor dask needs dask.distributed: {exc}") from None
-    t0 = time.perf_counter()
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="3s"), None
+        except Exception as exc:
+            raise SweepError(f"cannot reach the dask scheduler at {scheduler}: "
+                             f"{type(exc).__name__}: {exc}") from None
     cluster = None
     try:
-        if scheduler:
-            try:
-                client = Client(scheduler, timeout="3s")
-            except (OSError, TimeoutError) as exc:
-                raise SweepError(f"cannot reach the dask scheduler at {scheduler}: {exc}") from None
-        else:
+        with dask.config.set(LOCAL_CLUSTER_CONFIG):  # read when the scheduler starts
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=40)
-            client = Client(cluster)
-    except SweepError:
-        raise
+        return Client(cluster), cluster
     except Exception as exc:
-        raise SweepError(f"cannot start the dask cluster: {type(exc).__name__}: {exc}") from None
-    timing["cluster_start_s"] = time.perf_counter() - t0
-    try:
-        futures, by_key = {}, {}
-        done = done_keys(job.out)
-        for t in tasks:  # dependencies come first in the list
-            if t.depends_on is not None and t.depends_on in by_key:
-                fut = client.submit(_run_dependent, job, t, by_key[t.depends_on], key=f"t-{t.key}",
-                                    retries=1, pure=False)
-            else:
-                payload = load_payload(job.out, t.depends_on) if t.depends_on in done else None
-                fut = client.submit(job, t, payload, key=f"t-{t.key}", retries=1, pure=False)
-            futures[fut] = t
-            by_key[t.key] = fut
-        for fut in as_completed(list(futures)):
-            t = futures[fut]
-            try:
-                res = fut.result()
-            except Exception as exc:  # retried once already
-                res = {"row": _failed_row(t, f"{type(exc).__name__}: {exc}"), "payload": None}
-            on_done(t, res)
-    finally:
-        client.close()
         if cluster is not None:
             cluster.close()
+        raise SweepError(f"cannot start the dask cluster: {type(exc).__name__}: {exc}") from None
+
+
+def _run_dask(tasks: list[Task], job: _Job, client, on_done) -> None:
+    from distributed import KilledWorker, as_completed
+
+    futures, by_key = {}, {}
+    done = done_keys(job.out)
+    for t in tasks:  # dependencies come first in the list
+        if t.depends_on is not None and t.depends_on in by_key:
+            fut = client.submit(_run_dependent, job, t, by_key[t.depends_on], key=f"t-{t.key}",
+                                retries=1, pure=False)
+        else:
+            payload = load_payload(job.out, t.depends_on) if t.depends_on in done else None
+            fut = client.submit(job, t, payload, key=f"t-{t.key}", retries=1, pure=False)
+        futures[fut] = t
+        by_key[t.key] = fut
+    for fut in as_completed(list(futures)):
+        t = futures[fut]
+        try:
+            res = fut.result()
+        except KilledWorker as exc:  # its worker (or its dependency's) died, once too often
+            why = _worker_died(exc.allowed_failures + 1, f"dask KilledWorker: {exc}")
+            if exc.task != fut.key:
+                why = f"dependency {t.depends_on} failed: {why}"
+            res = {"row": _failed_row(t, why), "payload": None}
+        except Exception as exc:  # retried once already
+            res = {"row": _failed_row(t, f"{type(exc).__name__}: {exc}"), "payload": None}
+        on_done(t, res)
+
+
+def _worker_died(times: int, detail: str) -> str:
+    """The reason of a task whose worker died ``times`` times (every executor's words)."""
+    return f"its worker died, {'twice' if times == 2 else f'{times} times'}: {detail}"
 
 
 def _run_dependent(job: _Job, task: Task, dep_result: dict) -> dict:
@@ -292,41 +314,46 @@ def run_sweep(grid: Grid, out: str | Path, *, executor: str = "local", scheduler
     if scheduler and executor != "dask":
         raise SweepError("--scheduler needs --executor dask")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "grid.json").write_text(json.dumps({"name": grid.name, "trip": grid.trip,
-                                               "axes": grid.axes, "baseline": grid.baseline,
-                                               "experiment": grid.experiment,
-                                               "depends_on": grid.depends_on},
-                                              indent=2) + "\n")
     all_tasks = grid.tasks()
     done = done_keys(out)
     todo = [t for t in all_tasks if t.key not in done]
     workers = max(1, workers or os.cpu_count() or 1)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(todo), desc=f"sweep {grid.name}", unit="trip")
-    counts = {"ran": 0, "failed": 0}
-
-    def on_done(t: Task, res: dict) -> None:
-        write_row(out, res["row"])
-        if res.get("payload") is not None:
-            save_payload(out, t.key, res["payload"])
-        counts["ran"] += 1
-        counts["failed"] += res["row"]["status"] != "ok"
-        if bar is not None:
-            bar.update(1)
-
     timing = {"cluster_start_s": 0.0}
     w0 = time.perf_counter()
-    if todo:
-        job = _Job(out=out, keep_logs=keep_logs, experiment=experiment)
-        if executor == "local":
-            _run_local(todo, job, workers, on_done)
-        else:
-            _run_dask(todo, job, workers, scheduler, on_done, timing)
-    wall = time.perf_counter() - w0
+    client = cluster = None
+    if todo and executor == "dask":  # before anything is written: an unreachable scheduler
+        client, cluster = _dask_client(scheduler, workers)
+        timing["cluster_start_s"] = time.perf_counter() - w0
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "grid.json").write_text(json.dumps(_grid_doc(grid), indent=2) + "\n")
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(todo), desc=f"sweep {grid.name}", unit="trip")
+        counts = {"ran": 0}
+
+        def on_done(t: Task, res: dict) -> None:
+            write_row(out, res["row"])
+            if res.get("payload") is not None:
+                save_payload(out, t.key, res["payload"])
+            counts["ran"] += 1
+            if bar is not None:
+                bar.update(1)
+
+        if todo:
+            job = _Job(out=out, keep_logs=keep_logs, experiment=experiment)
+            if client is None:
+                _run_local(todo, job, workers, on_done)
+            else:
+                _run_dask(todo, job, client, on_done)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    wall = time.perf_counter() - w0  # the cluster's start-up and shut-down included
     if bar is not None:
         bar.close()
     rows = read_rows(out)
@@ -348,6 +375,15 @@ def run_sweep(grid: Grid, out: str | Path, *, executor: str = "local", scheduler
     return SweepResult(out=out, rows=rows, ran=counts["ran"], skipped=len(all_tasks) - len(todo),
                        failed=sum(r["status"] != "ok" for r in rows), wall_s=wall, timing=timing,
                        summary=summary, result=result)
+
+
+def _grid_doc(grid: Grid) -> dict:
+    """The grid as run (``OUT/grid.json``); ``metrics`` only when the grid names some."""
+    doc = {"name": grid.name, "trip": grid.trip, "axes": grid.axes, "baseline": grid.baseline,
+           "experiment": grid.experiment, "depends_on": grid.depends_on}
+    if grid.metrics:
+        doc["metrics"] = list(grid.metrics)
+    return doc
 
 
 def run_experiment(grid: Grid, experiment, *, out_dir: str | Path | None = None,
