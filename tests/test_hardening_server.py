@@ -61,11 +61,13 @@ def test_limiter_is_a_token_bucket():
     assert sum(lim.take() for _ in range(10)) == 5
 
 
+@pytest.mark.slow
 def test_default_rate_and_burst_come_from_the_settings(client):
     lim = client.app.state.ws_limiter
     assert (lim.rate, lim.burst) == (20.0, 40.0)
 
 
+@pytest.mark.slow
 def test_a_connect_storm_is_refused_fast_and_a_healthy_tablet_keeps_its_frames(tmp_path):
     app = create_app(Settings(token=TOKEN, runs_dir=tmp_path))
     frozen = [0.0]  # the storm comes within one instant: only the burst gets in
@@ -94,6 +96,7 @@ def test_a_connect_storm_is_refused_fast_and_a_healthy_tablet_keeps_its_frames(t
             assert ws.receive_json()["type"] == "advisory"
 
 
+@pytest.mark.slow
 def test_the_client_cap_still_holds(tmp_path):
     settings = Overrides(Settings(token=TOKEN, runs_dir=tmp_path), max_clients=1)
     with TestClient(create_app(settings), base_url=BASE) as c, c.websocket_connect(WS_URL) as ws:
@@ -345,3 +348,43 @@ def test_a_connection_that_never_completes_a_request_is_closed(tmp_path, monkeyp
         except BlockingIOError:
             pass
         ws.close()
+
+
+# ------------------------------------------------------------------ the loop's process dies
+def _wait_status(client, done, timeout_s: float) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        r = client.get("/api/status")
+        assert r.status_code == 200, r.text
+        st = r.json()
+        if done(st["run"]) or time.monotonic() > deadline:
+            return st
+        time.sleep(0.1)
+
+
+@pytest.mark.slow
+def test_when_the_loops_process_dies_the_run_fails_and_the_server_answers(tmp_path):
+    """``LoopWorker``: the tick loop's process killed (SIGKILL, as the OOM killer would) fails
+    the run in ``/api/status`` with the exit code; the server keeps answering, and the next
+    start spawns a new process that runs."""
+    import os
+    import signal
+
+    app = create_app(Settings(token=TOKEN, runs_dir=tmp_path), isolate=True)
+    running = lambda run: run.get("state") == "running" and run.get("ticks", 0) > 0  # noqa: E731
+    with TestClient(app, base_url=BASE) as client:
+        st = _wait_status(client, running, 120.0)  # spawn, imports, warm-up on a loaded box
+        assert running(st["run"]), st["run"]
+        worker = app.state.session._worker
+        old_pid = worker.proc.pid
+        os.kill(old_pid, signal.SIGKILL)
+        st = _wait_status(client, lambda run: run.get("state") == "failed", 20.0)
+        assert st["run"]["state"] == "failed"
+        assert st["run"]["error"] == "the tick loop's process died (exit code -9)"
+        for path in ("/api/health", "/api/status", "/"):
+            assert client.get(path).status_code == 200, path
+        r = client.post("/api/session", json={"action": "start"}, headers=AUTH)
+        assert r.status_code == 200, r.text
+        st = _wait_status(client, running, 120.0)
+        assert running(st["run"]), st["run"]
+        assert app.state.session._worker.proc.pid != old_pid
