@@ -1,6 +1,7 @@
 """The driver's one instruction (ecoheat_server.advice): plan_instruction against hand-computed
-plans, the 2 s hold of InstructionFilter, and a whole simulated drive whose every frame's
-instruction agrees with plan_instruction of that frame's own preview (allowing the hold)."""
+plans, the 2 s hold of InstructionFilter (a stop included), and a whole simulated drive whose
+every frame's instruction agrees with that frame's preview's next 10 s, read off the preview
+here (not by plan_instruction), allowing the 2 s hold."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import math
 
 import pytest
 
-from ecoheat_server.advice import HOLD_S, Instruction, InstructionFilter, plan_instruction
+from ecoheat_server.advice import (BAND_MPS, HOLD_S, LOOKAHEAD_S, STOPPED_MPS, Instruction,
+                                   InstructionFilter, plan_instruction)
 
 
 def plan(vs, t0=0.0):
@@ -87,14 +89,32 @@ def test_filter_shows_a_new_kind_only_after_two_seconds():
     assert f.update(7.6, Instruction("slow_down", target_mps=4.0)).target_mps == 4.0
 
 
-def test_filter_shows_a_stop_at_once_and_resets():
+def test_filter_holds_a_stop_two_seconds_like_any_kind_and_resets():
     f = InstructionFilter()
-    f.update(0.0, Instruction("hold", target_mps=10.0))
+    hold = Instruction("hold", target_mps=10.0)
     stop = Instruction("stop", distance_m=40.0)
-    assert f.update(0.1, stop) == stop
+    f.update(0.0, hold)
+    for k in range(1, 20):  # 10 Hz: the stop asked from t = 0.1 s, not shown before t = 2.1 s
+        assert f.update(0.1 * k, stop) == hold, 0.1 * k
+    assert f.update(0.1 + HOLD_S, Instruction("stop", distance_m=20.0)) == \
+        Instruction("stop", distance_m=20.0)
     f.reset()
     assert f.shown is None
     assert f.update(0.0, Instruction("wait")).kind == "wait"
+
+
+def test_a_stop_blip_in_the_plan_never_shows():
+    """A replan's one-tick stop (the issue's "prepare to stop" for 1 s while the car crossed a
+    green), and stops of up to 1.9 s, never reach the driver."""
+    for blip_ticks in (1, 5, 10, 19):
+        f = InstructionFilter()
+        shown = []
+        for k in range(100):  # 10 s at 10 Hz, the stop from tick 30
+            t = round(0.1 * k, 1)
+            planned = Instruction("stop", distance_m=30.0) if 30 <= k < 30 + blip_ticks else \
+                Instruction("hold", target_mps=12.0)
+            shown.append(f.update(t, planned).kind)
+        assert set(shown) == {"hold"}, (blip_ticks, shown)
 
 
 # ---------------------------------------------------------------- a whole drive
@@ -118,37 +138,77 @@ class _Frames:
 
 @pytest.fixture(scope="module")
 def drive_frames():
+    """Every frame of a whole simulated corridor drive (eco driving, seed 2: it slows down and
+    stands at a red light, at I1 and I4)."""
     from ecoheat_core.loop.params import RunParams
     from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
 
-    params = RunParams(scenario="corridor", driving="eco", heating="constant", ambient_c=-5.0)
+    params = RunParams(scenario="corridor", driving="eco", heating="constant", ambient_c=-5.0,
+                       seed=2)
     stack, scen = make_stack(params)
     sink = _Frames()
-    TickLoop(params=params, stack=stack, source=make_sim_source(params, scen, end_s=150.0),
-             sinks=(sink,)).run()
+    TickLoop(params=params, stack=stack, source=make_sim_source(params, scen), sinks=(sink,)).run()
     return sink.frames
 
 
-def test_every_frame_instruction_agrees_with_its_own_preview(drive_frames):
+def preview_asks(f) -> dict:
+    """What the frame's preview asks for in its next 10 s, read off its points (1 s apart, the
+    first at now; straight lines between them): the kind, and the target (the preview's speed
+    at +10 s; the advised speed for a hold) or the distance to the standstill (the area under
+    the preview up to where it first falls to rest, found on the line through the two points
+    around it)."""
+    pts = [(p["t_s"] - f["t_s"], p["v_mps"]) for p in f["preview"]]
+    v_now = f["speed_mps"]
+    if not f["preview_valid"] or v_now is None or len(pts) <= LOOKAHEAD_S:
+        return {"kind": "none"}
+    assert all(abs(dt - i) < 1e-6 for i, (dt, _) in enumerate(pts)), pts[:12]
+    vs = [v for _, v in pts[:int(LOOKAHEAD_S) + 1]]
+    v10 = vs[-1]
+    moving = v_now > STOPPED_MPS or vs[0] > STOPPED_MPS
+    if moving:
+        area = 0.0
+        for i in range(len(vs) - 1):
+            a, b = vs[i], vs[i + 1]
+            if b <= STOPPED_MPS:  # rests inside this second: at the crossing of STOPPED_MPS
+                x = (a - STOPPED_MPS) / (a - b) if a > b else 0.0
+                return {"kind": "stop", "distance_m": area + x * (a + STOPPED_MPS) / 2}
+            area += (a + b) / 2
+        if v10 > v_now + BAND_MPS:
+            return {"kind": "speed_up", "target_mps": v10}
+        if v10 < v_now - BAND_MPS:
+            return {"kind": "slow_down", "target_mps": v10}
+        return {"kind": "hold", "target_mps": f["advised_mps"]}
+    return {"kind": "wait"} if v10 <= STOPPED_MPS else {"kind": "speed_up", "target_mps": v10}
+
+
+@pytest.mark.slow
+def test_every_frame_instruction_agrees_with_the_preview_next_ten_seconds(drive_frames):
     frames = drive_frames
-    assert len(frames) > 500
-    streak_kind, streak_since = None, None
-    shown_prev = None
-    kinds_seen = set()
+    assert frames[-1]["t_s"] > 300 and len(frames) > 3000  # the whole drive, not its start
+    streak_kind, streak_since, shown_prev = None, None, None
+    kinds_seen, lag_max, changes = set(), 0.0, 0
     for f in frames:
-        raw = plan_instruction(f["t_s"], f["speed_mps"] if f["speed_mps"] is not None else math.nan,
-                               [(p["t_s"], p["v_mps"]) for p in f["preview"]], f["preview_valid"])
-        if raw.kind != streak_kind:
-            streak_kind, streak_since = raw.kind, f["t_s"]
+        want = preview_asks(f)
+        if want["kind"] != streak_kind:
+            streak_kind, streak_since = want["kind"], f["t_s"]
         shown = f["instruction"]
-        kinds_seen.add(shown["kind"])
         assert set(shown) == {"kind", "target_mps", "distance_m"}
-        if shown["kind"] == raw.kind:
-            assert shown == raw.as_dict(), (f["t_s"], shown, raw)  # numbers follow the plan
-        else:
-            # the plan's new kind has not yet held 2 s; a stop is never held back
-            assert raw.kind != "stop", (f["t_s"], shown, raw)
-            assert f["t_s"] - streak_since < HOLD_S - 1e-6, (f["t_s"], shown, raw, streak_since)
-            assert shown["kind"] == shown_prev, (f["t_s"], shown, shown_prev)  # the previous stays
+        kinds_seen.add(shown["kind"])
+        where = (f["t_s"], shown, want)
+        if shown_prev is not None and shown["kind"] != shown_prev:  # a change, a stop included,
+            changes += 1  # only once the preview has asked for the new kind for 2 s
+            assert f["t_s"] - streak_since >= HOLD_S - 1e-6, (where, streak_since)
+        if shown["kind"] == want["kind"]:  # the numbers follow the preview
+            if "target_mps" in want:
+                assert shown["target_mps"] == pytest.approx(want["target_mps"], abs=0.011), where
+            if "distance_m" in want:
+                # the 0.5 s integration step of the product may stop up to half a second late
+                assert shown["distance_m"] == pytest.approx(want["distance_m"], abs=0.2), where
+        else:  # the preview's new kind has not yet held 2 s (a stop included): the previous stays
+            lag = f["t_s"] - streak_since
+            assert lag < HOLD_S - 1e-6, (where, streak_since)
+            assert shown["kind"] == shown_prev, (where, shown_prev)
+            lag_max = max(lag_max, lag)
         shown_prev = shown["kind"]
-    assert {"speed_up"} <= kinds_seen, kinds_seen
+    assert {"slow_down", "stop", "speed_up", "hold"} <= kinds_seen, kinds_seen
+    assert lag_max > 0.5 and changes > 10, (lag_max, changes)  # the hold was exercised

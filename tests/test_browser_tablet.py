@@ -6,11 +6,15 @@ with every control on screen and tappable, the instruction as the largest text o
 an mph / km/h toggle and night mode from prefers-color-scheme. Screenshots: artifacts/browser/ and
 artifacts/tablet-<viewport>.png; at every viewport, during a slow-down and during a stop at a red
 light: artifacts/tablet-<viewport>-slow-down.png and -stop.png (real frames of the server's
-simulated corridor drive, picked at those moments and fed to the page over its websocket)."""
+simulated corridor drive, picked at those moments and fed to the page over its websocket). There,
+the countdowns are checked against the frame shown (a red lamp's is the time to its green; the
+planner's window is a "pass" window, never called green), the comfort index against the frame's,
+and frames with the car's data missing (CAN silent, bad frames) say so in words."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
@@ -209,10 +213,57 @@ def layout_report(page) -> dict:
 
 
 def countdowns_true(page) -> None:
-    texts = page.evaluate("[...document.querySelectorAll('#siglist li')].map(li => li.innerText)")
-    for t in texts:
+    """Against the frame the page shows (read in the same task as its text): every lamp's
+    countdown is its signal's own time to change (a red lamp's: the time to its green), rounded
+    up, or "…" when the change is due; never "0 s" or "-0". The planner's window is labelled a
+    pass window, never "green" (it is not the signal's green), and opens no earlier than a red or
+    yellow lamp changes."""
+    shown = page.evaluate("""() => ({now: frame.t_s, signals: frame.signals || [],
+        rows: [...document.querySelectorAll('#siglist li.sig')].map(li => ({id: li.dataset.id,
+            lamp: li.querySelector('.lamp').className.split(' '),
+            countdown: li.querySelector('.countdown').innerText.trim(), text: li.innerText}))})""")
+    texts = [r["text"] for r in shown["rows"]]
+    assert len(shown["rows"]) == len(shown["signals"]), shown
+    for r, s in zip(shown["rows"], shown["signals"]):
+        t, ttc = r["text"], s["time_to_change_s"]
         assert "-0" not in t and not re.search(r"(^|\s)0 s", t), texts
         assert not re.search(r"-\d", t), texts  # no negative times or windows
+        assert r["id"] == s["id"] and s["state"] in r["lamp"], (r, s)
+        assert r["countdown"] == ("--" if ttc is None else f"{math.ceil(ttc)} s" if ttc > 0
+                                  else "…"), (r, s)
+        assert "green" not in t.lower(), (r, s)  # the lamp says green; no text does
+        w, now = s["green_window"], shown["now"]
+        m = re.search(r"pass (now|\d+)–(\d+) s", t)
+        if w is None:
+            assert "pass" not in t, (r, s)
+            continue
+        a = w["start_s"] - now
+        if s["state"] != "green" and ttc is not None and ttc > 0:
+            a = max(a, ttc)  # passing starts no earlier than the signal's green
+        b = math.floor(w["end_s"] - now)
+        if b <= 0 or math.ceil(a) >= b:
+            assert m is None, (r, s)  # ended
+            continue
+        assert m, (r, s)
+        start = "now" if a <= 0 else str(math.ceil(a))
+        assert m.group(1) == start and int(m.group(2)) == b, (r, s)
+        if s["state"] == "red" and ttc is not None:
+            assert m.group(1) != "now" and int(m.group(1)) >= math.ceil(ttc), (r, s)
+
+
+def comfort_shown(page) -> None:
+    """The HVAC panel's comfort index (#comfort) shows the frame's PMV (with its word) and PPD."""
+    c, text = page.evaluate("[frame.comfort, document.getElementById('comfort').innerText]")
+    if c["pmv"] is None:
+        assert text == ("…" if c["status"] == "loading" else "--"), (c, text)
+        return
+    m = re.fullmatch(r"([a-z ]+) ([+-]?\d+\.\d) · (\d+) %", text)
+    assert m, (c, text)
+    words = [(-2.5, "cold"), (-1.5, "cool"), (-0.5, "slightly cool"), (0.5 - 1e-9, "neutral"),
+             (1.5 - 1e-9, "slightly warm"), (2.5 - 1e-9, "warm"), (math.inf, "hot")]
+    assert m.group(1) == next(w for top, w in words if c["pmv"] <= top), (c, text)
+    assert abs(float(m.group(2)) - c["pmv"]) <= 0.05 + 1e-9, (c, text)
+    assert abs(int(m.group(3)) - c["ppd"]) <= 0.5 + 1e-9, (c, text)
 
 
 def test_layout_at_phone_tablet_and_car_viewports(fast_server):
@@ -411,7 +462,97 @@ def test_slow_down_and_stop_at_every_viewport(fast_server, drive_frames):
                         assert speed == "0", (name, speed)
                         assert "red" in lamp.split(), (name, lamp)
                     countdowns_true(page)
+                    comfort_shown(page)
+                    assert not page.locator("#cardata").is_visible()  # the car's data is good
                 ctx.close()
+        finally:
+            browser.close()
+    assert errors == []
+    assert frames[moments["stop"]]["comfort"]["pmv"] is not None  # a value was compared
+
+
+# ---------------------------------------------------------------- car data missing
+class _CanFault:
+    """A source whose car data goes bad between ``from_s`` and ``to_s``: ``silent`` holds the
+    last state received (CAN silence: it ages), ``bad`` flags it invalid (bad frames)."""
+
+    def __init__(self, source, kind: str, from_s: float, to_s: float):
+        self.source, self.kind, self.from_s, self.to_s = source, kind, from_s, to_s
+        self.held = None
+
+    def read(self, k, t, last):
+        import dataclasses
+
+        inp = self.source.read(k, t, last)
+        if inp is None or not self.from_s <= inp.t_s < self.to_s:
+            return inp
+        if self.kind == "bad":
+            return dataclasses.replace(inp, vehicle=dataclasses.replace(inp.vehicle, valid=False))
+        self.held = self.held or inp.vehicle
+        return dataclasses.replace(inp, vehicle=self.held)
+
+    def apply(self, out, t_s):
+        self.source.apply(out, t_s)
+
+
+def _faulty_car_frames(kind: str) -> list[dict]:
+    from ecoheat_core.loop.params import RunParams
+    from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
+
+    params = RunParams(scenario="default", heating="eco", ambient_c=-5.0)
+    stack, scen = make_stack(params)
+    sink = _FrameSink()
+    TickLoop(params=params, stack=stack, sinks=(sink,),
+             source=_CanFault(make_sim_source(params, scen, end_s=20.0), kind, 10.0, 15.0)).run()
+    return sink.frames
+
+
+def test_missing_car_data_is_said_in_words(fast_server):
+    """Frames of a run whose CAN goes silent (the car's state ages) or brings bad frames (the
+    state flagged invalid), as the product builds them: the page says "car data missing: <the
+    frame's reason>" in a visible line, not only in the badge's tooltip; it goes once the data
+    is back."""
+    from playwright.sync_api import sync_playwright
+
+    cases = {}
+    for kind in ("silent", "bad"):
+        frames = _faulty_car_frames(kind)
+        bad = [f for f in frames if 12.0 <= f["t_s"] <= 14.0]
+        assert bad and all(not f["valid"] and f["reasons"] for f in bad), bad[:1]
+        cases[kind] = (bad[-1], frames[-1])  # in the fault, and 5 s after it
+    assert cases["silent"][0]["reasons"][0].startswith("vehicle state stale")
+    assert cases["bad"][0]["reasons"][0] == "vehicle state flagged invalid"
+    errors: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        try:
+            for name in ("phone-portrait", "tablet-landscape"):
+                w, h = VIEWPORTS[name]
+                page = browser.new_page(viewport={"width": w, "height": h})
+                page.on("pageerror", lambda e: errors.append(str(e)))
+                routes = []
+                page.route_web_socket(re.compile(r".*/ws/advisory$"), routes.append)
+                page.goto(fast_server + "/", wait_until="domcontentloaded")
+                page.wait_for_selector('body[data-connected="1"]', timeout=10000)
+                for kind, (bad, after) in cases.items():
+                    routes[-1].send(json.dumps(bad))
+                    page.wait_for_function(f"document.body.dataset.seq === '{bad['seq']}'")
+                    line = page.locator("#cardata")
+                    assert line.is_visible(), (name, kind)
+                    # the tick's own reason (the last; an earlier one may be the last replan's)
+                    assert line.inner_text() == "car data missing: " + bad["reasons"][-1], \
+                        (name, kind, line.inner_text(), bad["reasons"])
+                    assert page.locator("#invalid").is_visible()
+                    assert page.inner_text("#instruction") == "drive normally"
+                    rep = layout_report(page)
+                    assert rep["scrollWidth"] <= rep["innerWidth"], (name, rep)
+                    assert rep["insFont"] == max(f for _, f in rep["fonts"]), (name, rep["fonts"])
+                    comfort_shown(page)
+                    page.screenshot(path=str(ARTIFACTS / f"tablet-{name}-car-data-{kind}.png"))
+                    routes[-1].send(json.dumps(after))
+                    page.wait_for_function(f"document.body.dataset.seq === '{after['seq']}'")
+                    assert after["valid"] and not line.is_visible(), (name, kind, after["reasons"])
+                page.close()
         finally:
             browser.close()
     assert errors == []

@@ -13,6 +13,7 @@ with warnings.catch_warnings():
 
 from ecoheat_core.loop.params import RunParams
 from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
+from ecoheat_server.advice import InstructionFilter
 from ecoheat_server.app import create_app
 from ecoheat_server.runtime import build_frame
 from ecoheat_server.settings import Settings
@@ -39,32 +40,64 @@ def test_status_models_describe_every_field(client):
 
 
 class _Frames:
+    """Every 5th tick's frame as the server builds it (with the run's instruction hold)."""
+
     def __init__(self):
-        self.frames, self.seq = [], 0
+        self.frames, self.seq, self.filter = [], 0, InstructionFilter()
 
     def tick(self, k, inp, out, extra):
         if k % 5 == 0:
             self.seq += 1
             self.frames.append(build_frame(seq=self.seq, mode="sim", inp=inp, out=out,
-                                           extra=extra, tick_unix_s=0.0))
+                                           extra=extra, tick_unix_s=0.0,
+                                           instruction_filter=self.filter))
 
     def close(self, reason):
         pass
 
 
+def _run_frames(params: RunParams, end_s: float) -> list[dict]:
+    stack, scen = make_stack(params)
+    sink = _Frames()
+    TickLoop(params=params, stack=stack, source=make_sim_source(params, scen, end_s=end_s),
+             sinks=(sink,)).run()
+    return sink.frames
+
+
+def _assert_valid(v: jsonschema.Draft202012Validator, frames: list[dict]) -> None:
+    for f in frames:
+        errors = sorted(v.iter_errors(f), key=str)
+        assert not errors, (f["t_s"], errors[0])
+
+
 def test_real_frames_validate_against_the_served_schema(client):
     schema = client.get("/api/schema/frame.json").json()
     jsonschema.Draft202012Validator.check_schema(schema)
-    params = RunParams(scenario="default", heating="eco", ambient_c=-8.0)
-    stack, scen = make_stack(params)
-    sink = _Frames()
-    TickLoop(params=params, stack=stack, source=make_sim_source(params, scen, end_s=30.0),
-             sinks=(sink,)).run()
-    assert len(sink.frames) > 50
+    frames = _run_frames(RunParams(scenario="default", heating="eco", ambient_c=-8.0), 30.0)
+    assert len(frames) > 50
     v = jsonschema.Draft202012Validator(schema)
-    for f in sink.frames:
-        errors = sorted(v.iter_errors(f), key=str)
-        assert not errors, errors[0]
-    bad = dict(sink.frames[-1], speed_mps="fast")
+    _assert_valid(v, frames)
+    bad = dict(frames[-1], speed_mps="fast")
     assert list(v.iter_errors(bad))  # the schema can fail
-    assert list(v.iter_errors({k: x for k, x in sink.frames[-1].items() if k != "hvac"}))
+    assert list(v.iter_errors({k: x for k, x in frames[-1].items() if k != "hvac"}))
+
+
+@pytest.mark.slow
+def test_corridor_frames_with_signals_and_windows_validate(client):
+    """Frames of the signalized corridor (SUMO, the EAD planner: the drive the tablet's browser
+    tests use), with signals ahead, their phases and the planner's windows."""
+    v = jsonschema.Draft202012Validator(client.get("/api/schema/frame.json").json())
+    frames = _run_frames(RunParams(scenario="corridor", driving="eco", heating="eco",
+                                   ambient_c=-5.0, seed=2), 60.0)
+    assert len(frames) > 100
+    sigs = [s for f in frames for s in f["signals"]]
+    assert sigs and all(f["signals"] for f in frames[5:]), [f["signals"] for f in frames[:8]]
+    assert {s["state"] for s in sigs} >= {"green", "red"}
+    assert any(s["green_window"] is not None for s in sigs)
+    assert {f["instruction"]["kind"] for f in frames} >= {"speed_up"}
+    _assert_valid(v, frames)
+    f = next(f for f in frames if any(s["green_window"] for s in f["signals"]))
+    s = next(s for s in f["signals"] if s["green_window"])
+    for broken in ({**s, "state": "amber"}, {**s, "green_window": {"start_s": "soon", "end_s": 1}},
+                   {k: x for k, x in s.items() if k != "time_to_change_s"}):
+        assert list(v.iter_errors({**f, "signals": [broken]})), broken  # the signal part can fail

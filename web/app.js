@@ -76,11 +76,23 @@ function render() {
   ins.dataset.kind = kind;
   $("invalid").hidden = !!f.valid;
   $("invalid").title = (f.reasons || []).join("; ");
+  const car = carDataReasons(f);
+  $("cardata").hidden = !car.length;
+  $("cardata").textContent = car.length ? "car data missing: " + car[car.length - 1] : "";
   $("mode").textContent = f.mode;
   $("clock").textContent = "t " + fmt(f.t_s, 1) + " s";
   renderSignals(f.signals || []);
   renderHvac(f);
   draw();
+}
+
+// the reasons that are about the car's own data (CAN silent or stale, bad frames: the stack's
+// vehicle check, ecoheat_core.stack.check_vehicle), said in words on the page: the last one is
+// the tick's own (an earlier one may be the last replan's, with an older age)
+const CAR_DATA = /^(vehicle state|negative speed)/;
+function carDataReasons(f) {
+  if (f.valid) return [];
+  return (f.reasons || []).filter((r) => typeof r === "string" && CAR_DATA.test(r));
 }
 
 // the one instruction: "speed up to 40 mph", "hold 35", "slow to 25 mph", "stop in 750 ft", "wait"
@@ -97,13 +109,17 @@ function instructionText(ins, valid) {
   }
 }
 
-// countdowns are always true: a phase change that is due shows "…" (never "0 s" or "-0");
-// a green window is relative to now, starts no earlier than the current red/yellow ends, and is
+// countdowns are always true: the lamp's countdown is the signal's own (a red lamp's: the time to
+// its green); a phase change that is due shows "…" (never "0 s" or "-0"). The planner's window
+// (green_window: when the car can pass, after the queue ahead has cleared) is not the signal's
+// green and is labelled "pass": relative to now, no earlier than the current red/yellow ends,
 // hidden once it has ended
 function countdownText(ttc) {
   if (ttc == null || !isFinite(ttc)) return "--";
   return ttc > 0 ? Math.ceil(ttc) + " s" : "…";
 }
+
+const NEXT_PHASE = { red: "green", green: "yellow", yellow: "red" };
 
 function windowText(s, now) {
   const w = s.green_window;
@@ -113,7 +129,7 @@ function windowText(s, now) {
   if (s.state !== "green" && s.time_to_change_s != null && s.time_to_change_s > 0)
     a = Math.max(a, s.time_to_change_s);
   if (b <= 0 || Math.ceil(a) >= b) return ""; // ended (or nothing left of it)
-  return a <= 0 ? " · green now–" + b + " s" : " · green " + Math.ceil(a) + "–" + b + " s";
+  return a <= 0 ? " · pass now–" + b + " s" : " · pass " + Math.ceil(a) + "–" + b + " s";
 }
 
 function renderSignals(sigs) {
@@ -128,6 +144,7 @@ function renderSignals(sigs) {
     const lamp = document.createElement("span"); lamp.className = "lamp " + s.state;
     const cd = document.createElement("span"); cd.className = "countdown";
     cd.textContent = countdownText(s.time_to_change_s);
+    cd.title = (NEXT_PHASE[s.state] || "change") + " in " + cd.textContent;
     const info = document.createElement("span"); info.className = "siginfo";
     info.textContent = dist(s.distance_m) + windowText(s, frame.t_s);
     li.append(lamp, cd, info); ul.append(li);

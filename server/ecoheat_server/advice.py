@@ -10,8 +10,10 @@ Kinds (targets in SI; the page converts to mph / km/h and ft / m):
 
 No flicker: a new instruction is shown only once the plan has asked for it for ``HOLD_S``
 (data time) without a break; until then the previous one stays. So the display lags the plan by
-at most ``HOLD_S``. A stop that the plan brings forward is shown at once, since waiting could
-leave too little distance.
+at most ``HOLD_S``. This holds for every kind, a stop included: a stop the plan asks for for
+less than ``HOLD_S`` (a blip of a replan) is never shown, and a real one appears ``HOLD_S`` after
+the plan first asked for it, with at least ``LOOKAHEAD_S - HOLD_S`` of the plan's look-ahead
+left (the advised speed and the chart follow the plan without a hold).
 """
 
 from __future__ import annotations
@@ -77,8 +79,8 @@ def plan_instruction(t_s: float, speed_mps: float, preview, valid: bool = True) 
 
 
 class InstructionFilter:
-    """The shown instruction: a new kind appears after it held ``HOLD_S`` in the plan (a stop at
-    once); the shown instruction's numbers follow the plan while its kind stays."""
+    """The shown instruction: a new kind appears after it held ``HOLD_S`` in the plan (every
+    kind, a stop too); the shown instruction's numbers follow the plan while its kind stays."""
 
     def __init__(self, hold_s: float = HOLD_S) -> None:
         self.hold_s = hold_s
@@ -93,10 +95,7 @@ class InstructionFilter:
         if self.shown is None or planned.kind == self.shown.kind:
             self.shown, self._cand, self._cand_since = planned, None, None
             return planned
-        if planned.kind == "stop":  # never late for a stop
-            self.shown, self._cand, self._cand_since = planned, None, None
-            return planned
-        if planned.kind != self._cand:
+        if planned.kind != self._cand or t_s < self._cand_since:  # (time going back: anew)
             self._cand, self._cand_since = planned.kind, t_s
         if t_s - self._cand_since >= self.hold_s - 1e-9:
             self.shown, self._cand, self._cand_since = planned, None, None

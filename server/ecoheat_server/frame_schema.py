@@ -31,12 +31,13 @@ class SignalAhead(_M):
     state: Literal["green", "yellow", "red"] = Field(description="phase of the ego movement")
     time_to_change_s: Num = Field(description="seconds until the phase changes")
     strategy: str | None = Field(description="the planner's strategy for this intersection")
-    green_window: GreenWindow | None = Field(description="when the planner can pass")
+    green_window: GreenWindow | None = Field(
+        description="when the planner can pass (after the queue ahead; not the signal's green)")
 
 
 class Instruction(_M):
     kind: Literal["stop", "wait", "speed_up", "slow_down", "hold", "none"] = Field(
-        description="the one instruction shown to the driver (advice.py; 2 s hold, a stop at once)")
+        description="the one instruction shown to the driver (advice.py; 2 s hold, a stop too)")
     target_mps: Num = Field(description="speed to reach (speed_up / slow_down) or keep (hold), m/s")
     distance_m: Num = Field(description="stop: distance to where the plan stands still, m")
 
