@@ -44,11 +44,41 @@ TIMING = ("wall_s",)  # the row fields that differ from run to run
     ("[axes]\nseed = [0]\nseed = [1]\n", "line 3"),
     ("[axes]\nheating = [\"warm\"]\n", ":2: heating = 'warm': unknown heating mode"),
     ("[sweep]\ntrip = \"moon\"\n[axes]\nseed = [0]\n", ":2: trip 'moon'"),
+    ("[axes]\nseed = { start = 0, stop = 4, step = 0 }\n", ":2: seed: range step = 0"),
+    ("[axes]\nseed = { start = 0, stop = 2.5 }\n", ":2: seed: range stop = 2.5: an integer"),
+    ("[axes]\nseed = { start = \"a\", stop = 2 }\n", ":2: seed: range start = 'a': an integer"),
+    ("[axes]\nseed = { start = 0, stop = 4, step = 1.5 }\n", ":2: seed: range step = 1.5"),
+    ("[axes]\nseed = { start = 0, stop = true }\n", ":2: seed: range stop = True"),
+    ("[sweep]\ntrip = \"file:missing.csv\"\n[axes]\nseed = [0]\n",
+     ":2: trip 'file:missing.csv': no such file"),
+    ("[sweep]\ntrip = \"profile:moon\"\n[axes]\nseed = [0]\n",
+     ":2: trip 'profile:moon': unknown built-in profile"),
+    ("[axes]\nseed = [0]\ncases = [{ trip = \"profile:moon\" }]\n", ":3: trip 'profile:moon'"),
+    ("[sweep]\nname = \"m\"\nmetrics = [\"e_eq_mj\", \"joy\"]\n[axes]\nseed = [0]\n",
+     ":3: metric 'joy' unknown"),
+    ("[sweep]\nmetrics = \"e_eq_mj\"\n[axes]\nseed = [0]\n", ":2: metrics is a list"),
+    ("[sweep]\nmetrics = [\"fuel_g\", \"fuel_g\"]\n[axes]\nseed = [0]\n", ":2: metrics repeats"),
 ])
 def test_bad_grids_name_the_line(text, needle):
     with pytest.raises(GridError) as e:
         parse_grid(text, path=Path("g.toml"))
     assert needle in str(e.value)
+
+
+def test_good_ranges_trip_sources_and_metrics_parse(tmp_path):
+    g = parse_grid("[axes]\nseed = { start = 6, stop = 0, step = -3 }\n")
+    assert g.axes["seed"] == [6, 3] and g.metrics == ()
+    f = tmp_path / "trip.csv"
+    f.write_text("t_s,v_mps\n0,0\n10,5\n20,0\n")
+    grid = tmp_path / "g.toml"
+    grid.write_text('[sweep]\ntrip = "file:trip.csv"\nmetrics = ["fuel_g", "plant_truth_fuel_g", '
+                    '"wall_s"]\n[axes]\nseed = [0]\n')
+    from ecoheat_core.sweep.grid import load_grid
+
+    g = load_grid(grid)  # a file relative to the grid's folder
+    assert g.trip == f"file:{f.resolve()}" and g.metrics == ("fuel_g", "plant_truth_fuel_g", "wall_s")
+    for trip in ("profile:city", "profile:city-family-12", f"profile:{f}"):
+        assert parse_grid(f'[sweep]\ntrip = "{trip}"\n[axes]\nseed = [0]\n').trip == trip
 
 
 def test_dependencies_come_first_and_the_eco_trip_is_added():
@@ -68,6 +98,39 @@ def test_a_failing_task_is_a_row_and_the_sweep_goes_on(tmp_path):
     r = run_sweep(g, tmp_path / "out", workers=1, figures=False)
     assert r.failed == 2 and len(r.rows) == 2
     assert all(x["status"] == "failed" and "negative speed" in x["error"] for x in r.rows)
+
+
+def test_metrics_are_the_summary_tables_columns_and_no_metrics_changes_nothing(tmp_path):
+    import json
+    import statistics
+
+    from ecoheat_core.sweep.run import summarize, summary_table
+
+    f = tmp_path / "short.csv"
+    f.write_text("t_s,v_mps\n0,0\n10,5\n20,5\n30,0\n")
+    axes = f'[axes]\nseed = [0, 1]\nheating = ["constant", "eco"]\n'
+    plain = parse_grid(f'[sweep]\nname = "m"\ntrip = "file:{f}"\n' + axes)
+    g = parse_grid(f'[sweep]\nname = "m"\ntrip = "file:{f}"\nmetrics = ["e_eq_mj", "stops"]\n'
+                   + axes)
+    r = run_sweep(g, tmp_path / "out", workers=1, figures=False)
+    assert r.failed == 0 and r.ran == 4
+    mg = {x["heating"]: x for x in r.summary["metric_groups"]}
+    assert r.summary["metrics"] == ["e_eq_mj", "stops"] and set(mg) == {"constant", "eco"}
+    for h, x in mg.items():
+        vals = [row["e_eq_mj"] for row in r.rows if row["heating"] == h]
+        assert x["n"] == 2 and x["e_eq_mj_mean"] == pytest.approx(statistics.mean(vals))
+        lo, hi = x["e_eq_mj_ci95"]
+        assert min(vals) <= lo <= hi <= max(vals)
+        assert x["stops_mean"] == 1.0
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert "## metrics" in md and "| heating | n | e_eq_mj | stops |" in md
+    assert json.loads((tmp_path / "out" / "summary.json").read_text()) == r.summary
+    assert json.loads((tmp_path / "out" / "grid.json").read_text())["metrics"] == ["e_eq_mj", "stops"]
+    # without metrics: the summary and its table as before (no metric keys, no second table)
+    base = summarize(plain, r.rows)
+    assert base == {k: v for k, v in r.summary.items() if k not in ("metrics", "metric_groups")}
+    assert "metrics" not in summary_table(base) and summary_table(r.summary).startswith(
+        summary_table(base) + "\n\n## metrics")
 
 
 @pytest.mark.slow
@@ -149,6 +212,11 @@ def test_cli_bad_grid_and_unreachable_scheduler_exit_2(tmp_path, capsys):
     bad.write_text("[axes]\nseed = [0]\nheating = [\"warm\"]\n")
     assert main(["sweep", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert f"{bad}:3:" in capsys.readouterr().err
+    for text in ("[axes]\nseed = { start = 0, stop = 3, step = 0 }\n",
+                 '[sweep]\ntrip = "profile:moon"\n[axes]\nseed = [0]\n'):
+        bad.write_text(text)  # exit 2 naming the line, not a traceback nor trips that fail
+        assert main(["sweep", str(bad), "--out", str(tmp_path / "o")]) == 2
+        assert f"{bad}:2:" in capsys.readouterr().err
     good = tmp_path / "ok.toml"
     good.write_text("[axes]\nseed = [0]\n")
     assert main(["sweep", str(good), "--out", str(tmp_path / "o"), "--executor", "dask",

@@ -6,6 +6,7 @@ result (the DP optimum and the eco-heating trip on the eco trajectory need the e
     name = "heating-vs-ambient"
     trip = "corridor"            # corridor | eco-trajectory | profile:NAME | file:PATH.csv
     baseline = { heating = "constant" }   # what a saving is measured against (optional)
+    metrics = ["e_eq_mj", "fuel_g"]       # row columns the summary reports too (optional)
 
     [axes]
     seed = { start = 0, stop = 10 }      # or a list: [0, 1, 2]
@@ -18,10 +19,13 @@ Axes: ``seed``, ``ambient_c``, ``heating``, ``driving``, ``penetration``, ``cold
 ``trip_seed`` (the eco-trajectory's corridor seed where it is not the driver's ``seed``),
 ``extend_stop_s`` (the eco-heating profile: the third stop made this much longer; eco-trajectory
 trips default to 60 s). Values are checked against their registries and ranges; errors name the
-TOML line. ``driving = "optimal"`` is the eco trip's drivable DP optimum, ``"optimal_unconstrained"``
-the unconstrained one (``experiments.trips.dp_optimum``); ``"eco_followed"`` / ``"normal_followed"``
-the eco / normal trip's speed trace driven again as a fixed profile by the advice-following person
-(the paper's protocol: the driver follows a recorded trajectory on the tablet).
+TOML line, as do a range whose start, stop or step is not an integer or whose step is 0, a
+``file:`` trip whose file does not exist, a ``profile:NAME`` that names no built-in nor a file,
+and a metric that is no row column (``known_metrics``). ``driving = "optimal"`` is the eco trip's
+drivable DP optimum, ``"optimal_unconstrained"`` the unconstrained one
+(``experiments.trips.dp_optimum``); ``"eco_followed"`` / ``"normal_followed"`` the eco / normal
+trip's speed trace driven again as a fixed profile by the advice-following person (the paper's
+protocol: the driver follows a recorded trajectory on the tablet).
 
 ``cases = [{ driving = "normal", heating = "constant" }, ...]`` is an axis whose values each set
 several axes at once (the combined experiment's four cases rather than the full product).
@@ -250,13 +254,22 @@ def _check_value(axis: str, v, where: str):
             bad("minutes within 0..10080")
         v = float(v)
     elif axis == "profile":
-        from ecoheat_core.profiles import BUILTIN_PROFILES
-
-        if not isinstance(v, str) or not (v in BUILTIN_PROFILES or (
-                v.startswith("city-family-") and v[12:].isdigit()) or Path(v).is_file()):
-            bad(f"unknown built-in profile (known: {', '.join(BUILTIN_PROFILES)}, city-family-N) "
-                "and no such file")
+        why = _profile_problem(v)
+        if why:
+            bad(why)
     return v
+
+
+def _profile_problem(v) -> str | None:
+    """Why ``v`` names no profile (``profiles.profile_by_name_or_path``: a built-in, a
+    ``city-family-N``, a CSV file), else ``None``."""
+    from ecoheat_core.profiles import BUILTIN_PROFILES
+
+    if isinstance(v, str) and (v in BUILTIN_PROFILES or (
+            v.startswith("city-family-") and v[12:].isdigit()) or Path(v).is_file()):
+        return None
+    return (f"unknown built-in profile (known: {', '.join(BUILTIN_PROFILES)}, city-family-N) "
+            "and no such file")
 
 
 def parse_grid(text: str, *, path: Path | None = None) -> Grid:
@@ -287,9 +300,7 @@ def parse_grid(text: str, *, path: Path | None = None) -> Grid:
         if name not in AXES:
             raise GridError(f"{where}: unknown axis {name!r} (known: {', '.join(AXES)})")
         if isinstance(vals, dict):
-            if set(vals) - {"start", "stop", "step"} or "stop" not in vals:
-                raise GridError(f"{where}: {name}: a range is {{ start = A, stop = B }}")
-            vals = list(range(int(vals.get("start", 0)), int(vals["stop"]), int(vals.get("step", 1))))
+            vals = _range(name, vals, where)
         if not isinstance(vals, list):
             vals = [vals]
         if not vals:
@@ -322,8 +333,9 @@ def parse_grid(text: str, *, path: Path | None = None) -> Grid:
     if experiment is not None and experiment not in EXPERIMENTS:
         raise GridError(f"{where0}:{_line_of(text, 'experiment')}: experiment {experiment!r}: "
                         f"one of {', '.join(EXPERIMENTS)}")
+    metrics = _check_metrics(sw.get("metrics", []), f"{where0}:{_line_of(text, 'metrics')}")
     return Grid(name=str(sw.get("name") or (path.stem if path else "sweep")), trip=trip,
-                axes=axes, baseline=dict(baseline), path=path, metrics=tuple(sw.get("metrics", ())),
+                axes=axes, baseline=dict(baseline), path=path, metrics=metrics,
                 experiment=experiment, depends_on=dict(depends_on), beta=beta)
 
 
@@ -332,11 +344,58 @@ def _check_trip(trip, where: str, path: Path | None = None) -> str:
     if kind not in TRIPS or (kind in ("profile", "file") and ":" not in trip):
         raise GridError(f"{where}: trip {trip!r}: one of corridor, eco-trajectory, profile:NAME, "
                         "file:PATH.csv")
+    arg = trip.split(":", 1)[1] if ":" in trip else ""
     if kind == "file":
-        p = Path(trip.split(":", 1)[1])
+        p = Path(arg)
         if not p.is_absolute() and path is not None:
-            trip = f"file:{(path.parent / p).resolve()}"
+            p = (path.parent / p).resolve()
+            trip = f"file:{p}"
+        if not p.is_file():
+            raise GridError(f"{where}: trip {'file:' + arg!r}: no such file ({p})")
+    elif kind == "profile" and arg:
+        why = _profile_problem(arg)
+        if why:
+            raise GridError(f"{where}: trip {trip!r}: {why}")
     return trip
+
+
+def _range(axis: str, r: dict, where: str) -> list[int]:
+    """The values of a range axis ``{ start = A, stop = B, step = C }`` (integers, as Python's
+    ``range``; ``start`` 0 and ``step`` 1 by default)."""
+    if set(r) - {"start", "stop", "step"} or "stop" not in r:
+        raise GridError(f"{where}: {axis}: a range is {{ start = A, stop = B }} (and step = C)")
+    ends = {"start": r.get("start", 0), "stop": r["stop"], "step": r.get("step", 1)}
+    for k, v in ends.items():
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise GridError(f"{where}: {axis}: range {k} = {v!r}: an integer (a list takes "
+                            "other values)")
+    if ends["step"] == 0:
+        raise GridError(f"{where}: {axis}: range step = 0: a step is a non-zero integer")
+    return list(range(ends["start"], ends["stop"], ends["step"]))
+
+
+def known_metrics() -> tuple[str, ...]:
+    """The row columns a grid's ``metrics`` may name: the trip summary's keys
+    (``loop.summary``), the plant's ground truth (``plant_truth_*``), the HVAC commands the
+    plant rejected, and the task's own wall time."""
+    from ecoheat_core.loop.summary import SUMMARY_ORDER, plant_truth
+
+    truth = plant_truth({"engine_on": [], "heat_forced": [], "fuel_rate_gps": [],
+                         "heat_request": []}, 1.0)
+    return (*SUMMARY_ORDER, "invalid_samples", "hvac_rejected_commands",
+            *(f"plant_truth_{k}" for k in truth), "wall_s")
+
+
+def _check_metrics(metrics, where: str) -> tuple[str, ...]:
+    known = known_metrics()
+    if not isinstance(metrics, list) or not all(isinstance(m, str) for m in metrics):
+        raise GridError(f"{where}: metrics is a list of row columns, e.g. [\"e_eq_mj\", \"fuel_g\"]")
+    for m in metrics:
+        if m not in known:
+            raise GridError(f"{where}: metric {m!r} unknown (known: {', '.join(known)})")
+    if len(set(metrics)) != len(metrics):
+        raise GridError(f"{where}: metrics repeats a name")
+    return tuple(metrics)
 
 
 def _check_beta(beta, where: str) -> None:

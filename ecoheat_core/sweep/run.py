@@ -421,12 +421,15 @@ def _write_results(out: Path, rows: list[dict]) -> None:
 
 # ---------------------------------------------------------------- savings
 COMPARED = ("heating", "driving")  # axes a baseline may fix
+GROUP_AXES = ("trip", *(a for a in AXES if a != "seed"))  # a metric group: all but the seed
 
 
 def summarize(grid: Grid, rows: list[dict]) -> dict:
     """Savings of every row against the baseline row of the same settings and seed (the
     baseline fixes one axis, e.g. ``heating = "constant"``), E_eq per trip and per km; means
-    and 95 % bootstrap CIs over the seeds, per combination of the other axes."""
+    and 95 % bootstrap CIs over the seeds, per combination of the other axes. A grid's
+    ``metrics`` add ``metric_groups``: each metric's mean and 95 % CI over the seeds per trip and
+    combination of the other axes (``_metric_groups``)."""
     from ecoheat_core.experiments.trips import pair_statistics
 
     ok = [r for r in rows if r["status"] == "ok" and r.get("e_eq_mj") is not None]
@@ -434,6 +437,9 @@ def summarize(grid: Grid, rows: list[dict]) -> dict:
     out = {"name": grid.name, "baseline": base, "tasks": len(rows),
            "failed": [{"key": r["key"], "error": r["error"]} for r in rows if r["status"] != "ok"],
            "groups": []}
+    if grid.metrics:
+        out["metrics"] = list(grid.metrics)
+        out["metric_groups"] = _metric_groups(grid.metrics, [r for r in rows if r["status"] == "ok"])
     if not base:
         return out
     axis, bval = next(iter(base.items()))
@@ -464,6 +470,27 @@ def summarize(grid: Grid, rows: list[dict]) -> dict:
     return out
 
 
+def _metric_groups(metrics: tuple, ok: list[dict]) -> list[dict]:
+    """Per trip and combination of the axes but the seed: the rows' count and each metric's
+    mean and 95 % bootstrap CI over the seeds (``METRIC_mean``, ``METRIC_ci95``; ``None`` where
+    no row has a finite value)."""
+    from ecoheat_core.experiments.trips import pair_statistics
+
+    by: dict = {}
+    for r in ok:
+        by.setdefault(tuple((a, r.get(a)) for a in GROUP_AXES), []).append(r)
+    out = []
+    for g, rs in sorted(by.items(), key=lambda kv: repr(kv[0])):
+        row = {**dict(g), "n": len(rs)}
+        for m in metrics:
+            vals = [r[m] for r in rs if isinstance(r.get(m), (int, float)) and math.isfinite(r[m])]
+            st = pair_statistics(vals) if vals else {"mean": None, "ci95": None}
+            row[f"{m}_mean"], row[f"{m}_ci95"] = st["mean"], st["ci95"]
+        out.append(row)
+    return out
+
+
+
 def _default_baseline(grid: Grid) -> dict:
     if "heating" in grid.axes and "constant" in grid.axes["heating"] and len(grid.axes["heating"]) > 1:
         return {"heating": "constant"}
@@ -473,11 +500,38 @@ def _default_baseline(grid: Grid) -> dict:
 
 
 def summary_table(summary: dict) -> str:
+    """The summary as Markdown: the savings table, and with ``metrics`` each metric's table."""
+    lines = _savings_table(summary)
+    if summary.get("metrics"):
+        lines += ["", *_metrics_table(summary)]
+    return "\n".join(lines)
+
+
+def _varying(groups: list[dict], axes) -> list[str]:
+    return [a for a in axes if a != "seed" and len({repr(g.get(a)) for g in groups}) > 1]
+
+
+def _metrics_table(summary: dict) -> list[str]:
+    groups, metrics = summary["metric_groups"], summary["metrics"]
+    axes = _varying(groups, GROUP_AXES)
+    lines = ["## metrics: mean (95 % CI) over seeds", "",
+             "| " + " | ".join([*axes, "n", *metrics]) + " |",
+             "|" + "---|" * (len(axes) + 1 + len(metrics))]
+    for g in groups:
+        cells = [str(g.get(a)) for a in axes] + [str(g["n"])]
+        for m in metrics:
+            mean, ci = g[f"{m}_mean"], g[f"{m}_ci95"]
+            cells.append("-" if mean is None else f"{mean:.4g} ({ci[0]:.4g}..{ci[1]:.4g})")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def _savings_table(summary: dict) -> list[str]:
     groups = summary.get("groups") or []
     if not groups:
-        return f"# {summary['name']}\n\nno pairs against a baseline ({summary.get('baseline')})"
-    axes = [a for a in AXES if a != "seed" and len({repr(g.get(a)) for g in groups}) > 1] or \
-        [next(iter(summary["baseline"]))]
+        return [f"# {summary['name']}", "",
+                f"no pairs against a baseline ({summary.get('baseline')})"]
+    axes = _varying(groups, AXES) or [next(iter(summary["baseline"]))]
     base = summary["baseline"]
     if isinstance(base, dict):
         base = ", ".join(f"{k} = {v}" for k, v in base.items())
@@ -491,7 +545,7 @@ def summary_table(summary: dict) -> str:
                        f"{g['worst_pair_saving_pct']:.2f} |")
     if summary.get("failed"):
         lines += ["", f"{len(summary['failed'])} task(s) failed (results.parquet: status, error)"]
-    return "\n".join(lines)
+    return lines
 
 
 def write_figures(summary: dict, out: Path) -> list[Path]:
