@@ -28,15 +28,20 @@ def client(tmp_path_factory):
         yield c
 
 
-def test_status_models_describe_every_field(client):
+def test_every_model_of_the_api_is_typed_and_describes_every_field(client):
     spec = client.get("/openapi.json").json()
     comps = spec["components"]["schemas"]
-    for name in ("Status", "RunStats", "BroadcastStats"):
-        props = comps[name]["properties"]
-        for field, sch in props.items():
-            if "$ref" in sch or any("$ref" in x for x in sch.get("anyOf", [])):
-                continue
-            assert sch.get("description"), f"{name}.{field}"
+    ours = {n: c for n, c in comps.items() if n not in ("HTTPValidationError", "ValidationError")}
+    assert {"Status", "RunStats", "BroadcastStats", "V2IStats", "Health", "SessionRequest",
+            "SessionResponse", "RunParams"} <= set(ours)
+    for name, comp in ours.items():
+        for field, sch in comp["properties"].items():
+            assert sch.get("description"), f"{name}.{field} has no description"
+            # typed: an object field names its model (a free-form dict only for the counters)
+            if sch.get("type") == "object" and "$ref" not in sch:
+                assert "additionalProperties" in sch, f"{name}.{field} is an untyped object"
+    for name in ("Status", "SessionResponse"):
+        assert comps[name]["properties"]["params"]["$ref"].endswith("/RunParams")
 
 
 class _Frames:

@@ -48,5 +48,7 @@ def lifespan():
 @schema.parametrize()
 @settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
 def test_no_server_errors(case):
-    response = case.call(headers=HEADERS)
+    # the first start spawns the loop's process (imports, a SUMO-free sim): seconds on a loaded
+    # machine, so the read timeout is generous; a hang would still fail
+    response = case.call(headers=HEADERS, timeout=60)
     assert response.status_code < 500, (case.method, case.path, case.body, response.text[:300])

@@ -14,41 +14,69 @@ class SourceUnavailable(RuntimeError):
 
 @dataclass(frozen=True, kw_only=True)
 class RunParams:
-    """Names are validated against their registries when the run is built (``loop.run``)."""
+    """Names are validated against their registries when the run is built (``loop.run``). Each
+    field's docstring is its description in the server's OpenAPI schema."""
 
-    mode: str = "sim"  # sim | replay | live
-    scenario: str = "default"  # loop.scenarios.SCENARIOS
+    # pydantic (the server's schema) reads the attribute docstrings below as field descriptions
+    __pydantic_config__ = {"use_attribute_docstrings": True}
+
+    mode: str = "sim"
+    """sim | replay | live"""
+    scenario: str = "default"
+    """the scenario (loop.scenarios.SCENARIOS)"""
     ambient_c: float = -5.0
-    heating: str = "constant"  # heating.registry.HEATING_MODES
-    # constant heating at other settings than the baseline's 23 C / 40 % (the EPA tests' HVAC off,
-    # the cold test's heater): heating "constant" only; None = the baseline's value
+    """ambient temperature, C"""
+    heating: str = "constant"
+    """the heating strategy (heating.registry.HEATING_MODES)"""
     constant_tsp_c: float | None = None
+    """constant heating at another setpoint than the baseline's 23 C (the EPA tests' HVAC off,
+    the cold test's heater), C; heating "constant" only; null = the baseline's"""
     constant_w_bl_pct: float | None = None
-    driving: str = "eco"  # loop.scenarios.DRIVING_MODES
+    """constant heating at another blower setting than the baseline's 40 %, %; null = the
+    baseline's"""
+    driving: str = "eco"
+    """the driving mode (loop.scenarios.DRIVING_MODES)"""
     seed: int = 0
-    speedup: float = 1.0  # wall-clock pacing of the server; ignored headless
-    soc0: float | None = None  # None: the plant's calibrated initial state
+    """driver and traffic seed"""
+    speedup: float = 1.0
+    """wall-clock pacing of the server (1 = real time); ignored headless"""
+    soc0: float | None = None
+    """initial battery state of charge, 0-1; null = the plant's calibrated initial state"""
     cabin0_c: float | None = None
-    coolant0_c: float | None = None  # None: warm (the plant's default)
-    cold_start: bool = False  # coolant, engine and cabin start at ambient (overrides the above)
-    soak_min: float | None = None  # start after this long parked from warm (Newton cooling)
-    penetration: float = 0.3  # corridor: connected share of the background traffic
-    # sim, profile trips: the driver model's preset (vehicle.driver.DRIVER_PRESETS); None = advice
+    """initial cabin temperature, C; null = the plant's default"""
+    coolant0_c: float | None = None
+    """initial coolant temperature, C; null = warm (the plant's default)"""
+    cold_start: bool = False
+    """coolant, engine and cabin start at ambient (overrides the above)"""
+    soak_min: float | None = None
+    """start after this long parked from warm (Newton cooling), min"""
+    penetration: float = 0.3
+    """corridor: connected share of the background traffic, 0-1"""
     driver: str | None = None
-    # sim: a plant variant (params/<name>.toml over the default, vehicle.params.load_vehicle_variant);
-    # None = the default plant (the paper's car)
+    """sim, profile trips: the driver model's preset (vehicle.driver.DRIVER_PRESETS); null =
+    the driver follows the advice"""
     vehicle: str | None = None
-    # scenario "profile": the target profile itself (so that its log replays anywhere) and a label
+    """sim: a plant variant (params/<name>.toml over the default,
+    vehicle.params.load_vehicle_variant); null = the default plant (the paper's car)"""
     profile: str | None = None
+    """scenario "profile": the target profile's label"""
     profile_t_s: tuple[float, ...] | None = None
+    """scenario "profile": the target profile's times, s (so that its log replays anywhere)"""
     profile_v_mps: tuple[float, ...] | None = None
-    # eco-heating: a beta(v) table other than params/beta_table.json (recalibrated on a trip)
+    """scenario "profile": the target profile's speeds, m/s"""
     heating_beta_v_mph: tuple[float, ...] | None = None
+    """eco-heating: the speeds of a beta(v) table other than params/beta_table.json
+    (recalibrated on a trip), mph"""
     heating_beta: tuple[float, ...] | None = None
-    can_sim: bool = False  # sim: the stack sees the car through the CAN codec (server only)
-    can_interface: str = "socketcan"  # live mode: python-can interface ("virtual" for tests)
+    """eco-heating: that table's beta values"""
+    can_sim: bool = False
+    """sim: the stack sees the car through the CAN codec (server only)"""
+    can_interface: str = "socketcan"
+    """live mode: python-can interface ("virtual" for tests)"""
     can_channel: str = "can0"
-    v2i_feed: str | None = None  # live mode: UDP HOST:PORT of the V2I feed
+    """live mode: CAN channel"""
+    v2i_feed: str | None = None
+    """live mode: UDP HOST:PORT of the V2I feed"""
 
 
 def params_from_header(header: dict, *, mode: str = "replay", speedup: float = 1.0) -> RunParams:

@@ -1,7 +1,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from ecoheat_core import __version__
 
@@ -9,9 +9,11 @@ router = APIRouter(prefix="/api", tags=["status"])
 
 
 class Health(BaseModel):
+    """The HTTP server answers."""
+
     model_config = ConfigDict(extra="forbid")
-    ok: bool
-    version: str
+    ok: bool = Field(description="always true when the server answers")
+    version: str = Field(description="the ecoheat package's version")
 
 
 @router.get("/health", response_model=Health)

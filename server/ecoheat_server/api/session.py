@@ -1,14 +1,16 @@
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Literal
 
 from fastapi import APIRouter, HTTPException, status
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from ecoheat_core.heating.registry import HEATING_MODES, STRATEGIES
+from ecoheat_core.loop.params import RunParams
 from ecoheat_core.loop.scenarios import DRIVING_MODES, NAMED_SCENARIOS, SCENARIOS
 from ecoheat_core.vehicle.plant import SOAK_MAX_MIN
+from ecoheat_server.api.status import RunStats
 from ecoheat_server.deps import SessionDep, TokenDep
 from ecoheat_server.session import SessionError
 from ecoheat_server.sources import SourceUnavailable
@@ -29,15 +31,20 @@ class SessionRequest(BaseModel):
     """Change the session. ``start``/``reset`` take optional new run parameters; ``stop`` none."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
-    action: Literal["start", "stop", "reset"]
+    action: Literal["start", "stop", "reset"] = Field(
+        description="start: a new run (if none is running); stop: end the run; reset: stop and "
+                    "start again with the new parameters")
     scenario: ScenarioName | None = Field(
         default=None, description=_listing(NAMED_SCENARIOS, lambda n: SCENARIOS[n][1]))
-    ambient_c: float | None = Field(default=None, ge=-40.0, le=40.0)
+    ambient_c: float | None = Field(default=None, ge=-40.0, le=40.0,
+                                    description="ambient temperature, C")
     heating: HeatingName | None = Field(
         default=None, description=_listing(HEATING_MODES, lambda n: STRATEGIES[n].description))
     driving: DrivingName | None = Field(default=None, description=_listing(DRIVING_MODES, DRIVING_MODES.get))
-    seed: int | None = Field(default=None, ge=0, le=2**31 - 1)
-    speedup: float | None = Field(default=None, gt=0.0, le=100.0)
+    seed: int | None = Field(default=None, ge=0, le=2**31 - 1,
+                             description="driver and traffic seed (the trip's key with the rest)")
+    speedup: float | None = Field(default=None, gt=0.0, le=100.0,
+                                  description="sim: wall-clock pacing, 1 = real time")
     cold_start: bool | None = Field(
         default=None, description="sim: start cold (coolant, engine and cabin at ambient); "
                                   "clears soak_min")
@@ -69,10 +76,12 @@ class SessionRequest(BaseModel):
 
 
 class SessionResponse(BaseModel):
+    """The session after the change."""
+
     model_config = ConfigDict(extra="forbid")
-    params: dict[str, Any]
-    tick_hz: float
-    run: dict[str, Any]
+    params: RunParams = Field(description="the run's parameters (the trip's key)")
+    tick_hz: float = Field(description="the loop's tick rate, Hz")
+    run: RunStats = Field(description="the run after the change")
 
 
 @router.post("/session", response_model=SessionResponse,

@@ -5,6 +5,7 @@ from typing import Any
 from fastapi import APIRouter, Request
 from pydantic import BaseModel, ConfigDict, Field
 
+from ecoheat_core.loop.params import RunParams
 from ecoheat_server.deps import BroadcasterDep, SessionDep, SettingsDep
 
 router = APIRouter(prefix="/api", tags=["status"])
@@ -35,6 +36,8 @@ class RunStats(BaseModel):
 
 
 class BroadcastStats(BaseModel):
+    """The websocket fan-out."""
+
     model_config = ConfigDict(extra="forbid")
     clients: int = Field(description="connected tablets")
     frames_published: int = Field(description="frames handed to the broadcaster")
@@ -44,18 +47,31 @@ class BroadcastStats(BaseModel):
     frames_skipped: int = Field(description="frames a slow tablet skipped (it gets the latest)")
 
 
+class V2IStats(BaseModel):
+    """Live mode's V2I feed (``UdpV2IFeed.stats``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    received: int = Field(description="datagrams received")
+    dropped: int = Field(description="datagrams dropped beyond the per-tick caps")
+    rejected: dict[str, int] = Field(description="datagrams rejected, by reason (docs/server.md)")
+    last_error: str | None = Field(None, description="the last rejection's message")
+    allow: list[str] = Field(description="the senders' allow-list (CIDR)")
+    authenticated: bool = Field(description="datagrams must carry a valid HMAC")
+
+
 class Status(BaseModel):
+    """The server, its run and its clients."""
+
     model_config = ConfigDict(extra="forbid")
     mode: str = Field(description="sim | replay | live")
     tick_hz: float = Field(description="the loop's tick rate, Hz")
-    params: dict[str, Any] = Field(description="the run's parameters (RunParams: the trip's key)")
-    run: RunStats
+    params: RunParams = Field(description="the run's parameters (the trip's key)")
+    run: RunStats = Field(description="the current run")
     clients: int = Field(description="connected tablets")
-    broadcast: BroadcastStats
+    broadcast: BroadcastStats = Field(description="the websocket fan-out")
     session_control: bool = Field(description="false when the server has no token: "
                                               "POST /api/session is refused")
-    v2i: dict[str, Any] | None = Field(None, description="live mode's V2I feed: datagrams "
-                                       "received / dropped, rejections by reason; null without a feed")
+    v2i: V2IStats | None = Field(None, description="live mode's V2I feed; null without a feed")
     refused: dict[str, int] = Field({}, description="connections and requests refused, by "
                                     "reason: ws_rate (accept-rate limit), ws_full (global cap), ws_per_addr "
                                     "(per-address cap), ws_idle (closed for idleness), http_slow (no complete "
