@@ -10,6 +10,7 @@ def _forced_times(r):
     return tr["t_s"][hf]
 
 
+@pytest.mark.slow
 def test_warm_city_fuel_economy_is_prius_like_and_worse_when_cold(constant_runs):
     warm = constant_runs[20.0].summary["l_per_100km"]
     cold = constant_runs[-11.0].summary["l_per_100km"]

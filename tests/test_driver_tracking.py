@@ -45,6 +45,7 @@ def runs():
             for name, p in (("advice", ADVICE), ("normal", NORMAL), ("speed_only", no_pos))}
 
 
+@pytest.mark.slow
 def test_a_trip_on_a_profile_covers_its_distance_within_one_percent(runs):
     for name in ("advice", "normal"):
         worst = max(abs(d) for _, _, d in runs[name])

@@ -63,6 +63,7 @@ def test_pair_physics_and_every_trip_replays(one_pair):
         assert res.summary["e_eq_mj"] == x["e_eq_mj"]
 
 
+@pytest.mark.slow
 def test_write_figures(tmp_path):
     t = np.arange(0, 50.0)
     fd = {"seed": 0, "signals": [{"id": "I1", "position_m": 300.0, "cycle_s": 60.0, "green_s": 30.0,

@@ -49,6 +49,7 @@ def test_coolant_forecast_error_vs_plant(setup):
     assert e.mean() < 1.5 and np.percentile(e, 95) < 4.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ambient", [-11.0, -6.0, 2.0, 6.0])
 def test_predictive_keeps_heat_parity_without_much_more_heat_forced_time(setup, ambient):
     models, beta, cm, (t, v) = setup
@@ -68,6 +69,7 @@ def test_predictive_keeps_heat_parity_without_much_more_heat_forced_time(setup, 
     assert np.all((tr["w_bl_pct"] >= 10.0 - 1e-9) & (tr["w_bl_pct"] <= 70.0 + 1e-9))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ambient", [-11.0, -8.0])
 def test_paper_mode_cold_cases(setup, ambient):
     """In the cold cases the paper's MPC does not raise heat-forced time (it does at mild

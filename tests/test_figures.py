@@ -101,6 +101,7 @@ def _check_files(paths, captured):
         assert p.read_text().lstrip().startswith("<?xml") and "<svg" in p.read_text()[:2000]
 
 
+@pytest.mark.slow
 def test_eco_driving_figures(tmp_path, captured):
     paths = eco_driving.write_figures(_eco_driving_result(), tmp_path)
     _check_files(paths, captured)
@@ -116,6 +117,7 @@ def test_eco_driving_figures(tmp_path, captured):
     assert any("3 trip pairs" in t for t in captured["eco_driving_savings"]["texts"])
 
 
+@pytest.mark.slow
 def test_one_pair_has_no_error_bars_and_a_singular_label(tmp_path, captured):
     eco_driving.write_figures(_eco_driving_result(seeds=(0,)), tmp_path)
     facts = captured["eco_driving_savings"]
@@ -160,6 +162,7 @@ def _heating_trace(amb, mode):
             "engine_speed_rpm": (1200 * (t % 60 < 30)).tolist(), "soc": (0.6 - 1e-4 * t).tolist()}
 
 
+@pytest.mark.slow
 def test_eco_heating_figures(tmp_path, captured):
     traces = {a: {m: _heating_trace(a, m) for m in ("constant", "eco", "eco-predictive")}
               for a in (-8.0, -11.0, 6.0)}
@@ -188,6 +191,7 @@ def test_eco_heating_figures(tmp_path, captured):
     assert "none at parity" in sv["texts"]  # > 0 C: no pair at parity
 
 
+@pytest.mark.slow
 def test_combined_and_sweep_figures(tmp_path, captured):
     rows = [{"seed": s, "ambient_c": -8.0, "saving_pct": 20 + s, "predictive_saving_pct": 21 + s,
              "eco_driving_saving_pct": 15.0, "eco_heating_saving_pct": 5 + s,

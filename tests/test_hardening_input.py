@@ -20,6 +20,7 @@ def _csv(path, n: int, dt: float = 0.1) -> None:
     path.write_text("t_s,v_mps\n" + body + "\n")
 
 
+@pytest.mark.slow
 def test_a_million_row_profile_is_refused_quickly_with_the_limit_named(tmp_path):
     path = tmp_path / "huge.csv"
     _csv(path, 1_000_000)

@@ -67,6 +67,7 @@ def run(mode, settings=None):
     return mpc, out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["paper", "predictive"])
 def test_slow_machine_gives_identical_commands(monkeypatch, mode):
     fast_mpc, fast = run(mode)

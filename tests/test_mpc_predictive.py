@@ -103,6 +103,7 @@ def coolant_model():
     return fit_coolant_model(logs, BLOWER, source="toy plant")
 
 
+@pytest.mark.slow
 def test_identified_model_is_physical(coolant_model):
     cm = coolant_model
     assert cm.loss_per_s > 0 and cm.heater_k_per_j > 0 and cm.cabin_k_per_j > 0
@@ -140,6 +141,7 @@ def run_pair(cm, ambient, stop_s=130.0):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ambient", [-11.0, -5.0, 5.0])
 def test_predictive_never_raises_heat_forced_time(coolant_model, ambient):
     r = run_pair(coolant_model, ambient)

@@ -2,6 +2,7 @@
 windows; closed-form free-road check."""
 
 import numpy as np
+import pytest
 
 from ecoheat_core.planner.dp import optimal_profile, profile_energy_j
 from ecoheat_core.planner.ead import EadPlanner, PlannedIntersection
@@ -31,6 +32,7 @@ def _planner_trip(plan, pos_m, length_m, v0):
     return np.asarray(ts), np.asarray(vs)
 
 
+@pytest.mark.slow
 def test_dp_never_worse_than_planner_single_signal():
     plan = SignalPlan(cycle_s=90.0, green_s=40.0, yellow_s=3.0, offset_s=50.0)  # red until 50 s
     pos, length = 600.0, 1000.0
@@ -47,6 +49,7 @@ def test_dp_never_worse_than_planner_single_signal():
     assert dp.travel_time_s <= t[-1] + 1e-6
 
 
+@pytest.mark.slow
 def test_dp_free_road_uses_the_time_and_stays_in_limits():
     # No signals: the optimum covers the distance within the allowed time, within the limits.
     dp = optimal_profile(800.0, 10.0, [], 70.0, ds_m=10.0)
@@ -79,6 +82,7 @@ def _glides_then_pulses(t, v, stop_lines):
     return bad
 
 
+@pytest.mark.slow
 def test_drivable_optimum_has_no_pulse_and_glide():
     from ecoheat_core.planner.dp import drivability, drivable_profile
 
@@ -94,6 +98,7 @@ def test_drivable_optimum_has_no_pulse_and_glide():
     assert d.energy_j >= u.energy_j - 1e-6 and d.travel_time_s <= 125.0 + 1e-6
 
 
+@pytest.mark.slow
 def test_drivable_optimum_keeps_windows_limits_and_speeds_up_only_past_a_stop_line():
     from ecoheat_core.planner.dp import DrivableLimits, drivable_profile
 
@@ -111,6 +116,7 @@ def test_drivable_optimum_keeps_windows_limits_and_speeds_up_only_past_a_stop_li
     assert _glides_then_pulses(d.t_s, d.v_mps, [pos]) == 0
 
 
+@pytest.mark.slow
 def test_dp_benchmark_ends_as_fast_as_the_trip_it_bounds():
     # A trip that ends at speed (the corridor's do) is bounded by an optimum that ends at speed
     # too: braking to a stop at the end would leave no kinetic energy over and charge the

@@ -17,24 +17,28 @@ def planner_jpm(v):
 
 
 # driver seeds other than the identification's (0-2): a measurement the defaults were not fitted on
+@pytest.mark.slow
 @pytest.mark.parametrize("v_mps", [3.0, 10.0, 15.0, 17.9])
 def test_the_planners_cruise_energy_is_the_cars(v_mps):
     measured = sum(steady_energy_per_m(v_mps, seed=s) for s in (3, 4)) / 2
     assert planner_jpm(v_mps) == pytest.approx(measured, rel=0.06)
 
 
+@pytest.mark.slow
 def test_the_planners_standing_cost_is_the_cars():
     # one stop's cost varies with the battery's state (seeds 0-5: 1070-1450 W)
     measured = sum(standing_power_w(seed=s) for s in (3, 4, 5)) / 3
     assert EadParams().time_w == pytest.approx(measured, rel=0.15)
 
 
+@pytest.mark.slow
 def test_a_crawl_costs_more_per_metre_than_the_eco_cruise():
     # the physics the model must carry: at a crawl the per-second draw dominates
     assert steady_energy_per_m(3.0) > 1.2 * steady_energy_per_m(15.0)
     assert planner_jpm(3.0) > 1.2 * planner_jpm(15.0)
 
 
+@pytest.mark.slow
 def test_the_planners_stop_cost_is_the_cars():
     # a stop and go at a cruise speed, on the car, over the kinetic energy braked away (seeds
     # 0-5 at 10 and 15 m/s: 0.29-0.98; the planner's accel_cost - regen_credit)

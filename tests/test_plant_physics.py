@@ -40,6 +40,7 @@ def test_coolant_cools_exponentially_with_engine_off_and_heater_off():
     assert car.coolant_c == pytest.approx(expected, abs=0.05)
 
 
+@pytest.mark.slow
 def test_cabin_reaches_analytic_steady_state_without_heating():
     car = Prius(ambient_c=-5.0, coolant0_c=84.0, cabin0_c=20.0, params=P)
     for _ in range(30000):  # 30000 s at 1 s steps: ten times the slowest time constant

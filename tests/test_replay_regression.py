@@ -25,6 +25,7 @@ def _raw_ticks(path: Path) -> list[dict]:
         return [r for r in map(json.loads, fh) if r.get("kind") == "tick"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_reference_run_replays_to_its_stored_outputs(name):
     log = read_ticklog(REFS / EXPECTED[name]["file"])
@@ -35,6 +36,7 @@ def test_reference_run_replays_to_its_stored_outputs(name):
     assert res.max_diff <= OUTPUT_ABS_TOL, f"{name}: {res.where}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_replayed_fuel_matches_the_raw_signals(name):
     """Fuel from MAF and lambda, summed over the recorded ticks by hand (each tick's signals

@@ -32,6 +32,7 @@ def client(tmp_path_factory):
         yield c
 
 
+@pytest.mark.slow
 def test_health_and_docs(client):
     assert client.get("/api/health").json()["ok"] is True
     import importlib.util

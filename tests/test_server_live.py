@@ -303,6 +303,7 @@ def test_can_faults_give_a_flagged_fallback_and_the_car_its_own_hvac(fault):
 
 
 # ---------------------------------------------------------------- serve --v2i-allow / key file
+@pytest.mark.slow
 def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path):
     """``serve --v2i-allow CIDR`` (repeatable) and ``--v2i-key-file`` reach the live feed in the
     loop's process; the key is in no status."""

@@ -38,6 +38,7 @@ def recorded(tmp_path_factory):
     return path, rt, frames
 
 
+@pytest.mark.slow
 def test_sim_run_logs_every_tick_and_frames_look_ahead_30_s(recorded):
     path, rt, frames = recorded
     assert rt.state == "finished" and rt.error is None and rt.ticks == N_TICKS
@@ -57,6 +58,7 @@ def test_sim_run_logs_every_tick_and_frames_look_ahead_30_s(recorded):
     assert frames[-1]["ambient_c"] == -8.0
 
 
+@pytest.mark.slow
 def test_replay_reproduces_the_recorded_outputs_exactly(recorded, tmp_path):
     path, _, _ = recorded
     result = replay_ticklog(read_ticklog(path), out_path=tmp_path / "again.jsonl")
@@ -66,6 +68,7 @@ def test_replay_reproduces_the_recorded_outputs_exactly(recorded, tmp_path):
     assert replay_ticklog(again).max_diff == 0.0  # a replay log replays too
 
 
+@pytest.mark.slow
 def test_replay_detects_a_changed_output(recorded, tmp_path):
     path, _, _ = recorded
     lines = path.read_text().splitlines()
@@ -221,6 +224,7 @@ def test_session_writes_rerun_and_can_logs_next_to_the_tick_log(tmp_path):
     assert last_bus.speed_mps == pytest.approx(ticks[-1].input.vehicle.speed_mps, abs=0.02)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("heating", ["eco", "eco-predictive"])
 def test_eco_heating_runs_in_the_loop_when_the_mpc_is_in_the_build(tmp_path, heating):
     rt, frames = sim_run(tmp_path / "eco.jsonl", ticks=300, heating=heating, ambient_c=-8.0)

@@ -104,6 +104,7 @@ def _random_plan(rng, ticks: int, unit: int):
     return plan, (cycle, green, yellow, offset)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(6))
 def test_dyadic_plans_exact_including_boundaries_and_negative_times(seed):
     rng = np.random.default_rng(1000 + seed)
@@ -169,6 +170,7 @@ def _exact_answer(cycle: Fraction, green: Fraction, yellow: Fraction, offset: Fr
 @given(cycle=st.floats(30.0, 200.0), green_frac=st.floats(0.05, 0.9),
        yellow=st.floats(0.0, 6.0), offset=st.floats(-1000.0, 1000.0),
        t=st.floats(-20000.0, 20000.0))
+@pytest.mark.slow
 def test_arbitrary_floats_against_exact_timeline(cycle, green_frac, yellow, offset, t):
     green = green_frac * (cycle - yellow)
     plan = SignalPlan(cycle_s=cycle, green_s=green, yellow_s=yellow, offset_s=offset)

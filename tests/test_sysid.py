@@ -24,6 +24,7 @@ def identified():
     return identify()
 
 
+@pytest.mark.slow
 def test_identified_model_generalises_to_held_out_excitation(identified):
     models, report = identified
     # the paper's 4-term form cannot follow the blend door's nonlinearity nor the heater core's

@@ -108,6 +108,7 @@ def bag1_runs():
     return cold, hot
 
 
+@pytest.mark.slow
 def test_cold_start_burns_more_than_hot_start_and_more_the_colder(bag1_runs):
     cold, hot = bag1_runs
     for a in (-7.0, 24.0):
@@ -122,6 +123,7 @@ def test_cold_start_burns_more_than_hot_start_and_more_the_colder(bag1_runs):
         assert r.trace["cabin_c"][0] == pytest.approx(a, abs=0.5)
 
 
+@pytest.mark.slow
 def test_no_heat_forced_engine_time_when_no_heat_is_asked_for(bag1_runs):
     cold, hot = bag1_runs
     # HVAC off (blower off, setpoint LO): never, however cold the engine
@@ -185,6 +187,7 @@ def test_heat_request_follows_the_heaters_demand():
 
 
 # ---------------------------------------------------------------- energy balance with a cold start
+@pytest.mark.slow
 @pytest.mark.parametrize("car", ["paper", "tested"])
 def test_energy_balance_closes_with_a_cold_start(car):
     """Conservation over a cold-start UDDS bag 1 under the cold test's heat, for the default plant
@@ -367,6 +370,7 @@ def test_speed_tolerance_allows_excursions_shorter_than_2_s(excursion_s, within)
     assert r2["share_outside"] == 0.0 and r2["within"] is True
 
 
+@pytest.mark.slow
 def test_epa_tests_are_driven_within_the_speed_tolerance_and_the_advice_driver_is_not():
     """The EPA tests' dynamometer driver stays inside the procedure's band on the UDDS; the
     loop's default driver (the paper's advice follower, with its personal wander) leaves it for
