@@ -235,3 +235,28 @@ def test_image_installs_from_the_generated_constraints():
     names = {re.sub(r"[-_.]+", "-", ln.split("==")[0]).lower() for ln in lines}
     assert "ecoheat" not in names
     assert {"eclipse-sumo", "libsumo", "fastapi", "uvicorn"} <= names
+
+
+def test_the_constraints_satisfy_the_projects_own_requirements():
+    """The image gets versions the project allows (a stale file pinning a release that
+    pyproject.toml no longer admits, e.g. sumo-data 1.29 beside eclipse-sumo 1.28, fails here)."""
+    import tomllib
+
+    from packaging.requirements import Requirement
+
+    pins = {}
+    for ln in CONSTRAINTS.read_text().splitlines():
+        if ln and not ln.startswith("#"):
+            name, version = ln.split("==")
+            pins[re.sub(r"[-_.]+", "-", name).lower()] = version
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    reqs = [Requirement(r) for r in project["dependencies"]]
+    reqs += [Requirement(r) for extra in project["optional-dependencies"].values() for r in extra]
+    checked = 0
+    for req in reqs:
+        name = re.sub(r"[-_.]+", "-", req.name).lower()
+        assert name in pins, f"{req.name} is a requirement but not in docker/constraints.txt"
+        assert req.specifier.contains(pins[name], prereleases=True), \
+            f"docker/constraints.txt pins {name}=={pins[name]}, pyproject.toml asks {req.specifier}"
+        checked += 1
+    assert checked >= 20
