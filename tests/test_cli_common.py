@@ -42,9 +42,9 @@ def test_usage_errors_are_one_line_exit_2(argv, needle, capsys):
 
 
 def test_profile_choices_are_the_same_on_every_command():
-    from ecoheat_server.commands import experiment, simulate
+    from ecoheat_server.commands import experiment, serve, simulate
 
-    for mod in (simulate, experiment):
+    for mod in (simulate, experiment, serve):
         (p,) = [p for p in common.params(mod.command) if p.name == "profile"]
         assert p.names == ("--profile",) and p.metavar == "FILE.csv|" + "|".join(BUILTIN_PROFILES)
     for name in BUILTIN_PROFILES:
@@ -63,7 +63,32 @@ def test_profile_errors_are_the_same_one_liners(tmp_path, capsys, spec, needle):
     err_sim = _one_error_line(capsys)
     assert main(["experiment", "eco-heating", "--profile", spec]) == 2
     err_exp = _one_error_line(capsys)
-    assert err_sim == err_exp and needle in err_sim
+    assert main(["serve", "--no-rerun", "--profile", spec]) == 2
+    err_serve = _one_error_line(capsys)
+    assert err_sim == err_exp == err_serve and needle in err_sim
+
+
+def test_serve_drives_a_profile_as_simulate_does(tmp_path):
+    """`serve --profile udds` runs the profile scenario on the built-in UDDS (the same samples
+    simulate drives); with --scenario or outside sim mode it is refused."""
+    import argparse
+
+    from ecoheat_server.commands import serve
+    from ecoheat_server.errors import CliError
+
+    p = argparse.ArgumentParser()
+    serve.add_arguments(p)
+    app, _ = serve.build(p.parse_args(["--profile", "udds", "--no-rerun", "--no-start",
+                                       "--runs-dir", str(tmp_path)]))
+    params = app.state.session.params
+    udds = common.load_profile("udds")
+    assert params.scenario == "profile" and params.profile == "udds"
+    assert params.profile_v_mps == tuple(float(v) for v in udds.v_mps)
+    assert max(params.profile_t_s) > 1300  # the UDDS is 1,369 s long (EPA schedule)
+    for argv, needle in ((["--profile", "udds", "--scenario", "corridor"], "--scenario"),
+                         (["--profile", "udds", "--mode", "live"], "--mode sim")):
+        with pytest.raises(CliError, match=needle):
+            serve.build(p.parse_args(argv + ["--no-rerun", "--runs-dir", str(tmp_path)]))
 
 
 def test_progress_only_on_a_terminal_and_not_quiet(monkeypatch):

@@ -55,9 +55,13 @@ def command(
     seed: Annotated[int, typer.Option("--seed", help="driver model (and corridor traffic) seed")] = 0,
     cold_start: common.ColdStart = False,
     soak_min: common.SoakMin = None,
-    scenario: Annotated[Scenario, typer.Option(
-        "--scenario", help="scenario: " + _listing(
-            NAMED_SCENARIOS, lambda n: SCENARIOS[n][1]))] = "corridor",
+    scenario: Annotated[Scenario | None, typer.Option(
+        "--scenario", show_default=False, help="scenario: " + _listing(
+            NAMED_SCENARIOS, lambda n: SCENARIOS[n][1]) + " [default: corridor]")] = None,
+    profile: Annotated[str | None, typer.Option(
+        "--profile", metavar=common.PROFILE_METAVAR, show_default=False,
+        help="sim: drive this target profile (" + common.PROFILE_HELP + ") with the driver "
+             "model instead of a scenario")] = None,
     replay: Annotated[str | None, typer.Option(
         "--replay", metavar="LOG", help="serve a recorded tick log")] = None,
     can_sim: Annotated[bool, typer.Option(
@@ -198,11 +202,25 @@ def build(args):
     replay_log = None
     if mode == "live" and args.speedup != 1.0:
         raise CliError("--speedup applies to sim and replay only (live runs in real time)")
-    params = RunParams(mode=mode, scenario=args.scenario, ambient_c=args.ambient_c,
-                       heating=args.heating,
+    named = getattr(args, "scenario", None)
+    spec = getattr(args, "profile", None)
+    trip: dict = {"scenario": named or "corridor"}
+    if spec is not None:
+        if mode != "sim":
+            raise CliError("--profile applies to --mode sim")
+        if named is not None:
+            raise CliError("--profile and --scenario cannot be used together (a profile is "
+                           "its own scenario)")
+        from ecoheat_core.loop.run import profile_params
+
+        prof = common.load_profile(spec)
+        trip = {k: getattr(profile_params(prof.t_s, prof.v_mps, ambient_c=args.ambient_c,
+                                          label=str(spec)), k)
+                for k in ("scenario", "profile", "profile_t_s", "profile_v_mps")}
+    params = RunParams(mode=mode, ambient_c=args.ambient_c, heating=args.heating,
                        driving=args.driving, seed=args.seed, speedup=args.speedup,
                        can_interface=args.can_interface, can_channel=args.can_channel,
-                       can_sim=args.can_sim, v2i_feed=args.v2i_feed, **start)
+                       can_sim=args.can_sim, v2i_feed=args.v2i_feed, **trip, **start)
     try:
         if args.replay:
             replay_log = read_ticklog(args.replay)
