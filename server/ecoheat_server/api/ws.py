@@ -1,10 +1,11 @@
 """``/ws/advisory``: the tablet stream (read-only). Frames: docs/wire-format.md.
 
 A connection is admitted before its handshake completes, or refused with an HTTP status
-(counted in ``app.state.refused``, shown by ``/api/status``): a Host outside the allow-list
-(400, by the app's host guard), an Origin other than this host (403), the client cap full
-(503), the connection-rate limit spent (429 with Retry-After; ``ConnectLimiter``, from
-``ws_connects_per_s`` / ``ws_connect_burst``)."""
+(counted in ``app.state.refused``, shown by ``/api/status``), checked in this order: a Host
+outside the allow-list (400, by the app's host guard), the per-address cap (by the app's
+``ClientGuard``), an Origin other than this host (403), the client cap full (503), the
+connection-rate limit spent (429 with Retry-After; ``ConnectLimiter``, from
+``ws_connects_per_s`` / ``ws_connect_burst``). docs/server.md lists them."""
 
 from __future__ import annotations
 
