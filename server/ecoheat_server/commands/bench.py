@@ -155,34 +155,73 @@ def bench_tick_ms(scenario: str = "corridor", heating: str = "eco") -> float:
     return round(_corridor_trip(heating=heating, can=True, max_ticks=2001)["tick_ms_mean"], 4)
 
 
+class _FirstTick:
+    """Sink marking the wall time of the first tick's end (SUMO's start and warm-up)."""
+
+    def __init__(self) -> None:
+        self.t = None
+
+    def tick(self, k, inp, out, extra) -> None:
+        if self.t is None:
+            self.t = time.perf_counter()
+
+    def close(self, reason) -> None:
+        pass
+
+
 def _corridor_trip(*, heating: str = "eco", can: bool = False, max_ticks: int | None = None,
                    seed: int = 0) -> dict:
-    """One headless corridor trip through the shared loop with a compressed tick log; SUMO's
-    start and warm-up (the first tick) timed apart from the trip's ticks."""
+    """One headless corridor trip through the shared loop (``TickLoop``, as the experiments run
+    it) with a compressed tick log, no frames, no Rerun; the CAN codec on a virtual bus with
+    ``can``. SUMO's start and warm-up (the first tick) timed apart from the trip's ticks, and
+    SUMO's own simulation steps timed within them (libsumo's ``simulationStep``): the part of a
+    tick no change to the product can remove."""
     import tempfile
 
+    import libsumo
+
     from ecoheat_core.loop.params import RunParams
-    from ecoheat_server.runtime import FreeClock, Runtime, make_source, make_stack
+    from ecoheat_core.loop.run import TickLoop
+    from ecoheat_server.runtime import make_source, make_stack
 
     params = RunParams(mode="sim", scenario="corridor", driving="eco", heating=heating,
                        can_sim=can, seed=seed)
     stack, scen = make_stack(params)
-    marks = []
+    first = _FirstTick()
+    sumo = {"s": 0.0, "steps": 0}
+    step = libsumo.simulationStep
+
+    def timed_step(*a):
+        t = time.perf_counter()
+        try:
+            return step(*a)
+        finally:
+            if first.t is not None:
+                sumo["s"] += time.perf_counter() - t
+                sumo["steps"] += 1
+
     with tempfile.TemporaryDirectory() as d:
         log = Path(d) / "t.jsonl.gz"
-        rt = Runtime(params=params, stack=stack, source=make_source(params, scenario=scen),
-                     clock=FreeClock(), log_path=log, max_ticks=max_ticks,
-                     on_frame=lambda f: marks.append(time.perf_counter()) if len(marks) < 1 else None)
-        t0 = time.perf_counter()
-        rt.run()
-        t_end = time.perf_counter()
+        loop = TickLoop(params=params, stack=stack, source=make_source(params, scenario=scen),
+                        log_path=log, max_ticks=max_ticks, sinks=(first,))
+        libsumo.simulationStep = timed_step
+        try:
+            t0 = time.perf_counter()
+            loop.run()
+            t_end = time.perf_counter()
+        finally:
+            libsumo.simulationStep = step
         log_mb = log.stat().st_size / 1e6
-    start = marks[0] if marks else t0
-    ticks = max(rt.ticks - 1, 1)
+    start = first.t if first.t is not None else t0
+    ticks = max(loop.ticks - 1, 1)
     trip_s = ticks / 10.0
-    return {"state": rt.state, "trip_s": round(trip_s, 1), "warmup_wall_s": round(start - t0, 3),
-            "trip_wall_s": round(t_end - start, 3), "x_real_time": round(trip_s / (t_end - start), 1),
-            "tick_ms_mean": (t_end - start) / ticks * 1e3, "tick_log_mb": round(log_mb, 2)}
+    wall = t_end - start
+    return {"state": loop.state, "trip_s": round(trip_s, 1), "warmup_wall_s": round(start - t0, 3),
+            "trip_wall_s": round(wall, 3), "x_real_time": round(trip_s / wall, 1),
+            "tick_ms_mean": wall / ticks * 1e3, "tick_log_mb": round(log_mb, 2),
+            "sumo_steps": sumo["steps"], "sumo_wall_s": round(sumo["s"], 3),
+            "sumo_share": round(sumo["s"] / wall, 3),
+            "x_real_time_bound_by_sumo": round(trip_s / sumo["s"], 1) if sumo["s"] else None}
 
 
 def bench_loop() -> dict:
