@@ -191,3 +191,21 @@ def test_log_level_option_and_env(capsys, monkeypatch, restore_logging):
     main(["bench", "--only", "nope"])
     ours = [h for h in logging.getLogger().handlers if getattr(h, "_ecoheat", False)]
     assert len(ours) == 1
+
+
+def test_a_library_logging_below_the_cli_level_stays_quiet(capsys, monkeypatch, restore_logging):
+    """dask's `distributed` sets its own loggers to INFO: at the default level (warning) its
+    cluster start-up must not reach stderr; with --log-level info it does."""
+    monkeypatch.delenv("ECOHEAT_LOG_LEVEL", raising=False)
+    lib = logging.getLogger("distributed.test_lib")
+    monkeypatch.setattr(lib, "level", logging.INFO)
+    main(["bench", "--only", "nope"])
+    capsys.readouterr()
+    lib.info("Scheduler at: tcp://127.0.0.1:1")
+    lib.warning("a warning")
+    err = capsys.readouterr().err
+    assert "Scheduler at" not in err and "a warning" in err
+    main(["--log-level", "info", "bench", "--only", "nope"])
+    capsys.readouterr()
+    lib.info("Scheduler at: tcp://127.0.0.1:1")
+    assert "Scheduler at" in capsys.readouterr().err

@@ -97,12 +97,15 @@ class _StderrHandler(logging.StreamHandler):
 
 
 def configure_logging(level: str = "warning") -> None:
-    """One handler on the root logger (stderr), replaced on each call; the level for all."""
+    """One handler on the root logger (stderr), replaced on each call; the level for all,
+    the handler's too: a library that sets its own loggers lower (dask's ``distributed`` logs
+    its cluster's start and stop at INFO) does not print below the CLI's level."""
     root = logging.getLogger()
     for h in list(root.handlers):
         if getattr(h, "_ecoheat", False):
             root.removeHandler(h)
     handler = _StderrHandler()
+    handler.setLevel(level.upper())
     handler.setFormatter(logging.Formatter(LOG_FORMAT, datefmt="%H:%M:%S"))
     root.addHandler(handler)
     root.setLevel(level.upper())
