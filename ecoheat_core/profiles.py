@@ -331,12 +331,24 @@ BUILTIN_PROFILES = {
 }
 
 
+def _family_index(spec) -> int | None:
+    """N of a ``city-family-N`` name, else ``None``."""
+    if isinstance(spec, str) and spec.startswith("city-family-") and spec[12:].isdigit():
+        return int(spec[12:])
+    return None
+
+
+def is_profile_name(spec) -> bool:
+    """``spec`` names a built-in profile (``BUILTIN_PROFILES`` or ``city-family-N``)."""
+    return (isinstance(spec, str) and spec in BUILTIN_PROFILES) or _family_index(spec) is not None
+
+
 def profile_by_name_or_path(spec: str | Path) -> Profile:
     """A built-in profile by name (``BUILTIN_PROFILES``) or a ``t_s,v_mps`` CSV file."""
     if isinstance(spec, str) and spec in BUILTIN_PROFILES:
         return BUILTIN_PROFILES[spec][0]()
-    if isinstance(spec, str) and spec.startswith("city-family-") and spec[12:].isdigit():
-        return city_family(int(spec[12:]))
+    if _family_index(spec) is not None:
+        return city_family(_family_index(spec))
     if isinstance(spec, str) and not Path(spec).suffix and not Path(spec).exists():
         raise ProfileError(f"unknown profile {spec!r}: not a file, and not a built-in "
                            f"({', '.join(BUILTIN_PROFILES)}, city-family-N)")

@@ -263,10 +263,9 @@ def _check_value(axis: str, v, where: str):
 def _profile_problem(v) -> str | None:
     """Why ``v`` names no profile (``profiles.profile_by_name_or_path``: a built-in, a
     ``city-family-N``, a CSV file), else ``None``."""
-    from ecoheat_core.profiles import BUILTIN_PROFILES
+    from ecoheat_core.profiles import BUILTIN_PROFILES, is_profile_name
 
-    if isinstance(v, str) and (v in BUILTIN_PROFILES or (
-            v.startswith("city-family-") and v[12:].isdigit()) or Path(v).is_file()):
+    if is_profile_name(v) or (isinstance(v, str) and Path(v).is_file()):
         return None
     return (f"unknown built-in profile (known: {', '.join(BUILTIN_PROFILES)}, city-family-N) "
             "and no such file")
