@@ -388,3 +388,49 @@ def test_when_the_loops_process_dies_the_run_fails_and_the_server_answers(tmp_pa
         st = _wait_status(client, running, 120.0)
         assert running(st["run"]), st["run"]
         assert app.state.session._worker.proc.pid != old_pid
+
+
+def test_the_first_request_deadline_never_keeps_a_connection_alive():
+    """The deadline's timer sits in the loop's heap for HEADER_TIMEOUT_S; it must not hold the
+    HTTP protocol (and through it the transport, socket and h11 state) of a connection that is
+    upgraded to a websocket (this protocol's connection_lost never runs then) or closed. Held,
+    every churned connection lived 10 s, and the web process's full garbage collections took
+    150-200 ms (docs/server.md, churn)."""
+    import asyncio
+    import collections
+    import socket
+    import weakref
+
+    import uvicorn
+    from uvicorn.server import ServerState
+
+    from ecoheat_server.app import header_timeout_http_protocol
+
+    proto_cls = header_timeout_http_protocol(collections.Counter(), timeout_s=60.0)
+
+    def holds(handle, obj) -> bool:
+        cb = handle._callback
+        return getattr(cb, "__self__", None) is obj or any(a is obj for a in handle._args)
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        config = uvicorn.Config(app=lambda scope, receive, send: None, lifespan="off")
+        config.load()
+        a, b = socket.socketpair()
+        transport, proto = await loop.connect_accepted_socket(
+            lambda: proto_cls(config=config, server_state=ServerState(), app_state={}), a)
+        live = [h for h in loop._scheduled if not h.cancelled()]
+        assert len(live) >= 1  # the deadline is armed while no request came
+        assert not any(holds(h, proto) for h in loop._scheduled), \
+            "a timer in the loop's heap holds the protocol"
+        ref = weakref.ref(proto)
+        transport.close()
+        await asyncio.sleep(0)
+        b.close()
+        return ref
+
+    ref = asyncio.run(main())
+    import gc
+
+    gc.collect()
+    assert ref() is None

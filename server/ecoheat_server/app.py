@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import time
+import weakref
 from pathlib import Path
 
 from fastapi import FastAPI
@@ -243,14 +244,30 @@ def header_timeout_http_protocol(refused: collections.Counter, timeout_s: float 
     timeout_s = HEADER_TIMEOUT_S if timeout_s is None else float(timeout_s)
 
     class HeaderTimeoutH11Protocol(H11Protocol):
+        # The deadline's timer holds the protocol weakly and is cancelled once the connection
+        # is upgraded or lost: the loop's timer heap keeps a handle until its time, and a handle
+        # holding the protocol kept each connection's objects (transport, socket, h11 state) alive
+        # for timeout_s after a websocket upgrade, which never calls this protocol's
+        # connection_lost. At hundreds of connections a second that put thousands of dead
+        # connections into the collector's oldest generation: full collections of 150-200 ms in
+        # the web process, the tablets' largest frame gaps (docs/server.md, churn).
         def connection_made(self, transport) -> None:
             super().connection_made(transport)
-            self._first_request_deadline = self.loop.call_later(timeout_s, self._first_request_due)
+            self._first_request_deadline = self.loop.call_later(
+                timeout_s, _first_request_due, weakref.ref(self))
 
-        def connection_lost(self, exc) -> None:
+        def _cancel_deadline(self) -> None:
             handle = getattr(self, "_first_request_deadline", None)
             if handle is not None:
                 handle.cancel()
+                self._first_request_deadline = None
+
+        def handle_websocket_upgrade(self, event) -> None:
+            self._cancel_deadline()
+            super().handle_websocket_upgrade(event)
+
+        def connection_lost(self, exc) -> None:
+            self._cancel_deadline()
             super().connection_lost(exc)
 
         def _first_request_due(self) -> None:
@@ -261,6 +278,11 @@ def header_timeout_http_protocol(refused: collections.Counter, timeout_s: float 
                     and self.conn.their_http_version is None:  # not one request completed
                 refused["http_slow"] += 1
                 t.close()
+
+    def _first_request_due(ref) -> None:
+        proto = ref()
+        if proto is not None:
+            proto._first_request_due()
 
     return HeaderTimeoutH11Protocol
 
