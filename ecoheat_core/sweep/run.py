@@ -564,7 +564,10 @@ def bench(n_trips: int = 24, workers: int = 2) -> dict:
     """``n_trips`` corridor trips (seeds x {normal, eco}) run serially, then on a dask
     LocalCluster of ``workers`` processes (its start-up included in the parallel wall time and
     reported apart). Overhead per task = (workers x parallel wall - start-up - the tasks' own wall
-    times) / tasks: scheduling, serialization, Parquet."""
+    times) / tasks: scheduling, serialization, Parquet. ``speedup_ceiling``: the speedup an
+    executor that cost nothing would reach on this machine, ``workers`` x the serial trips' own
+    mean wall / the parallel trips' own mean wall (a trip runs slower when every core is busy:
+    shared caches, memory bandwidth, a VM's vCPUs)."""
     import tempfile
 
     from ecoheat_core.sweep.grid import parse_grid
@@ -576,8 +579,10 @@ def bench(n_trips: int = 24, workers: int = 2) -> dict:
         s = run_sweep(g, Path(d) / "serial", executor="local", workers=1, figures=False)
         p = run_sweep(g, Path(d) / "dask", executor="dask", workers=workers, figures=False)
     own = sum(r["wall_s"] for r in p.rows)
+    own_serial = sum(r["wall_s"] for r in s.rows) / max(len(s.rows), 1)
     start = p.timing["cluster_start_s"]
     n = len(p.rows)
+    ceiling = workers * own_serial / (own / n)
     overhead = (workers * p.wall_s - start - own) / n
     out = {"trips": n, "workers": workers, "serial_wall_s": round(s.wall_s, 2),
            "parallel_wall_s": round(p.wall_s, 2), "speedup": round(s.wall_s / p.wall_s, 2),
@@ -585,6 +590,9 @@ def bench(n_trips: int = 24, workers: int = 2) -> dict:
            "serial_trip_wall_s": round(s.wall_s / n, 3),
            "overhead_per_task_s": round(overhead, 3),
            "overhead_pct_of_trip": round(100.0 * overhead / (own / n), 1),
+           "serial_trip_own_wall_s": round(own_serial, 3),
+           "speedup_ceiling": round(ceiling, 2),
+           "speedup_share_of_ceiling": round(s.wall_s / p.wall_s / ceiling, 3),
            "failed": s.failed + p.failed}
     out["estimate_3000_trips_s"] = {f"{k}x{c}": round(estimate_wall_s(out, 3000, k, c), 0)
                                     for k, c in ((1, 2), (1, 8), (4, 8), (10, 16))}
