@@ -151,29 +151,20 @@ def canfuzz_figures(frames: int = 100_000, seed: int = 13, per_poll: int = 100) 
     repeated or jumping counter, a wrong DLC, a value outside its signal's range). Every
     frame's outcome is checked against the one it must get (for random frames the checksum is
     judged by the independent bitwise CRC of ``tests/test_can_fuzz``); the counts must add up to
-    the frames sent. The bus is an in-memory queue: what is measured is the stack's code."""
+    the frames sent. The bus is python-can's virtual bus echoing its own frames (the link reads
+    what the fuzzer sends): what is measured is the stack's code."""
     import collections
     import dataclasses
 
     import can
 
     from ecoheat_server.can import CanStackLink
+    from ecoheat_server.can.bus import open_bus
     from ecoheat_server.can.canlog import CanLogWriter, read_can_log
     from ecoheat_server.can.codec import (DROP_REASONS, STATE_FRAMES, VehicleStateDecoder,
                                           VehicleStateEncoder, default_db)
     from ecoheat_server.can.dbc import frame_checksum
     from tests.test_can_fuzz import BASE, _ref_crc8
-
-    class QueueBus(can.BusABC):  # frames sent are received, in order
-        def __init__(self):
-            self.q: collections.deque = collections.deque()
-            super().__init__(channel="canfuzz")
-
-        def send(self, msg, timeout=None):
-            self.q.append(msg)
-
-        def _recv_internal(self, timeout):
-            return (self.q.popleft() if self.q else None), False
 
     class Recording(VehicleStateDecoder):  # the link's decoder, with each frame's outcome kept
         outcomes: list[str]
@@ -255,7 +246,7 @@ def canfuzz_figures(frames: int = 100_000, seed: int = 13, per_poll: int = 100) 
     weights = [FUZZ_KINDS[k][0] for k in kinds]
     expected: list[tuple[str, str | None]] = []
     exceptions: list[str] = []
-    bus = QueueBus()
+    bus = open_bus("virtual", f"canfuzz-{os.getpid()}", receive_own_messages=True)
     with tempfile.TemporaryDirectory(prefix="ecoheat-canfuzz-") as d:
         log_path = Path(d) / "fuzz.blf"
         dec = Recording(db)
