@@ -490,7 +490,6 @@ def _metric_groups(metrics: tuple, ok: list[dict]) -> list[dict]:
     return out
 
 
-
 def _default_baseline(grid: Grid) -> dict:
     if "heating" in grid.axes and "constant" in grid.axes["heating"] and len(grid.axes["heating"]) > 1:
         return {"heating": "constant"}
@@ -583,16 +582,17 @@ def bench(n_trips: int = 24, workers: int = 2) -> dict:
     start = p.timing["cluster_start_s"]
     n = len(p.rows)
     ceiling = workers * own_serial / (own / n)
+    speedup = s.wall_s / p.wall_s
     overhead = (workers * p.wall_s - start - own) / n
     out = {"trips": n, "workers": workers, "serial_wall_s": round(s.wall_s, 2),
-           "parallel_wall_s": round(p.wall_s, 2), "speedup": round(s.wall_s / p.wall_s, 2),
+           "parallel_wall_s": round(p.wall_s, 2), "speedup": round(speedup, 2),
            "cluster_start_s": round(start, 2), "trip_wall_s_mean": round(own / n, 3),
            "serial_trip_wall_s": round(s.wall_s / n, 3),
            "overhead_per_task_s": round(overhead, 3),
            "overhead_pct_of_trip": round(100.0 * overhead / (own / n), 1),
            "serial_trip_own_wall_s": round(own_serial, 3),
            "speedup_ceiling": round(ceiling, 2),
-           "speedup_share_of_ceiling": round(s.wall_s / p.wall_s / ceiling, 3),
+           "speedup_share_of_ceiling": round(speedup / ceiling, 3),
            "failed": s.failed + p.failed}
     out["estimate_3000_trips_s"] = {f"{k}x{c}": round(estimate_wall_s(out, 3000, k, c), 0)
                                     for k, c in ((1, 2), (1, 8), (4, 8), (10, 16))}
