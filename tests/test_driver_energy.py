@@ -41,9 +41,10 @@ def test_fuel_from_maf_and_lambda():
 
 
 def test_e_eq_charges_a_depleted_battery_and_credits_a_charged_one():
-    assert energy.e_eq_j(10e6, 0.6, 0.5) == pytest.approx(10e6 + energy.E_BATT_J * 0.1 / energy.ETA_SYS)
-    assert energy.e_eq_j(10e6, 0.6, 0.7) < 10e6
-    assert energy.e_eq_j(10e6, 0.6, 0.6) == 10e6
+    # 0.1 of a 0.75 kWh pack (270 kJ) at 0.4 J of charge per J of fuel: 675 kJ of fuel
+    assert energy.e_eq_j(10e6, 0.6, 0.5, eta=0.4) == pytest.approx(10e6 + 675e3)
+    assert energy.e_eq_j(10e6, 0.6, 0.7, eta=0.4) == pytest.approx(10e6 - 675e3)
+    assert energy.e_eq_j(10e6, 0.6, 0.6, eta=0.4) == 10e6
 
 
 def test_fuel_from_maf_and_lambda_signals_matches_plant_fuel():

@@ -3,6 +3,7 @@ savings checked against a second computation from the trips' own tick logs."""
 
 import copy
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +16,8 @@ from ecoheat_core.profiles import default_profile_arrays as default_profile
 
 LHV_J_PER_KG = 43.0e6  # gasoline (the paper's E_eq)
 E_BATT_J = 750.0 * 3600.0  # 0.75 kWh pack
-ETA_SYS = 0.30  # fuel -> battery energy (energy.py's documented value)
+# the identified rate, read from its file by hand (the rate's data, not energy.py's lookup)
+RATE_FILE = Path(__file__).resolve().parents[1] / "ecoheat_core" / "params" / "battery_rate.json"
 
 
 def e_eq_from_log(path) -> float:
@@ -25,7 +27,10 @@ def e_eq_from_log(path) -> float:
     fuel_g = sum(t.input.vehicle.maf_gps / (t.input.vehicle.lambda_ratio * 14.7)
                  for t in ticks[1:]) * 0.1
     d_soc = ticks[0].input.vehicle.soc - ticks[-1].input.vehicle.soc
-    return (fuel_g * 1e-3 * LHV_J_PER_KG + E_BATT_J * d_soc / ETA_SYS) * 1e-6
+    amb = ticks[0].input.vehicle.ambient_c
+    eta = json.loads(RATE_FILE.read_text())["variants"]["default"]["points"]
+    eta = np.interp(amb, [p["ambient_c"] for p in eta], [p["eta_batt"] for p in eta])
+    return (fuel_g * 1e-3 * LHV_J_PER_KG + E_BATT_J * d_soc / eta) * 1e-6
 
 
 def test_group_of():

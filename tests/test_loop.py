@@ -31,7 +31,9 @@ def bare_trip(t, v, ambient_c):
             cmd = ctl.command(car.sensors(), preview_from_profile(t, v, k * 0.1, 40.0, target=f))
         row = car.step(0.1, drv.accel_cmd(k * 0.1, car.v_mps, f), cmd)
         fuel_g += row["fuel_rate_gps"] * 0.1
-    return energy.e_eq_j(fuel_g * 1e-3 * energy.LHV_J_PER_KG, soc0, car.soc) * 1e-6, car.position_m
+    eta = energy.eta_batt(None, ambient_c)
+    return energy.e_eq_j(fuel_g * 1e-3 * energy.LHV_J_PER_KG, soc0, car.soc, eta=eta) * 1e-6, \
+        car.position_m
 
 
 def test_loop_trip_equals_a_bare_plant_loop():

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ecoheat_core import energy
+from ecoheat_core.experiments import rde
 from ecoheat_core.experiments.trips import (DP_BIN_S, DP_DS_M, DP_DV_MPS,  # noqa: F401
                                             corridor_params, dp_optimum, pair_statistics,
                                             trace_1hz, trip_windows)
@@ -35,12 +37,32 @@ HEATING = "constant"  # no "off" mode exists; at 20 C it never keeps the engine 
 GRID = "eco-driving"  # its grid (sweep/grids/eco-driving.toml)
 DP_DRIVINGS = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima
 FOLLOWED = ("eco_followed", "normal_followed")  # the paper's protocol (sweep.grid.FOLLOWED_DRIVING)
-DRIVINGS = ("normal", "eco", *DP_DRIVINGS, *FOLLOWED)  # one seed's trips, in order
+AA = ("aa_eco_in_normal", "aa_normal_in_eco")  # each arm's brain in the other arm's pipeline
+SENSITIVITY = ("normal_wiedemann", "normal_w99", "normal_krauss", "normal_idm")  # other humans
+LIVE = ("normal", "eco", *AA, *SENSITIVITY)  # corridor trips of the live loop
+DRIVINGS = ("normal", "eco", *DP_DRIVINGS, *FOLLOWED, *AA, *SENSITIVITY)  # one seed's trips
 
 
-def _trip_fields(driving: str, seed: int, s: dict) -> dict:
-    """What every trip's row carries from its summary ``s``."""
-    return {"driving": driving, "seed": seed, "e_eq_mj": float(s["e_eq_mj"]),
+def _mass_kg(run) -> float:
+    """The car's mass, for its kinetic energy at the end (the plant's parameter: evaluation)."""
+    plant = getattr(run.source, "plant", None)
+    return float(plant.p.body.mass_kg) if plant is not None else float("nan")
+
+
+def _trip_fields(driving: str, seed: int, s: dict, run=None) -> dict:
+    """What every trip's row carries from its summary ``s``: E_eq, and E_eq with the kinetic
+    energy the car ends with credited at the plant's identified battery rate
+    (``e_eq_end_mj``: the saving is scored on it, so that a trip ending faster is not charged
+    for energy it still has), the J1711 check, the trip time."""
+    ke_mj = 0.0
+    if run is not None:
+        ke_mj = energy.kinetic_credit_j(_mass_kg(run), float(s["v_end_mps"]), 0.0,
+                                        eta=float(s["eta_batt"])) * 1e-6
+    return {"driving": driving, "seed": seed, "e_eq_mj": float(s["e_eq_mj"]) - ke_mj,
+            "e_eq_raw_mj": float(s["e_eq_mj"]), "kinetic_credit_mj": ke_mj,
+            "v_end_mps": float(s["v_end_mps"]), "fuel_g": float(s["fuel_g"]),
+            "nec_pct_of_fuel": float(s["nec_pct_of_fuel"]),
+            "within_j1711": bool(s["within_j1711"]),
             "distance_m": float(s["distance_m"]),
             "speed_error_mean_abs_mph": float(s["speed_error_mean_abs_mph"]),
             "speed_error_std_mph": float(s["speed_error_std_mph"]), "tick_log": s.get("tick_log")}
@@ -49,9 +71,12 @@ def _trip_fields(driving: str, seed: int, s: dict) -> dict:
 def _row(driving: str, seed: int, run) -> dict:
     s = run.summary
     v = np.asarray(run.trace["v_mps"], float) if run.trace is not None else np.zeros(1)
-    row = {**_trip_fields(driving, seed, s), "travel_time_s": float(s["duration_s"]),
+    row = {**_trip_fields(driving, seed, s, run), "travel_time_s": float(s["duration_s"]),
            "stops": int(s["stops"]), "completed": bool(getattr(run.source, "arrived", True)),
            "v_max_mps": float(v.max())}
+    _, v1, _ = trace_1hz(run.trace)
+    row["rde"] = rde.indicators(v1, v_limit_mps=float(run.source.traffic.corridor.speed_limit_mps),
+                                e_eq_j=float(s["e_eq_mj"]) * 1e6)
     stats = getattr(run.source, "stats", None)
     if callable(stats):
         row["coupling"] = st = stats()
@@ -64,14 +89,14 @@ def _row(driving: str, seed: int, run) -> dict:
 
 
 def _profile_row(driving: str, seed: int, dp, note: str, opt) -> dict:
-    return {**_trip_fields(driving, seed, opt.summary), "travel_time_s": dp.travel_time_s,
+    return {**_trip_fields(driving, seed, opt.summary, opt), "travel_time_s": dp.travel_time_s,
             "stops": count_stops(dp.v_mps), "windows": note, "dp_energy_mj": dp.energy_j * 1e-6,
             "v_max_mps": float(np.max(dp.v_mps)), "drivability": drivability(dp.t_s, dp.v_mps)}
 
 
 def _followed_row(driving: str, seed: int, run) -> dict:
     s = run.summary
-    return {**_trip_fields(driving, seed, s), "travel_time_s": float(s["duration_s"]),
+    return {**_trip_fields(driving, seed, s, run), "travel_time_s": float(s["duration_s"]),
             "stops": int(s["stops"])}
 
 
@@ -97,6 +122,8 @@ class _Experiment:
                 fig["signals"] = _signals(run)
                 fig["length_m"] = float(run.source.traffic.corridor.length_m)
             return {"row": _row(d, seed, run), "figure": fig}
+        if d in LIVE:
+            return {"row": _row(d, seed, run), "figure": {}}
         if d in FOLLOWED:
             return {"row": _followed_row(d, seed, run), "figure": {}}
         dp = info["dp"]
@@ -246,6 +273,15 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
         "distance_m_range": [float(dist.min()), float(dist.max())],
         "corridor_length_m": length,
         "travel_time_s_mean": {d: _mean_of(by, d, "travel_time_s") for d in ("normal", "eco")},
+        "trip_time_s": {d: {"mean": _mean_of(by, d, "travel_time_s"),
+                            "std": _std_of(by, d, "travel_time_s")} for d in DRIVINGS},
+        "e_eq_raw_mj_mean": {d: _mean_of(by, d, "e_eq_raw_mj") for d in DRIVINGS},
+        "aa_check": _aa_check(by),
+        "rde": _rde(by),
+        "sensitivity": _sensitivity(by),
+        "j1711_outside": [{"seed": b[d]["seed"], "driving": d,
+                           "nec_pct_of_fuel": b[d]["nec_pct_of_fuel"]}
+                          for b in by for d in b if not b[d].get("within_j1711", True)],
         "stops_mean": {d: _mean_of(by, d, "stops") for d in DRIVINGS},
         "per_seed": _pair_table(by),
         "runs": rows_out,
@@ -321,6 +357,65 @@ def _pair_table(by: list[dict]) -> list[dict]:
                 row[f"{d}_speed_error_mean_abs_mph"] = b[d]["speed_error_mean_abs_mph"]
         out.append(row)
     return out
+
+
+def _aa_check(by: list[dict]) -> dict:
+    """Each arm's brain through the other arm's pipeline, per seed: the E_eq difference (%) of
+    the eco brain with the human-model shadow against the eco arm, and of the human brain's
+    recorded intention with the eco arm's shadow against the normal arm (target: within 1 %)."""
+    rows = []
+    for b in by:
+        r = {"seed": b["normal"]["seed"]}
+        for d, arm in (("aa_eco_in_normal", "eco"), ("aa_normal_in_eco", "normal")):
+            if d in b:
+                r[f"{d}_diff_pct"] = 100.0 * (b[d]["e_eq_mj"] / b[arm]["e_eq_mj"] - 1.0)
+                r[f"{d}_time_diff_s"] = b[d]["travel_time_s"] - b[arm]["travel_time_s"]
+        rows.append(r)
+    worst = {d: max((abs(r[f"{d}_diff_pct"]) for r in rows if f"{d}_diff_pct" in r),
+                    default=float("nan")) for d in AA}
+    within = all(abs(r[k]) <= 1.0 for r in rows for k in r if k.endswith("_diff_pct"))
+    return {"per_seed": rows, "worst_abs_diff_pct": worst, "within_1pct": within,
+            "n": sum(1 for r in rows if len(r) > 1)}
+
+
+def _rde(by: list[dict]) -> dict:
+    """The EU RDE dynamics indicators per trip and arm (``experiments.rde``), and the share of
+    each arm's trips inside the bounds."""
+    per, share = [], {}
+    for d in LIVE:
+        xs = [b[d]["rde"] for b in by if d in b and "rde" in b[d]]
+        if not xs:
+            continue
+        share[d] = {"inside": sum(x["inside"] for x in xs), "n": len(xs),
+                    **{k: float(np.mean([x[k] for x in xs])) for k in
+                       ("va_pos95_m2ps3", "va_pos95_bound", "rpa_mps2", "rpa_bound",
+                        "stops_per_km", "braking_per_km", "over_limit_share", "v_max_mps",
+                        "mpg_e") if all(k in x for x in xs)}}
+        per += [{"seed": b[d]["seed"], "driving": d, **b[d]["rde"]} for b in by if d in b]
+    return {"summary": share, "per_trip": per}
+
+
+def _sensitivity(by: list[dict]) -> dict:
+    """The planner's saving against other human brains (SUMO's models at their defaults), with
+    their trip times."""
+    out = {}
+    for d in SENSITIVITY:
+        both = [b for b in by if d in b]
+        if not both:
+            continue
+        sav = np.array([_saving(b, "eco", base=d) for b in both])
+        st = pair_statistics(sav)
+        out[d] = {"saving_pct_mean": st["mean"], "saving_pct_ci95": st["ci95"],
+                  "worst_pair_saving_pct": st["worst"], "pairs": st["n"],
+                  "trip_time_s_mean": _mean_of(both, d, "travel_time_s"),
+                  "eco_trip_time_s_mean": _mean_of(both, "eco", "travel_time_s"),
+                  "e_eq_mj_mean": _mean_of(both, d, "e_eq_mj")}
+    return out
+
+
+def _std_of(by: list[dict], driving: str, key: str) -> float:
+    xs = [b[driving][key] for b in by if driving in b and key in b[driving]]
+    return float(np.std(xs, ddof=1)) if len(xs) > 1 else float("nan")
 
 
 def _mean_of(by: list[dict], driving: str, key: str) -> float:

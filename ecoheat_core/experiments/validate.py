@@ -137,12 +137,16 @@ class Phase:
     soc_end: float
     duration_s: float
     e_batt_j: float = energy.E_BATT_J  # the pack's capacity (the SOC's scale)
+    vehicle: str | None = None  # the plant variant whose identified battery rate E_eq uses
+    ambient_c: float = 24.0  # the test's ambient (the rate's condition)
 
     @property
     def corrected_fuel_g(self) -> float:
         """The fuel with the battery's net energy change charged (or credited) as E_eq."""
         fuel_j = self.fuel_g * 1e-3 * energy.LHV_J_PER_KG
-        return energy.e_eq_j(fuel_j, self.soc_start, self.soc_end, self.e_batt_j) / energy.LHV_J_PER_KG * 1e3
+        eta = energy.eta_batt(self.vehicle, self.ambient_c)
+        return energy.e_eq_j(fuel_j, self.soc_start, self.soc_end, self.e_batt_j,
+                             eta=eta) / energy.LHV_J_PER_KG * 1e3
 
     @property
     def nec_share(self) -> float:

@@ -10,25 +10,29 @@ at the start of the corridor. The coupling, per 10 Hz tick ``t`` (trip clock,
 - SUMO runs at its calibrated 0.5 s step (the traffic was calibrated at 0.5 s; Krauss dawdling
   depends on the step length). In ``apply`` after the stack's step at a tick on the 0.5 s grid,
   SUMO steps to ``t + 0.5``.
-- The person at the wheel is the ``DriverModel`` (``vehicle/driver.py``), with its calibrated
-  imprecision (the personal speed offset, pedal lag, anticipation), in ``serve`` as in the
-  experiments. How SUMO's ego and the plant stay together depends on who decides the motion:
+- One pipeline for both arms (issue 26): *the plant leads, SUMO's ego is its shadow*. The person
+  at the wheel is the ``DriverModel`` with the ``ADVICE`` preset (fitted to the paper's tracking
+  table), speed only (the intended speed is re-decided from the car's own state all the time, so
+  it carries no position to catch up with), applied once and in the same place in both arms.
+  The arms differ only in the *brain* that sets the intended speed:
 
-  * ``driving="eco"``, *the plant leads, SUMO's ego is its shadow*. The driver follows the advice
-    in force (``ADVICE``, as on a profile trip, but speed only: the advice is replanned from the
-    car's own state every second, so it carries no position to catch up with). At each SUMO step
-    the ego is commanded to the plant's predicted speed at ``t + 0.5`` plus a position term
-    (``SHADOW_GAIN_PER_S`` on the predicted gap), so that the background traffic reacts to the car
-    where the plant is. SUMO's car following and signal logic still hold the shadow behind the car
-    ahead and at a red; the driver then does not drive into them: a guard (``_guard``) brakes the
-    plant so that it stays at most ``GUARD_MARGIN_M`` ahead of its shadow (a car ahead, a red
-    light seen late; the driver's foot goes to the brake, ``DriverModel.brake_to``).
-  * ``driving="normal"``, *SUMO's human model leads, the plant follows it*. There is no advice:
-    SUMO's Krauss human (calibrated to traffic) decides how to drive in traffic, and the person
-    (``NORMAL``) drives it with a person's imprecision: the target is SUMO's ego speed
-    (interpolated over the step SUMO has made, extrapolated beyond), the position term is the gap
-    to SUMO's ego (``position_error_m``), and the same guard keeps the plant from passing SUMO's
-    car by more than ``GUARD_MARGIN_M``.
+  * ``driving="eco"``: the EAD planner's advice in force (the stack's preview).
+  * ``driving="normal"``: a human car-following model in the same traffic. The ego in SUMO is a
+    car of that model (``RunParams.human_model``: Wiedemann 74 by default, at SUMO's defaults);
+    after each SUMO step its model's own choice of speed for the situation the shadow is in
+    (``getSpeedWithoutTraCI``: the leader, the signal, the limit times the speed factor SUMO drew
+    for that driver) is the human's intention. The person then drives the plant towards it.
+
+  At each SUMO step the shadow is commanded to the plant's predicted speed at ``t + 0.5`` plus a
+  position term (``SHADOW_GAIN_PER_S`` on the predicted gap), so that the background traffic
+  reacts to the car where the plant is. SUMO's car following and signal logic still hold the
+  shadow behind the car ahead and at a red; a guard (``_guard``) brakes the plant so that it stays
+  at most ``GUARD_MARGIN_M`` ahead of its shadow (the driver's foot goes to the brake,
+  ``DriverModel.brake_to``).
+
+  The A/A check (``RunParams.pipeline``) swaps the pipelines: the eco brain with the human-model
+  car as its shadow, and the human brain's recorded intention (carried as a profile) driven with
+  the eco arm's shadow.
 
   ``stats()`` reports the plant - SUMO position drift and the tracking error (plant speed minus
   the driver's reference: the advice in force for eco, SUMO's ego for normal).
@@ -63,9 +67,8 @@ DEFAULT_PENETRATION = RunParams.penetration  # connected share of background tra
 MAX_TRIP_S = 900.0  # give up after this (the ego would be stuck)
 SHADOW_GAIN_PER_S = 2.0  # eco: the shadow's command closes half the predicted gap per step
 SHADOW_SPEED_FACTOR = 1.3  # eco: the shadow may follow a plant that drives a little over the limit
+SHADOW_SPEED_MODE = 0b11001  # TraCI speed mode: bits 0, 3, 4 (not the type's accel/decel limits)
 GUARD_MARGIN_M = 1.0  # eco: the plant never gets farther than this ahead of its shadow
-GUARD_MARGIN_NORMAL_M = 2.0  # normal: ahead of SUMO's human-model car, which it only follows, ...
-GUARD_MARGIN_NORMAL_S = 0.5  # ... plus this share of its speed (a part of its time headway)
 GUARD_TIME_S = 1.2  # guard: gap -> allowed speed over SUMO's ego (critically damped with ...)
 GUARD_REACT_S = 0.3  # ... this response: GUARD_TIME_S = 4 GUARD_REACT_S)
 GUARD_DECEL_MAX_MPS2 = 6.0  # the hardest braking the guard asks for (SUMO's ego: 4.5)
@@ -78,6 +81,23 @@ STOP_BELOW_MPS = 0.5  # a stop: speed falls below this ...
 REARM_ABOVE_MPS = 3.0  # ... after having been above this
 
 _SUMO_LOCK = threading.Lock()  # libsumo is one simulation per process
+
+
+def _series_speed_at(e: list, t: float) -> float:
+    """Speed at ``t`` of a series of (t, x, v) samples: linear between samples, the last
+    acceleration extrapolated (at most EXTRAPOLATE_MAX_S) beyond the last one."""
+    if not e:
+        return 0.0
+    if len(e) >= 2:
+        for (ta, _, va), (tb, _, vb) in zip(e[:-1], e[1:]):
+            if ta <= t <= tb:
+                return va + (vb - va) * (t - ta) / (tb - ta)
+        (ta, _, va), (tb, _, vb) = e[-2], e[-1]
+        if t > tb:
+            a = (vb - va) / (tb - ta)
+            return max(vb + a * min(t - tb, EXTRAPOLATE_MAX_S), 0.0)
+        return e[0][2]
+    return e[-1][2]
 
 
 def count_stops(v_mps) -> int:
@@ -182,14 +202,32 @@ class CorridorSource(SimSource):
             import libsumo  # noqa: F401
         except ImportError as exc:
             raise SourceUnavailable(f"scenario 'corridor' needs libsumo: {exc}") from None
-        from ecoheat_core.vehicle.driver import ADVICE, NORMAL, DriverModel
+        from ecoheat_core.traffic.corridor import HUMAN_MODELS
+        from ecoheat_core.vehicle.driver import ADVICE, DriverModel
 
-        # eco: following the live advice, which is replanned from the car's own state every
-        # second: speed only (no position of a line to keep). normal: the person drives SUMO's
-        # human-model car, whose position it keeps.
+        if params.human_model not in HUMAN_MODELS:
+            raise SourceUnavailable(f"corridor: unknown human model {params.human_model!r} "
+                                    f"(known: {', '.join(HUMAN_MODELS)})")
+        pipeline = params.pipeline or params.driving
+        if pipeline not in ("eco", "normal"):
+            raise SourceUnavailable(f"corridor: unknown pipeline {pipeline!r} (eco, normal)")
         self.eco = params.driving == "eco"
+        # the shadow's type: the eco arm's plain shadow, or a car of the human model
+        self.ego_type = "shadow" if pipeline == "eco" else params.human_model
+        self._carried = None  # the human brain's recorded intention (A/A in the eco pipeline)
+        if not self.eco and pipeline == "eco":
+            if params.profile_t_s is None or params.profile_v_mps is None:
+                raise SourceUnavailable("corridor: the human brain in the eco pipeline needs its "
+                                        "recorded intention (profile_t_s, profile_v_mps)")
+            self._carried = (np.asarray(params.profile_t_s, float),
+                             np.asarray(params.profile_v_mps, float))
+        # one person in both arms: following an intended speed that is re-decided from the car's
+        # own state all the time (speed only: no position of a line to keep)
         self.driver = DriverModel(seed=params.seed, params=dataclasses.replace(
-            ADVICE, position_gain_per_s=0.0) if self.eco else NORMAL)
+            ADVICE, position_gain_per_s=0.0))
+        self._intent: list[tuple[float, float, float]] = []  # (t, 0, v): the human's intention
+        self.intent_trace: list[tuple[float, float]] = []  # all of it: (t, v), for the A/A
+        self.brain_speed_factor: float | None = None  # the human model's drawn speed factor
         self.traffic = traffic
         self.t0_s = float(traffic.depart_s)
         self._plans = {i.id: i.plan for i in trip_intersections(traffic)}
@@ -221,7 +259,7 @@ class CorridorSource(SimSource):
         tr = self.traffic
         self.sim = CorridorSim(tr.corridor, seed=tr.seed, end_s=self.t0_s + (self.end_s or 0.0)
                                + 10.0, step_s=SUMO_STEP_S, penetration=tr.penetration,
-                               ego="eco" if self.eco else "normal", ego_depart_s=self.t0_s,
+                               ego=self.ego_type, ego_depart_s=self.t0_s,
                                files=tr.files)
         self.sim.start()
         self.truth = self.sim.truth  # SUMO's ground-truth queues (evaluation only), kept after close
@@ -267,14 +305,26 @@ class CorridorSource(SimSource):
         if st is not None:
             self._ego.append((t, st[0], st[1]))
             del self._ego[:-3]
-        if st is not None and self.eco and not self._shadow_set:
+        if st is not None and not self._shadow_set:
             import libsumo
 
             from ecoheat_core.traffic.sumo_sim import EGO_ID
-            # the shadow may follow a plant driving a little over the limit (the vehicle's own
-            # factor: SUMO draws it from the type when the vehicle is built)
+            # the human's own speed factor (SUMO drew it from the type's distribution) is the
+            # brain's; the shadow may follow a plant driving a little over the limit
+            self.brain_speed_factor = float(libsumo.vehicle.getSpeedFactor(EGO_ID))
             libsumo.vehicle.setSpeedFactor(EGO_ID, SHADOW_SPEED_FACTOR)
+            # and may accelerate and brake as the plant does (its type's own limits are the
+            # human model's behaviour, not the car's): safe speed, right of way and the red kept
+            libsumo.vehicle.setSpeedMode(EGO_ID, SHADOW_SPEED_MODE)
             self._shadow_set = True
+        elif st is not None and not self.eco and self._carried is None:
+            v_cap = float(self.traffic.corridor.speed_limit_mps) * self.brain_speed_factor
+            v_model = sim.ego_model_speed(v_cap)
+            if v_model is not None and math.isfinite(v_model):
+                v_int = min(max(v_model, 0.0), v_cap)
+                self._intent.append((t, 0.0, v_int))
+                del self._intent[:-3]
+                self.intent_trace.append((t, v_int))
         if sim.ego_arrived_s is not None and self.arrived_t_s is None:
             self.arrived, self.arrived_t_s = True, t
         if abs(sim.t_s - round(sim.t_s)) < 1e-6:
@@ -297,19 +347,14 @@ class CorridorSource(SimSource):
     def _ego_speed_at(self, t: float) -> float:
         """SUMO ego speed at trip time ``t``: linear between SUMO steps, the last acceleration
         extrapolated (at most EXTRAPOLATE_MAX_S) beyond the last one."""
-        e = self._ego
-        if not e:
-            return 0.0
-        if len(e) >= 2:
-            for (ta, _, va), (tb, _, vb) in zip(e[:-1], e[1:]):
-                if ta <= t <= tb:
-                    return va + (vb - va) * (t - ta) / (tb - ta)
-            (ta, _, va), (tb, _, vb) = e[-2], e[-1]
-            if t > tb:
-                a = (vb - va) / (tb - ta)
-                return max(vb + a * min(t - tb, EXTRAPOLATE_MAX_S), 0.0)
-            return e[0][2]
-        return e[-1][2]
+        return _series_speed_at(self._ego, t)
+
+    def _intent_at(self, t: float) -> float:
+        """The human brain's intended speed at ``t`` (its intention at each SUMO step, linear
+        between steps and extrapolated as the ego's speed is; the recorded one in the A/A)."""
+        if self._carried is not None:
+            return float(np.interp(t, *self._carried))
+        return _series_speed_at(self._intent, t) if self._intent else self.plant.v_mps
 
     def _ego_position_at(self, t: float) -> float:
         e = self._ego
@@ -327,23 +372,14 @@ class CorridorSource(SimSource):
         plus the gap over ``GUARD_TIME_S``, reached in ``GUARD_REACT_S``."""
         if not self._ego or self.arrived_t_s is not None:
             return math.inf
-        v_ego = self._ego_speed_at(t)
-        margin = GUARD_MARGIN_M if self.eco else \
-            GUARD_MARGIN_NORMAL_M + GUARD_MARGIN_NORMAL_S * v_ego
-        gap = self._ego_position_at(t) + margin - self.plant.position_m
+        gap = self._ego_position_at(t) + GUARD_MARGIN_M - self.plant.position_m
         v_allow = self._ego_speed_at(t + self.dt_s) + gap / GUARD_TIME_S
         return max((v_allow - self.plant.v_mps) / GUARD_REACT_S, -GUARD_DECEL_MAX_MPS2)
 
     def _drive(self, t: float, last: TickOutput):
         """The driver's pedal over the plant step from ``t``, and its reference speed."""
-        if self.eco:
-            target = last.preview.speed_at
-            accel = self.driver.accel_cmd(t, self.plant.v_mps, target)
-        else:
-            target = self._ego_speed_at
-            accel = self.driver.accel_cmd(
-                t, self.plant.v_mps, target,
-                position_error_m=self._ego_position_at(t) - self.plant.position_m)
+        target = last.preview.speed_at if self.eco else self._intent_at
+        accel = self.driver.accel_cmd(t, self.plant.v_mps, target)
         g = self._guard(t)
         if g < accel:
             accel = g
@@ -413,7 +449,7 @@ class CorridorSource(SimSource):
         n = t_s / SUMO_STEP_S
         if abs(n - round(n)) > 1e-6:
             return  # SUMO steps on its 0.5 s grid only
-        if self.eco and self._on_road:
+        if self._on_road:
             self._sumo("commanding the ego", self._command_shadow, t_s)
         self._sumo("stepping", self._step_sumo)
         if self._on_road and self._ego:
@@ -439,7 +475,11 @@ class CorridorSource(SimSource):
         n, s1, sa, s2 = self._err
         mean = s1 / n if n else math.nan
         return {"frames": self.frames_delivered, "arrived": self.arrived,
-                "coupling": "plant leads, SUMO shadow" if self.eco else "SUMO human leads",
+                "coupling": f"plant leads, SUMO shadow ({self.ego_type})",
+                "brain": "planner" if self.eco else (
+                    f"{self.params.human_model} (recorded)" if self._carried is not None
+                    else self.params.human_model),
+                "brain_speed_factor": self.brain_speed_factor,
                 "drift_m_max": self.max_drift_m,
                 "drift_m_p50": d[len(d) // 2] if d else None,
                 "drift_m_p95": d[int(0.95 * (len(d) - 1))] if d else None,

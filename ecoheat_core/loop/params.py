@@ -52,6 +52,15 @@ class RunParams:
     """start after this long parked from warm (Newton cooling), min"""
     penetration: float = 0.3
     """corridor: connected share of the background traffic, 0-1"""
+    human_model: str = "idm_city"
+    """corridor: SUMO's car-following model that is the human brain of driving "normal" (and the
+    type of the ego car in traffic): idm_city (IDM at Treiber & Kesting's city parameters: the
+    baseline, inside the EU RDE bounds), or at SUMO's defaults wiedemann (VISSIM's urban
+    default), w99, krauss, idm (docs/eco-driving.md)"""
+    pipeline: str | None = None
+    """corridor, the A/A check: drive this arm's brain through the other arm's pipeline ("eco":
+    the shadow car of the eco arm; "normal": the human-model car); null = the arm's own. The
+    human brain in the eco pipeline is its recorded intention (profile_t_s, profile_v_mps)"""
     driver: str | None = None
     """sim, profile trips: the driver model's preset (vehicle.driver.DRIVER_PRESETS); null =
     the driver follows the advice"""

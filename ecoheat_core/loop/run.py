@@ -131,7 +131,7 @@ class TickLoop:
         self.sinks = tuple(sinks)
         self.max_ticks = max_ticks
         self.header_extra = header_extra or {}
-        self.trip = meter or TripMeter(self.dt_s)
+        self.trip = meter or TripMeter(self.dt_s, vehicle=params.vehicle)
         self._stop = threading.Event()
         self.state = "idle"
         self.error: str | None = None
@@ -237,14 +237,17 @@ class TripRun:
 
 def run_trip(params: RunParams, *, heating=None, vehicle_params=None, bridge=None,
              log_path: str | Path | None = None, sinks: tuple = (), record_trace: bool = False,
-             end_s: float | None = None, collect: bool = False) -> TripRun:
+             end_s: float | None = None, collect: bool = False,
+             eta: float | None = None) -> TripRun:
     """One trip through the loop, free-running. Raises ``SourceUnavailable`` (cannot be set up)
     or ``TripFailed`` (a fault during the run). The summary carries ``ambient_c``, ``heating``,
     ``seed``; a simulated car adds ``plant_truth`` (ground truth for evaluation)."""
     stack, scenario = make_stack(params, heating=heating)
     source = make_sim_source(params, scenario, bridge=bridge, vehicle_params=vehicle_params,
                              record_trace=record_trace, end_s=end_s)
-    loop = TickLoop(params=params, stack=stack, source=source, log_path=log_path, sinks=sinks)
+    meter = TripMeter(TICK_S, vehicle=params.vehicle, eta=eta) if eta is not None else None
+    loop = TickLoop(params=params, stack=stack, source=source, log_path=log_path, sinks=sinks,
+                    meter=meter)
     loop.run(collect=collect)
     if loop.state == "failed":
         raise TripFailed(loop.error)

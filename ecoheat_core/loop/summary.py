@@ -28,7 +28,8 @@ FUEL_DENSITY_KG_PER_L = 0.745  # gasoline (params/prius2017.toml: fuel_density_k
 SUMMARY_ORDER = ("fuel_g", "fuel_mj", "e_eq_mj", "soc_start", "soc_end", "e_dahe_mj",
                  "engine_on_s", "heat_forced_engine_on_s", "distance_m", "duration_s",
                  "l_per_100km", "speed_error_mean_abs_mph", "speed_error_std_mph", "stops",
-                 "coolant_c_min", "cabin_c_mean", "cabin_c_end", "hvac_invalid_s")
+                 "coolant_c_min", "cabin_c_mean", "cabin_c_end", "hvac_invalid_s", "eta_batt",
+                 "nec_pct_of_fuel", "within_j1711", "v_end_mps")
 
 
 def _finite(*xs) -> bool:
@@ -41,13 +42,21 @@ def _finite(*xs) -> bool:
 class TripMeter:
     """Running trip totals, updated once per tick (``update(k, inp, out)``)."""
 
-    def __init__(self, dt_s: float, blower=None) -> None:
+    def __init__(self, dt_s: float, blower=None, *, vehicle: str | None = None,
+                 eta: float | None = None) -> None:
+        """``vehicle``: the plant variant whose identified battery rate E_eq uses (``None``: the
+        paper's car); ``eta``: that rate given (identification drives), else looked up at the
+        first valid sample's ambient (``energy.eta_batt``)."""
         if blower is None:
             from ecoheat_core.heating.models import load_hvac_models
 
             blower = load_hvac_models().blower
         self.dt_s = dt_s
         self.blower = blower
+        self.vehicle = vehicle
+        self.eta = eta
+        self.e_batt_j = energy.E_BATT_J
+        self.v_end_mps = math.nan
         self.samples = 0
         self.bad_samples = 0
         self.fuel_g = 0.0
@@ -81,6 +90,9 @@ class TripMeter:
         dt = self.dt_s
         if self.soc0 is None:
             self.soc0, self.x0_m, self.t0_s = v.soc, v.position_m, inp.t_s
+            if self.eta is None:
+                rate = energy.battery_rate(self.vehicle)
+                self.eta, self.e_batt_j = rate.eta_at(v.ambient_c), rate.e_batt_j
         elif k > 0:  # the tick-k signals describe the step that just ended
             self.fuel_g += float(energy.fuel_rate_gps(v.maf_gps, v.lambda_ratio)) * dt
             self.e_dahe_j += p_dahp_w(v.t_ain_c, v.ambient_c, self.blower.flow_kgps(v.w_bl_pct)) * dt
@@ -96,6 +108,7 @@ class TripMeter:
         self.coolant_min_c = min(self.coolant_min_c, v.coolant_c)
         self.cabin_sum_c += v.cabin_c
         self.cabin_end_c = v.cabin_c
+        self.v_end_mps = v.speed_mps
         err = mps_to_mph(v.speed_mps - out.preview.speed_at(inp.t_s))
         if _finite(err):
             self.err_sum += err
@@ -115,7 +128,7 @@ class TripMeter:
     def e_eq_j(self) -> float:
         if self.soc0 is None:
             return 0.0
-        return energy.e_eq_j(self.fuel_j, self.soc0, self.soc1)
+        return energy.e_eq_j(self.fuel_j, self.soc0, self.soc1, self.e_batt_j, eta=self.eta)
 
     def figures(self) -> dict:
         """The running figures a tick log and the tablet carry."""
@@ -151,6 +164,9 @@ class TripMeter:
             "cabin_c_end": self.cabin_end_c,
             "hvac_invalid_s": self.hvac_invalid_s,
             "invalid_samples": self.bad_samples,
+            "eta_batt": self.eta,
+            "v_end_mps": self.v_end_mps,
+            **energy.j1711(self.fuel_j, self.soc0, self.soc1, self.e_batt_j),
         }
 
 

@@ -57,7 +57,19 @@ DP_DRIVING = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima (d
 # a corridor trip's speed trace driven again as a fixed profile by the advice-following person:
 # the paper's test protocol (a recorded trajectory on the tablet), the trip it follows first
 FOLLOWED_DRIVING = {"eco_followed": "eco", "normal_followed": "normal"}
-DERIVED_DRIVING = (*DP_DRIVING, *FOLLOWED_DRIVING)  # corridor drivings that need another trip
+# the A/A check and the baseline's sensitivity rows: corridor trips of other run parameters
+# (``RunParams.pipeline``, ``RunParams.human_model``), each with the arm whose brain it drives
+VARIANT_DRIVING = {"aa_eco_in_normal": ("eco", {"pipeline": "normal"}),
+                   "normal_wiedemann": ("normal", {"human_model": "wiedemann"}),
+                   "normal_w99": ("normal", {"human_model": "w99"}),
+                   "normal_krauss": ("normal", {"human_model": "krauss"}),
+                   "normal_idm": ("normal", {"human_model": "idm"})}
+# the human brain's recorded intention driven through the eco arm's pipeline (needs the normal
+# trip first, as the followed trajectories do)
+AA_REPLAYED_DRIVING = {"aa_normal_in_eco": "normal"}
+DEPENDENT_DRIVING = {**FOLLOWED_DRIVING, **AA_REPLAYED_DRIVING}
+DERIVED_DRIVING = (*DP_DRIVING, *DEPENDENT_DRIVING, *VARIANT_DRIVING)  # corridor drivings that
+# are not an arm's own trip
 EXPERIMENTS = ("eco-driving", "combined", "eco-heating")  # grids that name one (their modules:
 # commands/experiment.py's table, each with an ``EXPERIMENT`` spec)
 DEFAULTS = {"seed": 0, "ambient_c": -5.0, "heating": "constant", "driving": "eco",
@@ -150,8 +162,8 @@ class Grid:
                           experiment=self.experiment)
         elif s.get("driving") in DP_DRIVING:
             d = make_task({**s, "driving": "eco"}, "corridor", experiment=self.experiment)
-        elif s.get("driving") in FOLLOWED_DRIVING:
-            d = make_task({**s, "driving": FOLLOWED_DRIVING[s["driving"]]}, "corridor",
+        elif s.get("driving") in DEPENDENT_DRIVING:
+            d = make_task({**s, "driving": DEPENDENT_DRIVING[s["driving"]]}, "corridor",
                           experiment=self.experiment)
         else:
             d = None

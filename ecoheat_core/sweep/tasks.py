@@ -23,7 +23,8 @@ import time
 import traceback
 from pathlib import Path
 
-from ecoheat_core.sweep.grid import DERIVED_DRIVING, FOLLOWED_DRIVING, Task
+from ecoheat_core.sweep.grid import (AA_REPLAYED_DRIVING, DERIVED_DRIVING, FOLLOWED_DRIVING,
+                                     VARIANT_DRIVING, Task)
 
 ROW_FIXED = ("key", "trip", "status", "error", "wall_s", "tick_log", "depends_on", "record", "code")
 _CODE_SUFFIXES = (".py", ".toml", ".json", ".csv", ".dbc")
@@ -44,7 +45,21 @@ def code_fingerprint() -> str:
 
 
 def _params(task: Task, payload: dict | None) -> tuple:
-    """The trip's ``RunParams`` and what was computed on the way (``info``: the DP optimum)."""
+    """The trip's ``RunParams`` and what was computed on the way (``info``: the DP optimum).
+    Every trip starts at the SOC the plant's supervisor holds on the identified trip at its
+    ambient (``energy.BatteryRate.soc_cs_at``), unless its parameters name one."""
+    import dataclasses
+
+    from ecoheat_core import energy
+
+    params, info = _params_as_given(task, payload)
+    if params.soc0 is None:
+        soc = energy.battery_rate(params.vehicle).soc_cs_at(params.ambient_c)
+        params = dataclasses.replace(params, soc0=round(soc, 4))
+    return params, info
+
+
+def _params_as_given(task: Task, payload: dict | None) -> tuple:
     from ecoheat_core.experiments.trips import corridor_params
     from ecoheat_core.loop.run import profile_params
     from ecoheat_core.profiles import profile_by_name_or_path
@@ -52,6 +67,24 @@ def _params(task: Task, payload: dict | None) -> tuple:
     s = task.as_dict()
     extra = {"cold_start": bool(s["cold_start"]), "soak_min": s["soak_min"]}
     kind, _, arg = task.trip.partition(":")
+    if kind == "corridor" and s["driving"] in VARIANT_DRIVING:  # A/A, sensitivity rows
+        import dataclasses
+
+        arm, changes = VARIANT_DRIVING[s["driving"]]
+        p = corridor_params(arm, int(s["seed"]), ambient_c=float(s["ambient_c"]),
+                            heating=s["heating"], penetration=float(s["penetration"]))
+        return dataclasses.replace(p, **changes, **extra), {"variant": s["driving"]}
+    if kind == "corridor" and s["driving"] in AA_REPLAYED_DRIVING:  # the human in the eco pipeline
+        import dataclasses
+
+        if not payload or "intent_t_s" not in payload:
+            raise RuntimeError(f"{s['driving']} needs its normal trip's recorded intention")
+        p = corridor_params("normal", int(s["seed"]), ambient_c=float(s["ambient_c"]),
+                            heating=s["heating"], penetration=float(s["penetration"]))
+        return dataclasses.replace(p, pipeline="eco", profile=f"intention-seed{s['seed']}",
+                                   profile_t_s=tuple(payload["intent_t_s"]),
+                                   profile_v_mps=tuple(payload["intent_v_mps"]),
+                                   **extra), {"variant": s["driving"]}
     if kind == "corridor" and s["driving"] not in DERIVED_DRIVING:
         p = corridor_params(s["driving"], int(s["seed"]), ambient_c=float(s["ambient_c"]),
                             heating=s["heating"], penetration=float(s["penetration"]))

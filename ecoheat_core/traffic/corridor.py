@@ -406,7 +406,8 @@ def write_routes(corr: Corridor, path: Path, *, begin_s: float, end_s: float) ->
              '  <vType id="truck" vClass="truck" accel="1.3" decel="4.0" sigma="0.5" '
              'length="10.0" minGap="2.5" tau="1.6" speedDev="0.05"/>',
              f'  <vTypeDistribution id="mix" vTypes="car truck" '
-             f'probabilities="{1 - dm.truck_share:.3f} {dm.truck_share:.3f}"/>']
+             f'probabilities="{1 - dm.truck_share:.3f} {dm.truck_share:.3f}"/>',
+             *ego_vtypes()]
     for fid, frm, to, prob in flows:
         lines.append(f'  <flow id={quoteattr(fid)} type="mix" begin="{begin_s:.0f}" end="{end_s:.0f}" '
                      f'probability="{prob:.5f}" from="{frm}" to="{to}" departLane="best" '
@@ -415,6 +416,35 @@ def write_routes(corr: Corridor, path: Path, *, begin_s: float, end_s: float) ->
     # Flows must be sorted by begin time for SUMO; all share one begin, so file order is fine.
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+# The ego's types. The human brains are SUMO's car-following models at SUMO's documented
+# defaults for a passenger car (sumo.dlr.de/docs/Definition_of_Vehicles,_Vehicle_Types,_and_Routes
+# and .../Car-Following-Models: accel 2.6, decel 4.5 m/s^2, tau 1 s, minGap 2.5 m, Krauss sigma
+# 0.5, the speed factor drawn per car from normc(1, 0.1, 0.2, 2)); only the length is the
+# Prius's (4.54 m, rounded up). Wiedemann 74 is VISSIM's urban default (the paper's normal trips
+# come from "an incorporated human driver model in VISSIM"), W99 VISSIM's freeway default.
+# ``shadow`` is the car whose speed the plant sets (no dawdling, the plant's own speed factor is
+# set on the vehicle): SUMO only keeps it behind the car ahead and at a red.
+HUMAN_MODELS = {"wiedemann": "Wiedemann", "w99": "W99", "krauss": "Krauss", "idm": "IDM",
+                "idm_city": "IDM"}
+# Parameters other than SUMO's defaults, each a documented set: IDM for city traffic (M. Treiber,
+# A. Kesting, Traffic Flow Dynamics, Springer 2013, Table 11.2: a = 1.0 m/s^2, b = 1.5 m/s^2,
+# T = 1.0 s, s0 = 2 m, delta = 4; its desired speed v0 is here the road's limit times the
+# driver's speed factor, as for the others)
+HUMAN_MODEL_ATTRS = {"idm_city": 'accel="1.0" decel="1.5" tau="1.0" minGap="2.0" delta="4"'}
+EGO_LENGTH_M = 4.6
+
+
+def ego_vtypes() -> list[str]:
+    """The ego's vType lines (``ego_shadow`` and ``ego_<model>`` for each human model)."""
+    out = [f'  <vType id="ego_shadow" vClass="passenger" carFollowModel="Krauss" sigma="0" '
+           f'speedFactor="1" speedDev="0" length="{EGO_LENGTH_M}" maxSpeed="40"/>']
+    for name, cfm in HUMAN_MODELS.items():
+        extra = HUMAN_MODEL_ATTRS.get(name, "")
+        out.append(f'  <vType id="ego_{name}" vClass="passenger" carFollowModel="{cfm}" '
+                   f'length="{EGO_LENGTH_M}"{" " + extra if extra else ""}/>')
+    return out
 
 
 def eb_through_capacity_vph(corr: Corridor, k: int, sat_flow_vphpl: float = 1800.0) -> float:

@@ -26,6 +26,8 @@ from ecoheat_core.types import Bsm, DetectorEvent, SignalPlan, Spat, V2IFrame
 QUEUE_SPEED_MPS = 1.4
 QUEUE_GAP_M = 25.0
 EGO_ID = "ego"
+LEADER_RANGE_M = 250.0  # the human brain looks this far ahead for a leader
+FREE_GAP_M = 1.0e4  # the follow speed on a free road (no leader within reach)
 
 
 def connected_u(vehicle_id: str, seed: int) -> float:
@@ -79,16 +81,21 @@ def remove_stale_demand(directory) -> int:
 class CorridorSim:
     """A running SUMO simulation of the corridor.
 
-    ``ego`` is ``None`` (background only), ``"normal"`` (SUMO's human driver model) or ``"eco"``
-    (speed commanded by the caller through ``command_ego_speed``)."""
+    ``ego`` is ``None`` (background only), ``"shadow"`` (a car without dawdling, its speed
+    commanded by the caller through ``command_ego_speed``) or a human model of
+    ``traffic.corridor.HUMAN_MODELS`` (a car of that model; commanded or not, its model's own
+    choice is ``ego_model_speed``)."""
 
     def __init__(self, corr: Corridor, *, seed: int, end_s: float, step_s: float = 0.5,
                  penetration: float = 0.3, ego: str | None = None, ego_depart_s: float = 300.0,
                  files: NetworkFiles | None = None, record_probes: bool = False):
         if not 0.0 <= penetration <= 1.0 or not math.isfinite(penetration):
             raise ValueError(f"penetration must be in [0, 1], got {penetration!r}")
-        if ego not in (None, "normal", "eco"):
-            raise ValueError(f"ego must be None, 'normal' or 'eco', got {ego!r}")
+        from ecoheat_core.traffic.corridor import HUMAN_MODELS
+
+        if ego is not None and ego != "shadow" and ego not in HUMAN_MODELS:
+            raise ValueError(f"ego must be None, 'shadow' or a human model "
+                             f"({', '.join(HUMAN_MODELS)}), got {ego!r}")
         self.corr = corr
         self.files = files or build_network(corr)
         self.seed = int(seed)
@@ -140,22 +147,7 @@ class CorridorSim:
         self._stop_x = self.files.stop_line_m
         if self.ego is not None:
             traci.route.add("ego_route", self._eb_edges)
-            vt = "ego_" + self.ego
-            traci.vehicletype.copy("DEFAULT_VEHTYPE", vt)
-            traci.vehicletype.setLength(vt, 4.6)
-            traci.vehicletype.setAccel(vt, 2.6)
-            traci.vehicletype.setDecel(vt, 4.5)
-            traci.vehicletype.setMaxSpeed(vt, 40.0)
-            if self.ego == "eco":
-                traci.vehicletype.setImperfection(vt, 0.0)
-                traci.vehicletype.setSpeedFactor(vt, 1.0)
-                traci.vehicletype.setSpeedDeviation(vt, 0.0)
-            else:
-                # Human model: Krauss dawdling and a per-driver speed factor (seeded).
-                rng = np.random.default_rng(self.seed + 7919)
-                traci.vehicletype.setImperfection(vt, 0.5)
-                traci.vehicletype.setSpeedFactor(vt, float(np.clip(rng.normal(1.0, 0.05), 0.9, 1.1)))
-                traci.vehicletype.setSpeedDeviation(vt, 0.0)
+            vt = "ego_" + self.ego  # defined in the demand file (traffic.corridor.ego_vtypes)
             traci.vehicle.add(EGO_ID, "ego_route", typeID=vt, depart=f"{self.ego_depart_s:.1f}",
                               departLane="best", departSpeed="max", departPos="0")
 
@@ -207,6 +199,39 @@ class CorridorSim:
             return None
         _, x, v = self.ego_trace[-1]
         return x, v
+
+    def ego_model_speed(self, v_desired_mps: float) -> float | None:
+        """The speed the ego's own car-following model (its vType's ``carFollowModel``) would
+        choose for the next step in the situation the ego is in, whatever speed it is commanded
+        to: the least of its desired speed (``v_desired_mps``: the limit times its speed
+        factor), its acceleration limit, the model's follow speed behind the car ahead (within
+        ``LEADER_RANGE_M``; for Wiedemann and IDM this also gives their free-road
+        acceleration) and, at a red or at a yellow it can stop for within its comfortable
+        deceleration, the model's stop speed for the stop line. SUMO's own functions
+        (``getFollowSpeed``, ``getStopSpeed``) compute each; the choice between them is SUMO's
+        (``MSVehicle::planMove`` takes the least). Krauss's dawdling is applied later in SUMO's
+        step and is not part of it. ``None`` when the ego is not driving."""
+        if self.ego_state() is None:
+            return None
+        veh = self._traci.vehicle
+        v = float(veh.getSpeed(EGO_ID))
+        decel = float(veh.getDecel(EGO_ID))
+        cands = [float(v_desired_mps), v + float(veh.getAccel(EGO_ID)) * self.step_s,
+                 float(veh.getFollowSpeed(EGO_ID, v, FREE_GAP_M, v_desired_mps, decel))]
+        lead = veh.getLeader(EGO_ID, LEADER_RANGE_M)
+        if lead and lead[0]:
+            lid, gap = lead
+            cands.append(float(veh.getFollowSpeed(EGO_ID, v, max(float(gap), 0.0),
+                                                  float(veh.getSpeed(lid)),
+                                                  float(veh.getDecel(lid)), lid)))
+        tls = veh.getNextTLS(EGO_ID)
+        if tls:
+            _, _, dist, state = tls[0]
+            dist = max(float(dist), 0.0)
+            must_stop = state in "rRu" or (state in "yY" and v * v <= 2.0 * decel * dist)
+            if must_stop:
+                cands.append(float(veh.getStopSpeed(EGO_ID, v, dist)))
+        return max(min(cands), 0.0)
 
     def command_ego_speed(self, v_mps: float) -> None:
         """Ask SUMO to drive the ego at ``v_mps``; SUMO still keeps it behind other cars and

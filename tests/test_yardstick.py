@@ -1,0 +1,84 @@
+"""The yardstick (issue 26): E_eq at the plant's identified battery rate.
+
+Independent answers: the plant itself (the same trip from three start SOCs must cost the same
+equivalent energy, the plant's own marginal behaviour), a closed form for the J1711 share, and
+the rate file's physical range."""
+
+import json
+import math
+
+import pytest
+
+from ecoheat_core import energy
+from ecoheat_core.loop.run import profile_params, run_trip
+from ecoheat_core.profiles import BUILTIN_PROFILES
+
+
+def _city_e_eq(ambient_c: float, soc0: float) -> dict:
+    p = BUILTIN_PROFILES["city"][0]()
+    return run_trip(profile_params(p.t_s, p.v_mps, ambient_c=ambient_c, soc0=soc0,
+                                   label="city")).summary
+
+
+@pytest.mark.parametrize("ambient_c", [7.0, -8.0])
+def test_e_eq_is_neutral_to_the_start_soc(ambient_c):
+    """The built-in city trip from SOC 0.55, 0.60, 0.65: E_eq within 0.5 % (issue 26's target;
+    with eta_sys = 0.30 it moved 4.5 % warm and 5.6 % at -8 C), while the fuel itself moves
+    by > 10 % (so the test can fail: a wrong rate does not cancel the SOC term)."""
+    s = [_city_e_eq(ambient_c, soc) for soc in (0.55, 0.60, 0.65)]
+    e = [x["e_eq_mj"] for x in s]
+    fuel = [x["fuel_mj"] for x in s]
+    assert (max(fuel) - min(fuel)) / min(fuel) > 0.10
+    assert (max(e) - min(e)) / min(e) < 0.005, e
+    # the old hand-estimated rate would not pass: recomputed at 0.30
+    old = [energy.e_eq_j(x["fuel_mj"] * 1e6, x["soc_start"], x["soc_end"], eta=0.30) for x in s]
+    assert (max(old) - min(old)) / min(old) > 0.02
+
+
+def test_a_trip_from_the_converged_soc_is_charge_sustaining():
+    """Started at the identified soc_cs, the city trip's NEC is within J1711's 1 % band."""
+    rate = energy.battery_rate(None)
+    s = _city_e_eq(7.0, rate.soc_cs_at(7.0))
+    assert s["within_j1711"], s["nec_pct_of_fuel"]
+    assert abs(s["soc_end"] - s["soc_start"]) < 0.01
+
+
+def test_j1711_share_closed_form():
+    # 0.01 of a 0.75 kWh pack = 27 kJ; over 2.7 MJ of fuel: +1.0 %
+    r = energy.j1711(2.7e6, 0.60, 0.61)
+    assert r["nec_mj"] == pytest.approx(0.027)
+    assert r["nec_pct_of_fuel"] == pytest.approx(1.0)
+    assert energy.j1711(2.7e6, 0.60, 0.611)["within_j1711"] is False
+    assert energy.j1711(2.7e6, 0.60, 0.595)["within_j1711"] is True
+
+
+def test_identified_rates_are_physical_and_heat_forcing_raises_them():
+    """Every identified rate lies in 0.2-0.6 (load refuses others). At -8 C the engine runs for
+    heat anyway, and the charge made on top of that running costs only the marginal fuel of the
+    extra load (no start, no idle losses of its own), so eta must be higher than warm."""
+    r = energy.battery_rate(None)
+    for eta in r.eta:
+        assert 0.2 <= eta <= 0.6
+    assert r.eta_at(-8.0) > r.eta_at(20.0)
+
+
+def test_a_rate_outside_its_range_is_refused_with_the_file_named(tmp_path):
+    data = json.loads(energy.BATTERY_RATE_FILE.read_text())
+    data["variants"]["default"]["points"][0]["eta_batt"] = 0.9
+    bad = tmp_path / "rate.json"
+    bad.write_text(json.dumps(data))
+    with pytest.raises(energy.RateError, match=r"rate\.json.*eta_batt 0\.9 outside"):
+        energy.load_battery_rates(bad)
+    data["variants"]["default"]["points"][0]["eta_batt"] = math.nan
+    bad.write_text(json.dumps(data))
+    with pytest.raises(energy.RateError, match="not finite"):
+        energy.load_battery_rates(bad)
+    with pytest.raises(energy.RateError, match="not found"):
+        energy.load_battery_rates(tmp_path / "missing.json")
+    with pytest.raises(energy.RateError, match="no identified rate"):
+        energy.battery_rate("no_such_car")
+
+
+def test_kinetic_credit_closed_form():
+    # 1,500 kg from 15 to 18 m/s: 0.5 * 1500 * (324 - 225) = 74.25 kJ, at eta 0.37
+    assert energy.kinetic_credit_j(1500.0, 18.0, 15.0, eta=0.37) == pytest.approx(74250 / 0.37)
