@@ -66,6 +66,7 @@ def test_trip_comfort_after_the_warmup_and_minutes_below_the_floor():
     air = np.where(t < 300.0, 17.0, 21.0)  # 5 min below 18 C, of which 100 s in the warm-up
     c = cf.trip_comfort(t, air, air - 1.0, np.full(t.size, 0.074), t_from_s=100.0)
     assert c["minutes_below_floor"] == pytest.approx(200.0 / 60.0, abs=0.01)
+    assert c["kmin_below_floor"] == pytest.approx(1.0 * 200.0 / 60.0, abs=0.01)  # 1 K for 200 s
     assert c["cabin_c_mean"] == pytest.approx((200 * 17 + 300 * 21) / 500, abs=0.01)
     assert -1.5 < c["pmv_mean"] < 0.0 and c["samples"] == 500
     assert cf.trip_comfort(t, air, air, np.full(t.size, 0.074), t_from_s=None)["pmv_mean"] is None
@@ -80,7 +81,7 @@ def test_warmup_end():
 
 def _trip(e_dahe, duration, pmv, cabin, below):
     return {"e_dahe_mj": e_dahe, "duration_s": duration,
-            "comfort": {"pmv_mean": pmv, "cabin_c_mean": cabin, "minutes_below_floor": below}}
+            "comfort": {"pmv_mean": pmv, "cabin_c_mean": cabin, "kmin_below_floor": below}}
 
 
 def test_parity_conditions_named():
@@ -92,6 +93,12 @@ def test_parity_conditions_named():
     assert [f.split(":")[0] for f in bad["failed"]] == ["heat", "comfort", "floor"]
     # PMV off by more than 0.1 but the cabin within 0.5 C: comfort holds
     assert cf.parity(_trip(2.0, 600.0, -0.7, 20.6, 0.0), c)["parity_ok"]
+    # one-sided: a cabin warmer by 0.7 C and PMV +0.3 passes (it failed before issue 26)
+    assert cf.parity(_trip(2.0, 600.0, -0.2, 21.7, 0.0), c)["parity_ok"]
+    # the floor allows 0.5 K min per 10 min beyond the baseline's own: 0.45 passes, 0.55 not
+    assert cf.parity(_trip(2.0, 600.0, -0.5, 21.0, 0.45), c)["parity_ok"]
+    assert not cf.parity(_trip(2.0, 600.0, -0.5, 21.0, 0.55), c)["parity_ok"]
+    assert cf.parity(_trip(2.0, 1200.0, -0.5, 21.0, 0.95), _trip(2.0, 1200.0, -0.5, 21.0, 0.0))["parity_ok"]
     # unequal trips: the mean delivered power, not E_DAHE
     longer = _trip(2.2, 660.0, -0.5, 21.0, 0.0)
     assert not cf.parity(longer, c)["parity_ok"]

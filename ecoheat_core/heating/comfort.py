@@ -65,6 +65,11 @@ class ComfortParams:
     parity_e_dahe_pct: float = bounded(3.0, lo=0.0, hi=50.0)
     parity_pmv: float = bounded(0.1, lo=0.0, hi=2.0)
     parity_cabin_c: float = bounded(0.5, lo=0.0, hi=5.0)
+    # the floor's allowance: degree-minutes below floor_c beyond the baseline's own, per 10 min
+    # of trip. 0.5 K min per 10 min is a time-mean shortfall of 0.05 K; at ISO 7730's PMV
+    # sensitivity to air temperature near the floor (about 0.1-0.15 per K at 1.0 clo, 1.2 met)
+    # that moves the trip's mean PMV by < 0.01, a tenth of the PMV parity band above
+    parity_floor_kmin_per_10min: float = bounded(0.5, lo=0.0, hi=10.0)
     note: str = ""
 
     def __post_init__(self) -> None:
@@ -153,7 +158,8 @@ def trip_comfort(t_s, air_c, mrt_c, m_bl_kgps, *, t_from_s: float | None,
     p = p or default_params()
     t = np.asarray(t_s, float)
     out = {"from_s": t_from_s, "pmv_mean": None, "ppd_mean": None, "cabin_c_mean": None,
-           "mrt_c_mean": None, "minutes_below_floor": None, "floor_c": p.floor_c,
+           "mrt_c_mean": None, "minutes_below_floor": None, "kmin_below_floor": None,
+           "floor_c": p.floor_c,
            "pmv_outside_iso_share": None, "samples": 0}
     if t_from_s is None or t.size < 2:
         return out
@@ -170,6 +176,7 @@ def trip_comfort(t_s, air_c, mrt_c, m_bl_kgps, *, t_from_s: float | None,
     out.update(pmv_mean=float(np.mean(pmv)), ppd_mean=float(np.mean(ppd)),
                cabin_c_mean=float(np.mean(a[after])), mrt_c_mean=float(np.mean(r[after])),
                minutes_below_floor=float(np.count_nonzero(a[after] < p.floor_c) * dt / 60.0),
+               kmin_below_floor=float(np.sum(np.maximum(p.floor_c - a[after], 0.0)) * dt / 60.0),
                pmv_outside_iso_share=float(1.0 - np.mean(iso_range_mask(a[sel], r[sel]))),
                samples=int(sel.size))
     return out
@@ -203,15 +210,20 @@ def parity(eco: dict, constant: dict, *, unequal_length: bool = False,
     else:
         pmv_gap = ce["pmv_mean"] - cc["pmv_mean"]
         cab_gap = ce["cabin_c_mean"] - cc["cabin_c_mean"]
-        if not (abs(pmv_gap) <= p.parity_pmv or abs(cab_gap) <= p.parity_cabin_c):
-            failed.append(f"comfort: PMV {pmv_gap:+.2f} (limit +-{p.parity_pmv:g}) and cabin air "
-                          f"{cab_gap:+.2f} C (limit +-{p.parity_cabin_c:g} C)")
-        below_extra = ce["minutes_below_floor"] - cc["minutes_below_floor"]
-        if below_extra > 1e-9:
-            failed.append(f"floor: {below_extra:+.2f} min more below {p.floor_c:g} C")
+        # one-sided: a warmer cabin is at least as comfortable (the heat it costs is bounded by
+        # the E_DAHE band above)
+        if not (pmv_gap >= -p.parity_pmv or cab_gap >= -p.parity_cabin_c):
+            failed.append(f"comfort: PMV {pmv_gap:+.2f} (limit -{p.parity_pmv:g}) and cabin air "
+                          f"{cab_gap:+.2f} C (limit -{p.parity_cabin_c:g} C)")
+        if ce.get("kmin_below_floor") is not None and cc.get("kmin_below_floor") is not None:
+            below_extra = ce["kmin_below_floor"] - cc["kmin_below_floor"]
+            allowed = p.parity_floor_kmin_per_10min * float(eco.get("duration_s", 0.0)) / 600.0
+            if below_extra > allowed + 1e-9:
+                failed.append(f"floor: {below_extra:+.2f} K min more below {p.floor_c:g} C "
+                              f"(allowed {allowed:.2f})")
     return {"parity_ok": not failed, "failed": failed, "heat_gap_pct": heat_gap,
             "heat_basis": what, "pmv_gap": pmv_gap, "cabin_gap_c": cab_gap,
-            "minutes_below_floor_extra": below_extra}
+            "kmin_below_floor_extra": below_extra}
 
 
 # ---------------------------------------------------------------------- controller side
