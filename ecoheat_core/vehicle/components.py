@@ -16,10 +16,18 @@ def air_density_kgpm3(ambient_c: float, pressure_pa: float) -> float:
     return pressure_pa / (R_AIR_J_PER_KGK * c_to_k(ambient_c))
 
 
+def aero_coefficient_n_per_mps2(body: BodyParams, rho_kgpm3: float) -> float:
+    """The road-load curve's C at air density ``rho_kgpm3``: the curve's C (at its reference
+    density) scaled by the density ratio to the extent ``aero_density_scaling`` says (1: on the
+    road, drag is proportional to the air's density; 0: a dynamometer's set curve)."""
+    ratio = rho_kgpm3 / body.road_load_reference_air_density_kgpm3
+    return body.road_load_c_n_per_mps2 * (1.0 + body.aero_density_scaling * (ratio - 1.0))
+
+
 def road_load_force_n(v_mps: float, body: BodyParams, rho_kgpm3: float) -> float:
-    """Aerodynamic drag + rolling resistance on a level road, N (zero rolling force at rest)."""
-    aero = 0.5 * rho_kgpm3 * body.drag_coefficient * body.frontal_area_m2 * v_mps * v_mps
-    return aero + rolling_force_n(v_mps, body)
+    """Road load on a level road, N: the EPA road-load curve A + B v + C v^2 (A + B v, the tires'
+    and the driveline's part, zero at rest), C at the air's density."""
+    return aero_coefficient_n_per_mps2(body, rho_kgpm3) * v_mps * v_mps + rolling_force_n(v_mps, body)
 
 
 def engine_friction_torque_nm(w_radps: float, coolant_c: float, pt: PowertrainParams) -> float:
@@ -84,8 +92,16 @@ def thermostat_opening(coolant_c: float, th: ThermalParams) -> float:
 
 
 def rolling_force_n(v_mps: float, body: BodyParams) -> float:
-    """The rolling-resistance part of ``road_load_force_n``, N (zero at rest)."""
-    return body.rolling_resistance * body.mass_kg * body.gravity_mps2 if v_mps > 0 else 0.0
+    """The speed-independent and linear part of ``road_load_force_n`` (A + B v: tires, bearings,
+    driveline spin losses), N (zero at rest)."""
+    return body.road_load_a_n + body.road_load_b_n_per_mps * v_mps if v_mps > 0 else 0.0
+
+
+def mg_efficiency(p_mech_w: float, p_rated_w: float, pt: PowertrainParams) -> float:
+    """Efficiency of a motor/generator with its inverter at mechanical power ``p_mech_w`` (either
+    sign), from the map over the share of its rated power ``p_rated_w``: low at low load (the
+    inverter's switching and the machine's iron losses do not shrink with the load)."""
+    return interp_held(abs(p_mech_w) / p_rated_w, pt.mg_efficiency_load_fraction, pt.mg_efficiency_map)
 
 
 def mg_electrical_power_w(p_mech_w: float, eta: float) -> float:

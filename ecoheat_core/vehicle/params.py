@@ -13,13 +13,20 @@ DEFAULT_VEHICLE_FILE = PARAMS_DIR / "prius2017.toml"
 
 @dataclass(frozen=True, kw_only=True)
 class BodyParams:
-    mass_kg: float = bounded(lo=500, hi=5000)
+    """The car's mass and its road load as the EPA's road-load curve F = A + B v + C v^2 (the
+    coastdown's target coefficients, SI: N, N/(m/s), N/(m/s)^2), the C term's aerodynamic part
+    scaled with the air's density over the curve's reference density (``aero_density_scaling``:
+    1 on the road; 0 on a chassis dynamometer, which applies the set curve whatever the cell's
+    air)."""
+
+    mass_kg: float = bounded(lo=500, hi=5000)  # test mass (the EPA's equivalent test weight)
     rotating_mass_factor: float = bounded(lo=1.0, hi=1.3)
-    drag_coefficient: float = bounded(lo=0.1, hi=1.0)
-    frontal_area_m2: float = bounded(lo=1.0, hi=5.0)
-    rolling_resistance: float = bounded(lo=0.002, hi=0.03)
+    road_load_a_n: float = bounded(lo=20.0, hi=1000.0)
+    road_load_b_n_per_mps: float = bounded(lo=-20.0, hi=50.0)
+    road_load_c_n_per_mps2: float = bounded(lo=0.1, hi=2.0)
+    road_load_reference_air_density_kgpm3: float = bounded(lo=1.0, hi=1.35)
+    aero_density_scaling: float = bounded(lo=0.0, hi=1.0)
     wheel_radius_m: float = bounded(lo=0.2, hi=0.6)
-    gravity_mps2: float = bounded(lo=9.7, hi=9.9)
     air_pressure_pa: float = bounded(lo=60000, hi=110000)
 
 
@@ -39,7 +46,10 @@ class PowertrainParams:
     engine_friction_torque_nm_per_radps: float = bounded(lo=0, hi=0.5)
     engine_cold_friction_per_k: float = bounded(lo=0, hi=0.05)
     engine_start_energy_j: float = bounded(lo=0, hi=50e3)
-    mg_efficiency: float = bounded(lo=0.5, hi=1.0)
+    # motor/generator + inverter efficiency against the machine's mechanical power as a share of
+    # its rated power (each machine at its own rating; the same map both ways)
+    mg_efficiency_load_fraction: tuple = bounded(lo=0.0, hi=1.0)
+    mg_efficiency_map: tuple = bounded(lo=0.5, hi=0.99)
     mg2_max_power_w: float = bounded(lo=5e3, hi=300e3)
     mg2_max_torque_nm: float = bounded(lo=20, hi=1000)
     mg1_max_power_w: float = bounded(lo=5e3, hi=300e3)
@@ -54,6 +64,18 @@ class PowertrainParams:
     afr_stoich: float = bounded(lo=10, hi=20)
     fuel_lhv_j_per_kg: float = bounded(lo=30e6, hi=50e6)
     fuel_density_kg_per_l: float = bounded(lo=0.6, hi=0.9)
+
+    def __post_init__(self) -> None:
+        xs, ys = self.mg_efficiency_load_fraction, self.mg_efficiency_map
+        if len(xs) != len(ys) or len(xs) < 2:
+            raise ParamError("PowertrainParams.mg_efficiency_load_fraction and mg_efficiency_map need equal length >= 2")
+        if any(b <= a for a, b in zip(xs, xs[1:])):
+            raise ParamError("PowertrainParams.mg_efficiency_load_fraction must be strictly increasing")
+
+    @property
+    def mg_efficiency_peak(self) -> float:
+        """The map's best efficiency (the machines' limits are reckoned at it)."""
+        return max(self.mg_efficiency_map)
 
 
 @dataclass(frozen=True, kw_only=True)

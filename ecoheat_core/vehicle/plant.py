@@ -318,7 +318,8 @@ class Prius:
         wheel power is cut to it and the acceleration follows. The road load stays the one of the
         requested speed."""
         pt = self.p.powertrain
-        p_ring_max = pt.engine_max_power_w * pt.mg_efficiency + pt.battery_power_limit_w * pt.mg_efficiency
+        eta = pt.mg_efficiency_peak
+        p_ring_max = pt.engine_max_power_w * eta + pt.battery_power_limit_w * eta
         if not mo.p_ring_w > p_ring_max:
             return mo
         scale = p_ring_max / mo.p_ring_w
@@ -337,7 +338,7 @@ class Prius:
             return p_ring_w, 0.0
         pt, sp = self.p.powertrain, self.p.supervisor
         fade = min(v_avg_mps / sp.regen_fade_speed_mps, 1.0) if sp.regen_fade_speed_mps > 0 else 1.0
-        p_regen_max = min(pt.mg2_max_power_w, pt.battery_power_limit_w / pt.mg_efficiency) * fade
+        p_regen_max = min(pt.mg2_max_power_w, pt.battery_power_limit_w / pt.mg_efficiency_peak) * fade
         if self.soc >= SOC_HARD_MAX:
             p_regen_max = 0.0
         p_regen = max(p_ring_w, -p_regen_max)
@@ -357,15 +358,17 @@ class Prius:
     def _gearset(self, p_e_w: float, w_e_radps: float, w_ring_radps: float, p_ring_w: float) -> _Gearset:
         """Planetary kinematics: MG1 reacts the engine torque, the ring gets its share of it and
         MG2 makes up the rest of the ring power; the machines' bus power."""
-        rho, eta = self._rho_pg, self.p.powertrain.mg_efficiency
+        rho, pt = self._rho_pg, self.p.powertrain
         t_e = p_e_w / w_e_radps if w_e_radps > 0.0 else 0.0
         w_mg1 = (1.0 + rho) * w_e_radps - rho * w_ring_radps
         p_mg1_mech = t_e / (1.0 + rho) * w_mg1
         p_ring_engine = t_e * rho / (1.0 + rho) * w_ring_radps
         p_mg2_mech = p_ring_w - p_ring_engine
+        eta1 = comp.mg_efficiency(p_mg1_mech, pt.mg1_max_power_w, pt)
+        eta2 = comp.mg_efficiency(p_mg2_mech, pt.mg2_max_power_w, pt)
         return _Gearset(w_mg1_radps=w_mg1, p_mg1_mech_w=p_mg1_mech, p_mg2_mech_w=p_mg2_mech,
-                        p_el_mg1_w=comp.mg_electrical_power_w(-p_mg1_mech, eta),
-                        p_el_mg2_w=comp.mg_electrical_power_w(p_mg2_mech, eta))
+                        p_el_mg1_w=comp.mg_electrical_power_w(-p_mg1_mech, eta1),
+                        p_el_mg2_w=comp.mg_electrical_power_w(p_mg2_mech, eta2))
 
     def _aux_power_w(self) -> float:
         th = self.p.thermal
@@ -384,12 +387,13 @@ class Prius:
         """Battery charge limit: excess generation is shed from the engine's charging load first;
         what is still too much (regeneration) goes to the friction brakes."""
         pt = self.p.powertrain
-        eta = pt.mg_efficiency
+        eta = comp.mg_efficiency(el.gear.p_mg1_mech_w, pt.mg1_max_power_w, pt)
         if el.p_bus_w < -pt.battery_power_limit_w and el.p_e_w > 0.0:
             shed = min(-pt.battery_power_limit_w - el.p_bus_w, el.p_e_w * eta)  # bus power to shed
             el = self._electric(eng, el.p_e_w - shed / eta, w_ring_radps, p_ring_w, el.p_friction_w)
         if el.p_bus_w < -pt.battery_power_limit_w:
             excess = -pt.battery_power_limit_w - el.p_bus_w
+            eta = comp.mg_efficiency(el.gear.p_mg2_mech_w, pt.mg2_max_power_w, pt)
             p_el_mg2 = el.gear.p_el_mg2_w + excess
             mech_new = comp.mg_mechanical_power_w(p_el_mg2, eta)
             el = replace(el, p_bus_w=el.p_bus_w + excess,

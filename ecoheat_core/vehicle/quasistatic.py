@@ -25,11 +25,12 @@ def _constants(p: VehicleParams) -> dict:
         w_ref = comp.engine_speed_for_power_radps(p_ref, pt)
         eta_engine_ref = p_ref / comp.engine_fuel_power_w(p_ref, w_ref, 85.0, pt)
         eta_batt = 0.97  # typical resistive loss share at city currents (I^2 R / V I)
-        eta_charge = eta_engine_ref * pt.mg_efficiency
+        eta_charge = eta_engine_ref * comp.mg_efficiency(0.1 * pt.mg2_max_power_w, pt.mg2_max_power_w, pt)
         rho = pt.planetary_ring_sun_ratio
+        eta_mg = comp.mg_efficiency(0.1 * pt.mg2_max_power_w, pt.mg2_max_power_w, pt)  # a city load
         share_mech = rho / (1.0 + rho)  # ring share of engine torque delivered mechanically
-        eta_path = share_mech + (1 - share_mech) * pt.mg_efficiency ** 2
-        _CACHE[key] = {"eta_charge": eta_charge, "eta_path": eta_path, "eta_batt": eta_batt}
+        eta_path = share_mech + (1 - share_mech) * eta_mg ** 2
+        _CACHE[key] = {"eta_charge": eta_charge, "eta_path": eta_path, "eta_batt": eta_batt, "eta_mg": eta_mg}
     return _CACHE[key]
 
 
@@ -43,13 +44,13 @@ def fuel_power_w(v_mps: np.ndarray, a_mps2: np.ndarray, params: VehicleParams | 
     v = np.maximum(np.asarray(v_mps, float), 0.0)
     a = np.asarray(a_mps2, float)
     rho_air = comp.air_density_kgpm3(ambient_c, body.air_pressure_pa)
-    f_road = 0.5 * rho_air * body.drag_coefficient * body.frontal_area_m2 * v * v \
-        + np.where(v > 0, body.rolling_resistance * body.mass_kg * body.gravity_mps2, 0.0)
+    f_road = comp.aero_coefficient_n_per_mps2(body, rho_air) * v * v \
+        + np.where(v > 0, body.road_load_a_n + body.road_load_b_n_per_mps * v, 0.0)
     m_eff = body.mass_kg * body.rotating_mass_factor
     p_wheel = (m_eff * a + f_road) * v
     p_ring = np.where(p_wheel > 0, p_wheel / pt.driveline_efficiency, p_wheel * pt.driveline_efficiency)
     # traction: electric below the engine-on threshold, engine on its operating line above it
-    ev = p_ring / (pt.mg_efficiency * k["eta_batt"]) / k["eta_charge"]
+    ev = p_ring / (k["eta_mg"] * k["eta_batt"]) / k["eta_charge"]
     p_e = np.clip(p_ring / k["eta_path"], 0.0, pt.engine_max_power_w)
     w_e = np.clip(p_e / (pt.engine_ool_torque_fraction * pt.engine_max_torque_nm),
                   pt.engine_idle_speed_rpm * np.pi / 30, pt.engine_max_speed_rpm * np.pi / 30)
@@ -59,6 +60,6 @@ def fuel_power_w(v_mps: np.ndarray, a_mps2: np.ndarray, params: VehicleParams | 
     # braking: regeneration (faded at low speed, capped) credited at the charging equivalence
     fade = np.clip(v / max(sp.regen_fade_speed_mps, 1e-6), 0.0, 1.0)
     p_regen = np.maximum(p_ring, -np.minimum(pt.mg2_max_power_w, pt.battery_power_limit_w) * fade)
-    braking = p_regen * pt.mg_efficiency * k["eta_batt"] / k["eta_charge"]
+    braking = p_regen * k["eta_mg"] * k["eta_batt"] / k["eta_charge"]
     aux = pt.aux_power_w / k["eta_charge"]
     return np.where(p_ring > 0, traction, braking) + aux
