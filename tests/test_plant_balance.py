@@ -73,11 +73,18 @@ def _rho(ambient_c):
     return B.air_pressure_pa / (287.05 * (ambient_c + 273.15))  # ideal gas, dry air
 
 
+def _c_aero(ambient_c):
+    """The road-load curve's C on the road: proportional to the air's density over the curve's
+    reference density (drag is 1/2 rho Cd A v^2)."""
+    return B.road_load_c_n_per_mps2 * _rho(ambient_c) / B.road_load_reference_air_density_kgpm3
+
+
 def _f_aero(v, ambient_c):
-    return 0.5 * _rho(ambient_c) * B.drag_coefficient * B.frontal_area_m2 * v * v
+    return _c_aero(ambient_c) * v * v
 
 
-F_ROLL = B.rolling_resistance * B.mass_kg * B.gravity_mps2
+def _f_roll(v):
+    return B.road_load_a_n + B.road_load_b_n_per_mps * v
 
 
 def _drive(car, seconds, accel, hvac=OFF, dt=0.1):
@@ -96,24 +103,25 @@ def test_cruise_wheel_work_is_road_load_times_distance():
     dist = car.position_m - x0
     assert dist == pytest.approx(v * 60.0, rel=1e-9)
     assert led.aero_j - a0 == pytest.approx(_f_aero(v, amb) * v * 60.0, rel=1e-9)
-    assert led.rolling_j - r0 == pytest.approx(F_ROLL * v * 60.0, rel=1e-9)
-    assert led.wheel_traction_j - w0 == pytest.approx((F_ROLL + _f_aero(v, amb)) * v * 60.0, rel=1e-9)
+    assert led.rolling_j - r0 == pytest.approx(_f_roll(v) * v * 60.0, rel=1e-9)
+    assert led.wheel_traction_j - w0 == pytest.approx((_f_roll(v) + _f_aero(v, amb)) * v * 60.0, rel=1e-9)
 
 
 def test_acceleration_wheel_work_is_kinetic_energy_plus_road_load():
     """From rest at 1 m/s^2 for 10 s: v = 10 m/s, x = 50 m, wheel work = 1/2 m_eff v^2 +
-    F_roll x + 1/2 rho Cd A integral(v^3 dt) (= a^3 t^4 / 4)."""
+    A x + B integral(v^2 dt) (= a^2 t^3 / 3) + C(rho) integral(v^3 dt) (= a^3 t^4 / 4)."""
     amb, a, t = 20.0, 1.0, 10.0
     car = Prius(ambient_c=amb, params=P)
     _drive(car, t, a)
     v, x = a * t, 0.5 * a * t * t
     assert car.v_mps == pytest.approx(v, rel=1e-12) and car.position_m == pytest.approx(x, rel=1e-12)
     ke = 0.5 * M_EFF * v * v
-    aero = 0.5 * _rho(amb) * B.drag_coefficient * B.frontal_area_m2 * a ** 3 * t ** 4 / 4.0
+    aero = _c_aero(amb) * a ** 3 * t ** 4 / 4.0
+    roll = B.road_load_a_n * x + B.road_load_b_n_per_mps * a * a * t ** 3 / 3.0
     assert car.kinetic_energy_j() == pytest.approx(ke, rel=1e-12)
-    assert car.ledger.rolling_j == pytest.approx(F_ROLL * x, rel=1e-9)
+    assert car.ledger.rolling_j == pytest.approx(roll, rel=1e-3)
     assert car.ledger.aero_j == pytest.approx(aero, rel=1e-3)  # midpoint rule of the 10 Hz steps
-    assert car.ledger.wheel_traction_j == pytest.approx(ke + F_ROLL * x + aero, rel=1e-4)
+    assert car.ledger.wheel_traction_j == pytest.approx(ke + roll + aero, rel=1e-4)
 
 
 def test_zero_traction_deceleration_is_road_load_over_effective_mass():
@@ -126,7 +134,7 @@ def test_zero_traction_deceleration_is_road_load_over_effective_mass():
     w0, b0, rl0, ke0 = led.wheel_traction_j, led.friction_brake_j, led.aero_j + led.rolling_j, car.kinetic_energy_j()
     n = 0
     while car.v_mps > 5.0:
-        car.step(0.1, -(F_ROLL + _f_aero(car.v_mps, amb)) / M_EFF, OFF)
+        car.step(0.1, -(_f_roll(car.v_mps) + _f_aero(car.v_mps, amb)) / M_EFF, OFF)
         n += 1
     assert 100 < n < 2000
     road = led.aero_j + led.rolling_j - rl0
@@ -191,7 +199,7 @@ def test_physical_limits_hold_on_a_cold_mixed_drive():
     # fuel through the engine and from the battery's net discharge, never more
     v = np.concatenate([[0.0], col["v_mps"]])
     v_avg = 0.5 * (v[1:] + v[:-1])
-    road = np.sum((np.where(v_avg > 0, F_ROLL, 0.0) + _f_aero(v_avg, amb)) * v_avg) * dt
+    road = np.sum((np.where(v_avg > 0, _f_roll(v_avg), 0.0) + _f_aero(v_avg, amb)) * v_avg) * dt
     e_batt = PT.battery_capacity_wh * 3600.0
     assert road + 0.5 * M_EFF * v[-1] ** 2 <= ETA_PEAK_BRAKE * led.fuel_j + (0.55 - car.soc) * e_batt
     # heat: the heater gives the air no more than the fuel's heat not turned into work plus what
@@ -209,8 +217,8 @@ def test_physical_limits_hold_on_a_cold_mixed_drive():
 
 
 @pytest.mark.xfail(strict=True, reason="known gap: the plant caps battery charging but not discharging; its "
-                   "propulsion limit counts the engine at mg_efficiency to the ring, while at low speed nearly "
-                   "all of it takes the electric path (mg_efficiency^2), and MG2 draws the rest from the "
+                   "propulsion limit counts the engine at the machines' peak efficiency to the ring, while at low speed nearly "
+                   "all of it takes the electric path (efficiency squared), and MG2 draws the rest from the "
                    "battery: ~29 kW at full throttle around 15 m/s")
 def test_battery_discharge_stays_within_its_power_limit():
     _, rows = _cold_mixed_drive()

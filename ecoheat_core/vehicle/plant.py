@@ -542,6 +542,13 @@ class Prius:
             ambient_c=self.ambient_c, soc=self.soc, tsp_c=self.tsp_c, w_bl_pct=self.w_bl_pct,
             position_m=self.position_m, valid=valid)
 
+    def coast_accel_mps2(self) -> float:
+        """The acceleration request of a car rolling in neutral at its present speed: zero
+        tractive force, the road load alone decelerating the car (a coastdown)."""
+        if self.v_mps <= 0.0:
+            return 0.0
+        return -comp.road_load_force_n(self.v_mps, self.p.body, self.rho_kgpm3) / self._m_eff
+
     # ------------------------------------------------------------------ stored energies
     def kinetic_energy_j(self) -> float:
         return 0.5 * self._m_eff * self.v_mps * self.v_mps
