@@ -1,9 +1,12 @@
 """``ecoheat validate``: the plant's fidelity, checkable by anyone.
 
-1. The EPA tests of the tested car (2016 Prius Two, EPA test car list, unadjusted mpg;
-   ``../shared/REFERENCE.md`` section 3), on the plant with that car's NiMH pack (``TESTED_CAR``;
-   the default plant is the paper's Li-ion car, cross-checked against the list's Li-ion Prius
-   Two Eco): FTP-75 at 24 C (75 F) and HWFET at 24 C with the HVAC off, and the cold FTP-75 at
+1. The EPA tests of the paper's car's label group (the 2016-17 Prius Two, Three, Four and
+   Touring trims share the label 54/50/52 mpg; the tested car of the group: the 2016 Prius Two,
+   EPA test car list, unadjusted mpg; ``../shared/REFERENCE.md`` sections 3 and 6), on the
+   paper's car on a chassis dynamometer (``TESTED_CAR`` = ``prius2017_dyno``: the default plant,
+   the Li-ion Four Touring, at the tested car's road-load curve and test weight, the curve not
+   following the cell's air), with the tested car's own NiMH pack beside it as a cross-check
+   (``NIMH_CAR``): FTP-75 at 24 C (75 F) and HWFET at 24 C with the HVAC off, and the cold FTP-75 at
    -6.7 C (20 F) with the cold test's heater and defroster settings, each run defined by its run
    parameters (the variant, the ``dyno`` driver, constant heating at the test's settings), so
    its tick log replays. Each test is driven as its procedure drives it:
@@ -24,13 +27,15 @@
    per trip at -8 and -11 C. The share of trips on which each case holds is reported, case by
    case.
 
-The battery's SOC change (``SOC_CORRECTION``): every test phase's fuel is corrected by the
-paper's E_eq (``energy.e_eq_j``: the fuel that would put the battery's net energy change back,
-``E_batt dSOC / eta_sys`` with eta_sys = 0.30 over LHV), bag by bag, so the weighted FTP charges
-each bag for what it took from (or credits it for what it stored in) the battery. The
-uncorrected figures and each test's net energy change as a share of its fuel energy (SAE J1711's
-validity check for charge-sustaining hybrids: within 1 %) are reported beside them. The targets
-are checked on the corrected figures.
+The battery's SOC change (``SOC_CORRECTION``): each test's net energy change (NEC) against its
+fuel energy is checked against SAE J1711's charge-sustaining band (``energy.j1711``: within 1 %),
+and every test outside it is flagged. A test inside the band is taken uncorrected (J1711); a test
+outside it is taken with every phase's fuel corrected by the E_eq (``energy.e_eq_j``: the fuel
+that would put the battery's net energy change back, at the plant's identified marginal rate
+``energy.eta_batt(variant, ambient)``), bag by bag. Both figures are reported for every test.
+
+3. The road load: the plant's coastdown from 70 mph against the tested car's EPA road-load
+   curve at 20, 40 and 60 mph (``road_load_check``; ``vehicle.coastdown``).
 
 The cold test's climate settings (``COLD_TEST_HVAC``): see ``COLD_TEST_CLIMATE_NOTE``.
 
@@ -57,18 +62,23 @@ from ecoheat_core.profiles import (CITY_FAMILY_SIZE, FTP_BAG1_END_S, FTP_SOAK_S,
 from ecoheat_core.units import MILE_M, mpg
 
 # ---------------------------------------------------------------- the EPA's figures and the targets
-# EPA test car list, 2016 Toyota Prius Two (NiMH, all-season tires), unadjusted (test) mpg
+# EPA test car list, 2016 Toyota Prius Two (NiMH, 15-inch all-season tires), unadjusted (test) mpg:
+# the tested car of the label group the paper's 2017 Prius Four Touring belongs to (54/50/52)
 EPA_FTP_MPG = 77.3
 EPA_HWFET_MPG = 76.1
 EPA_COLD_FTP_MPG = 55.4
 EPA_COLD_WARM_FUEL_RATIO = EPA_FTP_MPG / EPA_COLD_FTP_MPG  # fuel per mile, cold / warm: 1.40
-# The plant of those tests: the default plant (the paper's 2017 Prius Four Touring, Li-ion) with
-# the tested car's NiMH pack (params/prius2016_two_nimh.toml). The paper's cases run the default.
-TESTED_CAR = "prius2016_two_nimh"
-# A cross-check, not a target: the same list's Prius Two Eco has a Li-ion pack like the default
-# plant (it is also lighter: inertia class 3,250 lb against 3,375; other tires). Unadjusted mpg
-# as tabulated from the list (PriusChat, "EPA Test Car Database with MPG vs mph charts", 2016).
-EPA_ECO_LI_ION = {"ftp_mpg": 84.1, "hwfet_mpg": 78.2, "cold_ftp_mpg": 56.3}
+# The plant of those tests: the paper's car (the default plant, Li-ion) on the dynamometer
+# (params/prius2017_dyno.toml). The paper's cases run the default plant on the road.
+TESTED_CAR = "prius2017_dyno"
+# A cross-check, not a target: the same plant with the tested car's own NiMH pack
+# (params/prius2016_two_nimh.toml), against the same figures.
+NIMH_CAR = "prius2016_two_nimh"
+# The tested car's EPA road-load curve (docs/calibration.md, "Road load"): the record's target
+# curve as refitted by NREL FASTSim (2016_TOYOTA_Prius_Two), in the list's units.
+EPA_ROAD_LOAD_LBF = (23.08, 0.0, 0.01831)  # A lbf, B lbf/mph, C lbf/mph^2
+ROAD_LOAD_TOLERANCE = 0.03  # the plant's coastdown within 3 % of the curve at 20, 40, 60 mph
+ROAD_LOAD_SPEEDS_MPH = (20.0, 40.0, 60.0)
 MPG_TOLERANCE = 0.05  # FTP, HWFET, cold FTP within +-5 % of the car's
 RATIO_TOLERANCE = 0.07  # cold/warm fuel ratio 1.40 +- 0.07
 PAPER_CASE_SHARE = 0.90  # each paper case on at least 90 % of the family trips x seeds
@@ -104,10 +114,40 @@ COLD_TEST_CLIMATE_NOTE = (
     "reported as a sensitivity (cold_ftp_auto_22c_mpg: T_sp 22 C, W_bl 40 %), not as a target.")
 COLD_TEST_AUTO_HVAC = ConstantHeating(tsp_c=22.0, w_bl_pct=40.0, name="cold-test-auto-22c")
 SOC_CORRECTION = (
-    "E_eq per test phase (energy.e_eq_j: fuel + E_batt x (SOC_start - SOC_end) / eta_sys, "
-    "eta_sys = 0.30, E_batt = the pack's capacity (the tested car's NiMH: 1.31 kWh), over LHV 43 MJ/kg), bag by bag; the uncorrected figures "
-    "and each test's net battery energy change as a share of its fuel energy (SAE J1711's "
-    "charge-sustaining validity band: within 1 %) are reported beside them")
+    "SAE J1711: a test whose net battery energy change is within 1 % of its fuel energy "
+    "(energy.j1711) is taken uncorrected; one outside it is flagged and taken with the E_eq per "
+    "test phase (energy.e_eq_j: fuel + E_batt x (SOC_start - SOC_end) / eta, eta the plant's "
+    "identified marginal rate energy.eta_batt(variant, ambient), E_batt the pack's capacity, "
+    "over LHV 43 MJ/kg), bag by bag; both figures are reported")
+
+
+# ---------------------------------------------------------------- the yardstick (energy.py)
+# The identified marginal rate and the J1711 band come from energy.py (issue 26). Until that API
+# is on this branch the paper's eta_sys and a J1711 band computed here stand in (same meaning).
+def eta_batt(vehicle: str | None, ambient_c: float) -> float:
+    """The marginal fuel-to-battery rate the E_eq uses for ``vehicle`` at ``ambient_c``."""
+    f = getattr(energy, "eta_batt", None)
+    if f is None:
+        return energy.ETA_SYS
+    return float(f(vehicle, ambient_c))
+
+
+def e_eq_j(fuel_j: float, soc_start: float, soc_end: float, e_batt_j: float, eta: float) -> float:
+    try:
+        return energy.e_eq_j(fuel_j, soc_start, soc_end, e_batt_j, eta=eta)
+    except TypeError:  # energy.py before issue 26: eta_sys
+        return energy.e_eq_j(fuel_j, soc_start, soc_end, e_batt_j, eta_sys=eta)
+
+
+def j1711(fuel_j: float, soc_start: float, soc_end: float, e_batt_j: float) -> dict:
+    """SAE J1711's charge-sustaining check of one test: {"nec_mj", "nec_pct_of_fuel",
+    "within_j1711"} (NEC: the battery's net energy change, positive = discharged)."""
+    f = getattr(energy, "j1711", None)
+    if f is not None:
+        return dict(f(fuel_j, soc_start, soc_end, e_batt_j))
+    nec_j = e_batt_j * (soc_start - soc_end)
+    pct = 100.0 * nec_j / fuel_j if fuel_j > 0 else math.nan
+    return {"nec_mj": nec_j / 1e6, "nec_pct_of_fuel": pct, "within_j1711": bool(abs(pct) <= 1.0)}
 
 # ---------------------------------------------------------------- the paper's cases
 PAPER_SEEDS = (0, 1, 2)
@@ -137,12 +177,13 @@ class Phase:
     soc_end: float
     duration_s: float
     e_batt_j: float = energy.E_BATT_J  # the pack's capacity (the SOC's scale)
+    eta: float = 0.30  # the E_eq's marginal fuel-to-battery rate (eta_batt of the plant)
 
     @property
     def corrected_fuel_g(self) -> float:
         """The fuel with the battery's net energy change charged (or credited) as E_eq."""
         fuel_j = self.fuel_g * 1e-3 * energy.LHV_J_PER_KG
-        return energy.e_eq_j(fuel_j, self.soc_start, self.soc_end, self.e_batt_j) / energy.LHV_J_PER_KG * 1e3
+        return e_eq_j(fuel_j, self.soc_start, self.soc_end, self.e_batt_j, self.eta) / energy.LHV_J_PER_KG * 1e3
 
     @property
     def nec_share(self) -> float:
@@ -156,7 +197,8 @@ class Phase:
                 "duration_s": self.duration_s}
 
 
-def _phase(trace: dict, t0_s: float, t1_s: float, *, soc0: float, e_batt_j: float = energy.E_BATT_J) -> Phase:
+def _phase(trace: dict, t0_s: float, t1_s: float, *, soc0: float, e_batt_j: float = energy.E_BATT_J,
+           eta: float = 0.30) -> Phase:
     """The phase of a plant trace whose steps end in (t0, t1] (``soc0``: the SOC at t0 when the
     phase starts the trace)."""
     t = np.asarray(trace["t_s"], float)
@@ -167,13 +209,13 @@ def _phase(trace: dict, t0_s: float, t1_s: float, *, soc0: float, e_batt_j: floa
     soc = np.asarray(trace["soc"], float)
     x0 = pos[idx[0] - 1] if idx[0] > 0 else 0.0
     s0 = soc[idx[0] - 1] if idx[0] > 0 else soc0
-    return Phase(fuel_g=fuel, distance_m=float(pos[idx[-1]] - x0), soc_start=float(s0), e_batt_j=e_batt_j,
+    return Phase(fuel_g=fuel, distance_m=float(pos[idx[-1]] - x0), soc_start=float(s0), e_batt_j=e_batt_j, eta=eta,
                  soc_end=float(soc[idx[-1]]), duration_s=float(t[idx[-1]] - (t[idx[0]] - TICK_S)))
 
 
-def _whole(trace: dict, soc0: float, e_batt_j: float = energy.E_BATT_J) -> Phase:
+def _whole(trace: dict, soc0: float, e_batt_j: float = energy.E_BATT_J, eta: float = 0.30) -> Phase:
     t = np.asarray(trace["t_s"], float)
-    return _phase(trace, t[0] - TICK_S, t[-1], soc0=soc0, e_batt_j=e_batt_j)
+    return _phase(trace, t[0] - TICK_S, t[-1], soc0=soc0, e_batt_j=e_batt_j, eta=eta)
 
 
 def _mpg(fuel_g: float, distance_m: float, density_kg_per_l: float) -> float:
@@ -188,12 +230,12 @@ def _e_batt_j(plant) -> float:
     return plant.powertrain.battery_capacity_wh * 3600.0
 
 
-def tested_car(overrides: dict | None = None):
-    """The plant of the EPA tests: the default with the tested car's pack (``TESTED_CAR``), and
-    ``overrides`` ({section: {key: value}}) over both."""
+def tested_car(overrides: dict | None = None, variant: str = TESTED_CAR):
+    """The plant of the EPA tests: the paper's car on the dynamometer (``TESTED_CAR``; or
+    ``variant``, e.g. ``NIMH_CAR``), and ``overrides`` ({section: {key: value}}) over it."""
     from ecoheat_core.vehicle.params import load_vehicle_variant
 
-    return load_vehicle_variant(TESTED_CAR, overrides)
+    return load_vehicle_variant(variant, overrides)
 
 
 @dataclass
@@ -298,25 +340,29 @@ def ftp(ambient_c: float, hvac, *, seed: int = FUEL_ECONOMY_SEED, vehicle: str |
     tr = cold.trace
     s_start = cold.summary["soc_start"]
     e_batt = _e_batt_j(plant)
-    bag1 = _phase(tr, -1.0, FTP_BAG1_END_S, soc0=s_start, e_batt_j=e_batt)
-    bag2 = _phase(tr, FTP_BAG1_END_S, float(udds.t_s[-1]), soc0=s_start, e_batt_j=e_batt)
+    eta = eta_batt(vehicle, ambient_c)
+    bag1 = _phase(tr, -1.0, FTP_BAG1_END_S, soc0=s_start, e_batt_j=e_batt, eta=eta)
+    bag2 = _phase(tr, FTP_BAG1_END_S, float(udds.t_s[-1]), soc0=s_start, e_batt_j=e_batt, eta=eta)
     coolant_soak, cabin_soak = parked_soak(ambient_c, FTP_SOAK_S / 60.0, coolant_c=_last(tr, "coolant_c"),
                                            cabin_c=_last(tr, "cabin_c"), params=plant)
     keep = udds.t_s <= FTP_BAG1_END_S + 1e-9
     bag3_profile = validate(udds.t_s[keep], udds.v_mps[keep], source="ftp-bag3")
     hot = _trip(bag3_profile, ambient_c, hvac, seed=seed, log_path=logs[1], **car,
                 coolant0_c=coolant_soak, cabin0_c=cabin_soak, soc0=_last(tr, "soc"))
-    bag3 = _whole(hot.trace, hot.summary["soc_start"], e_batt)
+    bag3 = _whole(hot.trace, hot.summary["soc_start"], e_batt, eta)
     tolerance = {"bags_1_2": trace_tolerance(tr, udds), "bag_3": trace_tolerance(hot.trace, bag3_profile)}
     rho = _density(plant)
     d = (bag1.distance_m, bag2.distance_m, bag3.distance_m)
     raw = _weighted_mpg(bag1.fuel_g, bag2.fuel_g, bag3.fuel_g, *d, rho)
     corr = _weighted_mpg(bag1.corrected_fuel_g, bag2.corrected_fuel_g, bag3.corrected_fuel_g, *d, rho)
     test_fuel_j = (bag1.fuel_g + bag2.fuel_g + bag3.fuel_g) * 1e-3 * energy.LHV_J_PER_KG
-    nec = e_batt * ((bag1.soc_start - bag2.soc_end) + (bag3.soc_start - bag3.soc_end)) / test_fuel_j
+    d_soc = (bag1.soc_start - bag2.soc_end) + (bag3.soc_start - bag3.soc_end)
+    nec = e_batt * d_soc / test_fuel_j
+    band = j1711(test_fuel_j, d_soc, 0.0, e_batt)
     pt_c, pt_h = cold.summary["plant_truth"], hot.summary["plant_truth"]
     return {
-        "mpg": corr, "mpg_uncorrected": raw, "nec_share": nec,
+        "mpg": raw if band["within_j1711"] else corr, "mpg_uncorrected": raw, "mpg_corrected": corr,
+        "nec_share": nec, "j1711": band, "eta_batt": eta,
         "ambient_c": ambient_c, "hvac": {"tsp_c": hvac.tsp_c, "w_bl_pct": hvac.w_bl_pct},
         "bags": {"1": bag1.as_dict(), "2": bag2.as_dict(), "3": bag3.as_dict()},
         "soak": {"minutes": FTP_SOAK_S / 60.0, "coolant_before_c": _last(tr, "coolant_c"),
@@ -342,10 +388,13 @@ def hwfet(ambient_c: float, hvac, *, seed: int = FUEL_ECONOMY_SEED, vehicle: str
     tr = pre.trace
     test = _trip(cycle, ambient_c, hvac, seed=seed, log_path=logs[1], **car,
                  coolant0_c=_last(tr, "coolant_c"), cabin0_c=_last(tr, "cabin_c"), soc0=_last(tr, "soc"))
-    ph = _whole(test.trace, test.summary["soc_start"], _e_batt_j(plant))
+    eta = eta_batt(vehicle, ambient_c)
+    ph = _whole(test.trace, test.summary["soc_start"], _e_batt_j(plant), eta)
     rho = _density(plant)
-    return {"mpg": _mpg(ph.corrected_fuel_g, ph.distance_m, rho),
-            "mpg_uncorrected": _mpg(ph.fuel_g, ph.distance_m, rho), "nec_share": ph.nec_share,
+    band = j1711(ph.fuel_g * 1e-3 * energy.LHV_J_PER_KG, ph.soc_start, ph.soc_end, ph.e_batt_j)
+    raw, corr = _mpg(ph.fuel_g, ph.distance_m, rho), _mpg(ph.corrected_fuel_g, ph.distance_m, rho)
+    return {"mpg": raw if band["within_j1711"] else corr, "mpg_uncorrected": raw, "mpg_corrected": corr,
+            "nec_share": ph.nec_share, "j1711": band, "eta_batt": eta,
             "ambient_c": ambient_c, "hvac": {"tsp_c": hvac.tsp_c, "w_bl_pct": hvac.w_bl_pct},
             "test": ph.as_dict(), "speed_tolerance": trace_tolerance(test.trace, cycle),
             "heat_forced_engine_on_s": test.summary["plant_truth"]["heat_forced_engine_on_s"],
@@ -353,13 +402,15 @@ def hwfet(ambient_c: float, hvac, *, seed: int = FUEL_ECONOMY_SEED, vehicle: str
 
 
 def epa_tests(*, vehicle_overrides: dict | None = None, vehicle_params=None, progress: bool = False,
-              log_dir=None) -> dict:
-    """The three EPA tests and their targets, on the tested car (``TESTED_CAR``, with
-    ``vehicle_overrides`` over it) unless ``vehicle_params`` gives another plant (the Li-ion
-    cross-check). ``log_dir``: every test run's tick log there."""
+              log_dir=None, variant: str = TESTED_CAR) -> dict:
+    """The three EPA tests and their targets, on the paper's car on the dynamometer
+    (``TESTED_CAR``; ``variant``: another, e.g. ``NIMH_CAR``), with ``vehicle_overrides`` over it,
+    unless ``vehicle_params`` gives another plant (calibration sweeps). ``log_dir``: every test
+    run's tick log there."""
     car = {"vehicle": None, "vehicle_params": vehicle_params}
     if vehicle_params is None:
-        car = {"vehicle": TESTED_CAR, "vehicle_params": tested_car(vehicle_overrides) if vehicle_overrides else None}
+        car = {"vehicle": variant,
+               "vehicle_params": tested_car(vehicle_overrides, variant) if vehicle_overrides else None}
     logs = {"log_dir": log_dir}
     _say(progress, "validate: FTP-75 at 24 C, HVAC off")
     warm = ftp(WARM_AMBIENT_C, HVAC_OFF, name="ftp", **car, **logs)
@@ -374,6 +425,12 @@ def epa_tests(*, vehicle_overrides: dict | None = None, vehicle_params=None, pro
            "uncorrected": {"ftp_mpg": warm["mpg_uncorrected"], "hwfet_mpg": hw["mpg_uncorrected"],
                            "cold_ftp_mpg": cold["mpg_uncorrected"],
                            "cold_warm_fuel_ratio": warm["mpg_uncorrected"] / cold["mpg_uncorrected"]},
+           "corrected": {"ftp_mpg": warm["mpg_corrected"], "hwfet_mpg": hw["mpg_corrected"],
+                         "cold_ftp_mpg": cold["mpg_corrected"],
+                         "cold_warm_fuel_ratio": warm["mpg_corrected"] / cold["mpg_corrected"]},
+           "j1711": {"ftp": warm["j1711"], "hwfet": hw["j1711"], "cold_ftp": cold["j1711"]},
+           "outside_j1711": [k for k, t in (("ftp", warm), ("hwfet", hw), ("cold_ftp", cold))
+                             if not t["j1711"]["within_j1711"]],
            "cold_ftp_auto_22c_mpg": auto["mpg"],
            "tests": {"ftp": warm, "hwfet": hw, "cold_ftp": cold, "cold_ftp_auto_22c": auto}}
     out["targets_met"] = epa_targets_met(out)
@@ -460,16 +517,30 @@ def _say(progress: bool, msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
-def li_ion_cross_check(*, vehicle_overrides: dict | None = None) -> dict:
-    """The default plant (the paper's car, Li-ion) through the same tests, beside the Li-ion Prius
-    Two Eco's figures (``EPA_ECO_LI_ION``): a check of the pack's share of the city/highway
-    difference, not a target (the Eco is lighter)."""
-    from ecoheat_core.vehicle.params import load_vehicle_params
+def road_load_check(variant: str = TESTED_CAR) -> dict:
+    """The plant's coastdown from 70 mph (on the dynamometer variant, at the warm and the cold
+    test's temperatures) against the tested car's EPA road-load curve (``EPA_ROAD_LOAD_LBF``) at
+    20, 40 and 60 mph: each speed's relative error, and whether all are within 3 %."""
+    from ecoheat_core.vehicle import coastdown
 
-    fig = epa_tests(vehicle_params=load_vehicle_params(overrides=vehicle_overrides))
+    curve = coastdown.curve_lbf_to_si(*EPA_ROAD_LOAD_LBF)
+    runs = {f"{amb:+g}": coastdown.road_load_errors(tested_car(variant=variant), curve, ambient_c=amb,
+                                                     speeds_mph=ROAD_LOAD_SPEEDS_MPH)
+            for amb in (WARM_AMBIENT_C, COLD_AMBIENT_C)}
+    worst = max(r["max_abs_error"] for r in runs.values())
+    return {"epa_curve_lbf": list(EPA_ROAD_LOAD_LBF), "epa_curve_si": list(curve), "by_ambient_c": runs,
+            "max_abs_error": worst, "within": bool(worst <= ROAD_LOAD_TOLERANCE)}
+
+
+def nimh_cross_check(*, vehicle_overrides: dict | None = None) -> dict:
+    """The paper's car with the tested car's own NiMH pack (``NIMH_CAR``) through the same tests,
+    against the same figures: not a target (the pack's share of the figures)."""
+    fig = epa_tests(vehicle_overrides=vehicle_overrides, variant=NIMH_CAR)
     keys = ("ftp_mpg", "hwfet_mpg", "cold_ftp_mpg")
-    return {"plant": {k: fig[k] for k in keys}, "eco_li_ion": dict(EPA_ECO_LI_ION),
-            "difference_pct": {k: 100.0 * (fig[k] / EPA_ECO_LI_ION[k] - 1.0) for k in keys}}
+    ref = {"ftp_mpg": EPA_FTP_MPG, "hwfet_mpg": EPA_HWFET_MPG, "cold_ftp_mpg": EPA_COLD_FTP_MPG}
+    return {"plant": {k: fig[k] for k in keys}, "uncorrected": fig["uncorrected"],
+            "cold_warm_fuel_ratio": fig["cold_warm_fuel_ratio"], "outside_j1711": fig["outside_j1711"],
+            "difference_pct": {k: 100.0 * (fig[k] / ref[k] - 1.0) for k in keys}}
 
 
 def run(*, quick: bool = False, progress: bool = False, vehicle_overrides: dict | None = None,
@@ -478,10 +549,11 @@ def run(*, quick: bool = False, progress: bool = False, vehicle_overrides: dict 
     for the test suite). Keys: ``ftp_mpg``, ``hwfet_mpg``, ``cold_ftp_mpg``,
     ``cold_warm_fuel_ratio``, ``paper_cases`` (share per case), ``targets_met`` (per target),
     ``epa`` (the car's figures beside), ``all_targets_met``, and the details (``tests``,
-    ``uncorrected``, ``paper_runs``, ``li_ion_cross_check`` (not in ``quick``), ``notes``).
+    ``uncorrected``, ``corrected``, ``j1711`` (per test, and ``outside_j1711``), ``road_load``,
+    ``paper_runs``, ``nimh_cross_check`` (not in ``quick``), ``notes``).
     ``vehicle_overrides``: plant parameters over the calibrated files, {section: {key: value}}
-    (calibration sweeps only). The EPA tests run the tested car (``TESTED_CAR``), the paper's
-    cases the default plant (the paper's car). ``out_dir``: every trip's tick log under
+    (calibration sweeps only). The EPA tests run the paper's car on the dynamometer
+    (``TESTED_CAR``), the paper's cases the default plant (the paper's car on the road). ``out_dir``: every trip's tick log under
     ``OUT/ticks/`` (each replays: ``ecoheat replay``), its path in the result."""
     from ecoheat_core.vehicle.params import load_vehicle_params
 
@@ -494,8 +566,10 @@ def run(*, quick: bool = False, progress: bool = False, vehicle_overrides: dict 
     trips, seeds = (QUICK_TRIPS, QUICK_SEEDS) if quick else (tuple(range(CITY_FAMILY_SIZE)), PAPER_SEEDS)
     paper_car = load_vehicle_params(overrides=vehicle_overrides) if vehicle_overrides else None
     cases = paper_cases(trips, seeds, vehicle_params=paper_car, progress=progress, log_dir=log_dir)
-    cross = None if quick else li_ion_cross_check(vehicle_overrides=vehicle_overrides)
-    targets = {**epa["targets_met"], **{f"paper_{k}": v for k, v in cases["targets_met"].items()}}
+    cross = None if quick else nimh_cross_check(vehicle_overrides=vehicle_overrides)
+    road = road_load_check()
+    targets = {**epa["targets_met"], "road_load": road["within"],
+               **{f"paper_{k}": v for k, v in cases["targets_met"].items()}}
     return _plain({
         "ftp_mpg": epa["ftp_mpg"], "hwfet_mpg": epa["hwfet_mpg"], "cold_ftp_mpg": epa["cold_ftp_mpg"],
         "cold_warm_fuel_ratio": epa["cold_warm_fuel_ratio"],
@@ -507,13 +581,17 @@ def run(*, quick: bool = False, progress: bool = False, vehicle_overrides: dict 
         "tolerances": {"mpg_rel": MPG_TOLERANCE, "cold_warm_fuel_ratio_abs": RATIO_TOLERANCE,
                        "paper_case_share": PAPER_CASE_SHARE, "edahe_mj": list(EDAHE_RANGE_MJ)},
         "uncorrected": epa["uncorrected"],
+        "corrected": epa["corrected"],
+        "j1711": epa["j1711"],
+        "outside_j1711": epa["outside_j1711"],
+        "road_load": road,
         "cold_ftp_auto_22c_mpg": epa["cold_ftp_auto_22c_mpg"],
         "tests": epa["tests"],
         "paper_trips": {"trips": cases["trips"], "seeds": cases["seeds"], "ambients_c": list(PAPER_AMBIENTS_C),
                         "heating": "constant (23 C / 40 %)", "start": "warm"},
         "paper_runs": cases["runs"],
         "tested_car": TESTED_CAR,
-        "li_ion_cross_check": cross,
+        "nimh_cross_check": cross,
         "quick": quick,
         "notes": {"soc_correction": SOC_CORRECTION, "cold_test_climate": COLD_TEST_CLIMATE_NOTE,
                   "paper_cases": PAPER_CASES,
@@ -553,28 +631,38 @@ def report(result: dict) -> str:
     def rel(x, ref):
         return f"{100.0 * (x / ref - 1.0):+.1f} %"
 
-    lines = [f"the EPA tests on the tested car ({result['tested_car']}: the plant with the Prius Two's NiMH pack)",
-             "test                     plant    car     diff     SOC-uncorrected  NEC      target met",
-             "-----------------------  -------  ------  -------  ---------------  -------  ----------"]
-    for key, label, nec in (("ftp_mpg", "FTP-75 24 C, HVAC off", tests["ftp"]["nec_share"]),
-                            ("hwfet_mpg", "HWFET 24 C, HVAC off", tests["hwfet"]["nec_share"]),
-                            ("cold_ftp_mpg", "cold FTP-75 -6.7 C", tests["cold_ftp"]["nec_share"])):
+    lines = [f"the EPA tests on the paper's car on the dynamometer ({result['tested_car']}), against the label "
+             "group's tested car (2016 Prius Two)",
+             "test                     plant    car     diff     uncorrected  E_eq-corr.  NEC      J1711  target met",
+             "-----------------------  -------  ------  -------  -----------  ----------  -------  -----  ----------"]
+    corr = result.get("corrected", unc)
+    for key, label, test in (("ftp_mpg", "FTP-75 24 C, HVAC off", "ftp"),
+                             ("hwfet_mpg", "HWFET 24 C, HVAC off", "hwfet"),
+                             ("cold_ftp_mpg", "cold FTP-75 -6.7 C", "cold_ftp")):
         x, ref = result[key], result["epa"][key]
-        lines.append(f"{label:<23}  {x:5.1f}    {ref:5.1f}   {rel(x, ref):>7}  {unc[key]:5.1f} mpg        "
-                     f"{100 * nec:+5.1f} %  {mark(key)}")
+        band = tests[test]["j1711"]
+        lines.append(f"{label:<23}  {x:5.1f}    {ref:5.1f}   {rel(x, ref):>7}  {unc[key]:5.1f}        "
+                     f"{corr[key]:5.1f}       {band['nec_pct_of_fuel']:+5.1f} %  "
+                     f"{'in' if band['within_j1711'] else 'OUT'}    {mark(key)}")
     r, rr = result["cold_warm_fuel_ratio"], result["epa"]["cold_warm_fuel_ratio"]
     lines.append(f"{'cold/warm fuel ratio':<23}  {r:5.2f}    {rr:5.2f}   {r - rr:+7.2f}  "
-                 f"{unc['cold_warm_fuel_ratio']:5.2f}                     {mark('cold_warm_fuel_ratio')}")
-    lines.append(f"(mpg unadjusted, SOC-corrected: {result['notes']['soc_correction']})")
+                 f"{unc['cold_warm_fuel_ratio']:5.2f}        {corr['cold_warm_fuel_ratio']:5.2f}"
+                 f"                      {mark('cold_warm_fuel_ratio')}")
+    lines.append(f"(mpg unadjusted: {result['notes']['soc_correction']})")
     lines.append(f"(cold test climate: T_sp {tests['cold_ftp']['hvac']['tsp_c']:g} C, W_bl "
                  f"{tests['cold_ftp']['hvac']['w_bl_pct']:g} %; AUTO 22 C reading: "
                  f"{result['cold_ftp_auto_22c_mpg']:.1f} mpg)")
-    cross = result.get("li_ion_cross_check")
+    road = result.get("road_load")
+    if road:
+        errs = "  ".join(f"{mph} mph {100 * v['error']:+.2f} %" for mph, v in road["by_ambient_c"]["+24"]["at"].items())
+        lines.append(f"road load (coastdown from 70 mph against the EPA curve A {road['epa_curve_lbf'][0]:g} lbf, "
+                     f"B {road['epa_curve_lbf'][1]:g} lbf/mph, C {road['epa_curve_lbf'][2]:g} lbf/mph^2): {errs}; "
+                     f"worst {100 * road['max_abs_error']:.2f} % (target 3 %) {mark('road_load')}")
+    cross = result.get("nimh_cross_check")
     if cross:
-        lines += ["", "cross-check, not a target: the default plant (Li-ion, the paper's car) against the Li-ion "
-                      "Prius Two Eco (lighter)"]
+        lines += ["", "cross-check, not a target: the same plant with the tested car's NiMH pack"]
         for key, label in (("ftp_mpg", "FTP-75"), ("hwfet_mpg", "HWFET"), ("cold_ftp_mpg", "cold FTP-75")):
-            lines.append(f"  {label:<21}  {cross['plant'][key]:5.1f}    {cross['eco_li_ion'][key]:5.1f}   "
+            lines.append(f"  {label:<21}  {cross['plant'][key]:5.1f}    {result['epa'][key]:5.1f}   "
                          f"{cross['difference_pct'][key]:+6.1f} %")
     pt = result["paper_trips"]
     n = len(pt["trips"]) * len(pt["seeds"])
