@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
-"""Calibration of the tested car's NiMH charge efficiency to one physical target, the warm FTP
-(77.3 mpg, the EPA test car list's 2016 Prius Two, NiMH) - never a saving.
+"""Sensitivity of the NiMH cross-check (``validate.NIMH_CAR``: the paper's car with the tested
+car's NiMH pack) to the pack's charge efficiency - never a saving, and no longer a calibration:
+the value in use is taken from a published range (params/prius2016_two_nimh.toml; before issue 27
+it was this sweep's floor, fitted to the warm FTP).
 
-The EPA tests run the default plant with the tested car's NiMH pack
-(``ecoheat_core/params/prius2016_two_nimh.toml``). The pack's charge (coulombic) efficiency is not
-published for it; this script sweeps it, runs ``validate.epa_tests`` at each value and prints the
-four EPA figures, marking the value whose warm FTP is nearest the car's. What it is *not* fitted to,
+The pack's charge (coulombic) efficiency is not published for it; this script sweeps it, runs
+``validate.epa_tests`` on the NiMH variant at each value and prints the four EPA figures, marking
+the value whose warm FTP is nearest the car's. What it is *not* fitted to,
 and so checks it: the HWFET (the pack's share of the highway's fuel is a third of the city's) and
 the cold FTP / cold-warm ratio (docs/calibration.md, "How the targets came to be met").
 
@@ -27,7 +28,7 @@ CHARGE_EFFICIENCY = (1.0, 0.95, 0.92, 0.90, 0.88, 0.85)
 def figures(eta: float) -> dict:
     from ecoheat_core.experiments import validate as V
 
-    fig = V.epa_tests(vehicle_overrides={"powertrain": {"battery_charge_efficiency": eta}})
+    fig = V.epa_tests(vehicle_overrides={"powertrain": {"battery_charge_efficiency": eta}}, variant=V.NIMH_CAR)
     return {"eta": eta, **{k: fig[k] for k in ("ftp_mpg", "hwfet_mpg", "cold_ftp_mpg", "cold_warm_fuel_ratio")},
             "met": fig["targets_met"]}
 
@@ -47,7 +48,7 @@ def main() -> int:
         print(f"{'nearest' if r is best else '       '}  charge efficiency {r['eta']:.2f}: FTP {r['ftp_mpg']:.1f} "
               f"HWFET {r['hwfet_mpg']:.1f} cold {r['cold_ftp_mpg']:.1f} ratio {r['cold_warm_fuel_ratio']:.3f}  "
               "missed: " + (",".join(k for k, v in r["met"].items() if not v) or "none"), flush=True)
-    print(f"in use: {V.tested_car().powertrain.battery_charge_efficiency:.2f}")
+    print(f"in use: {V.tested_car(variant=V.NIMH_CAR).powertrain.battery_charge_efficiency:.2f}")
     return 0
 
 
