@@ -23,7 +23,8 @@ from ecoheat_core import energy
 
 SOC_STARTS = (0.50, 0.55, 0.60, 0.65, 0.70)
 AMBIENTS_C = (-11.0, -8.0, 7.0, 20.0, 24.0)  # the paper's cases, the eco-driving runs, the EPA
-VARIANTS = (None, "prius2016_two_nimh")  # the paper's car (default), the EPA-tested NiMH car
+VARIANTS = (None, "prius2017_dyno", "prius2016_two_nimh")  # the paper's car (default; on the
+# dynamometer of the EPA tests), the EPA-tested NiMH car (a cross-check)
 
 
 def city_trips(vehicle: str | None, ambient_c: float, soc_starts=SOC_STARTS) -> list[dict]:
