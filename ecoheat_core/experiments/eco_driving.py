@@ -37,7 +37,7 @@ HEATING = "constant"  # no "off" mode exists; at 20 C it never keeps the engine 
 GRID = "eco-driving"  # its grid (sweep/grids/eco-driving.toml)
 DP_DRIVINGS = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima
 FOLLOWED = ("eco_followed", "normal_followed")  # the paper's protocol (sweep.grid.FOLLOWED_DRIVING)
-AA = ("aa_eco_in_normal", "aa_normal_in_eco")  # each arm's brain in the other arm's pipeline
+AA = ("aa_eco_in_normal", "aa_normal_in_eco")  # each arm's recorded brain in the other arm
 SENSITIVITY = ("normal_wiedemann", "normal_w99", "normal_krauss", "normal_idm")  # other humans
 LIVE = ("normal", "eco", *AA, *SENSITIVITY)  # corridor trips of the live loop
 DRIVINGS = ("normal", "eco", *DP_DRIVINGS, *FOLLOWED, *AA, *SENSITIVITY)  # one seed's trips
@@ -360,9 +360,10 @@ def _pair_table(by: list[dict]) -> list[dict]:
 
 
 def _aa_check(by: list[dict]) -> dict:
-    """Each arm's brain through the other arm's pipeline, per seed: the E_eq difference (%) of
-    the eco brain with the human-model shadow against the eco arm, and of the human brain's
-    recorded intention with the eco arm's shadow against the normal arm (target: within 1 %)."""
+    """The A/A check, per seed: each arm's brain, recorded in its own trip (the eco advice as
+    the previews it gave, the human's intention at each SUMO step), drives the other arm's trip
+    (the same seed's traffic, plant, person and coupling); the E_eq difference (%) against the
+    arm the brain came from (target: within 1 %: the arms differ in nothing but the brain)."""
     rows = []
     for b in by:
         r = {"seed": b["normal"]["seed"]}

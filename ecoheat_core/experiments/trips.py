@@ -133,10 +133,11 @@ def corridor_trip_payload(run, *, windows: bool = True) -> dict | None:
     t, v, _ = trace_1hz(run.trace)
     out = {"t_s": t.tolist(), "v_mps": v.tolist(), "travel_time_s": float(run.summary["duration_s"]),
            "length_m": float(corr.length_m), "v_lim_mps": float(corr.speed_limit_mps)}
-    intent = getattr(src, "intent_trace", None)
-    if intent:  # the human brain's intention at each SUMO step (the A/A replays it)
-        out["intent_t_s"] = [round(ti, 6) for ti, _ in intent]
-        out["intent_v_mps"] = [vi for _, vi in intent]
+    record = getattr(src, "brain_record", None)
+    if record:  # the live brain's decisions (the A/A check drives them in the other arm)
+        from ecoheat_core.loop.corridor import encode_brain
+
+        out["brain"] = encode_brain(record, eco=src.eco)
     if windows:
         out["windows_truth"] = trip_windows(run, queues=True)
         out["windows_signal"] = trip_windows(run, queues=False)

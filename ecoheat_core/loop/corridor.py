@@ -30,9 +30,16 @@ at the start of the corridor. The coupling, per 10 Hz tick ``t`` (trip clock,
   at most ``GUARD_MARGIN_M`` ahead of its shadow (the driver's foot goes to the brake,
   ``DriverModel.brake_to``).
 
-  The A/A check (``RunParams.pipeline``) swaps the pipelines: the eco brain with the human-model
-  car as its shadow, and the human brain's recorded intention (carried as a profile) driven with
-  the eco arm's shadow.
+  The shadow is the same car in both arms: a car of the human model (one person drives both
+  arms: advised or not, that person brakes for the car ahead and at a red as the human model
+  does, which is what the guard on the shadow enforces), allowed to accelerate and brake as the
+  plant does (``SHADOW_SPEED_MODE``), its speed factor raised so that it can follow the plant a
+  little over the limit; the human's own speed factor (SUMO's draw) caps the human brain.
+
+  A recorded intention (``RunParams.profile_t_s`` / ``profile_v_mps`` on a corridor trip)
+  replaces the brain: the A/A check records each arm's intended speed (the advice in force, or
+  the human's intention) and drives it again, open loop, through the same pipeline; it must
+  reproduce the live arm's E_eq within 1 %.
 
   ``stats()`` reports the plant - SUMO position drift and the tracking error (plant speed minus
   the driver's reference: the advice in force for eco, SUMO's ego for normal).
@@ -98,6 +105,55 @@ def _series_speed_at(e: list, t: float) -> float:
             return max(vb + a * min(t - tb, EXTRAPOLATE_MAX_S), 0.0)
         return e[0][2]
     return e[-1][2]
+
+
+BRAIN_FORMS = ("previews", "intention")  # a recorded brain's label prefix (RunParams.profile)
+
+
+def encode_brain(record: list, eco: bool) -> dict:
+    """A live brain's decisions as run parameters (``profile``, ``profile_t_s``,
+    ``profile_v_mps``), for the A/A check. The eco brain: every preview when it came in force,
+    each as its in-force time repeated over ``[t0, dt, v...]``; the human brain: its intention
+    at each SUMO step, (t, v)."""
+    if eco:
+        ts, vs = [], []
+        for t, pv in record:
+            vals = (float(pv.t0_s), float(pv.dt_s), *map(float, pv.v_mps))
+            ts += [round(float(t), 6)] * len(vals)
+            vs += vals
+        return {"profile": "previews", "profile_t_s": ts, "profile_v_mps": vs}
+    return {"profile": "intention", "profile_t_s": [round(float(t), 6) for t, _ in record],
+            "profile_v_mps": [float(v) for _, v in record]}
+
+
+def decode_brain(params: RunParams):
+    """The recorded brain a corridor trip's parameters carry (``encode_brain``), checked."""
+    from ecoheat_core.types import SpeedPreview
+
+    ts, vs = params.profile_t_s, params.profile_v_mps
+    form = (params.profile or "").split(":")[0]
+    if ts is None or vs is None or len(ts) != len(vs) or len(ts) < 2 or form not in BRAIN_FORMS:
+        raise SourceUnavailable("corridor: a recorded brain needs profile 'previews' or "
+                                "'intention' and profile_t_s, profile_v_mps of one length (>= 2)")
+    t, v = np.asarray(ts, float), np.asarray(vs, float)
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+        raise SourceUnavailable("corridor: a recorded brain's values must be finite")
+    if form == "intention":
+        if np.any(np.diff(t) <= 0) or np.any(v < 0):
+            raise SourceUnavailable("corridor: a recorded intention needs increasing times and "
+                                    "speeds >= 0")
+        return form, (t, v)
+    starts = np.r_[0, np.nonzero(np.diff(t))[0] + 1]
+    if np.any(np.diff(t) < 0):
+        raise SourceUnavailable("corridor: recorded previews must come in force in order")
+    t_force, previews = [], []
+    for a, b in zip(starts, np.r_[starts[1:], t.size]):
+        if b - a < 3 or not v[a + 1] > 0:
+            raise SourceUnavailable("corridor: a recorded preview needs t0, dt > 0 and a speed")
+        t_force.append(float(t[a]))
+        previews.append(SpeedPreview(t0_s=float(v[a]), dt_s=float(v[a + 1]),
+                                     v_mps=tuple(float(x) for x in v[a + 2:b])))
+    return form, (np.asarray(t_force), previews)
 
 
 def count_stops(v_mps) -> int:
@@ -208,25 +264,19 @@ class CorridorSource(SimSource):
         if params.human_model not in HUMAN_MODELS:
             raise SourceUnavailable(f"corridor: unknown human model {params.human_model!r} "
                                     f"(known: {', '.join(HUMAN_MODELS)})")
-        pipeline = params.pipeline or params.driving
-        if pipeline not in ("eco", "normal"):
-            raise SourceUnavailable(f"corridor: unknown pipeline {pipeline!r} (eco, normal)")
         self.eco = params.driving == "eco"
-        # the shadow's type: the eco arm's plain shadow, or a car of the human model
-        self.ego_type = "shadow" if pipeline == "eco" else params.human_model
-        self._carried = None  # the human brain's recorded intention (A/A in the eco pipeline)
-        if not self.eco and pipeline == "eco":
-            if params.profile_t_s is None or params.profile_v_mps is None:
-                raise SourceUnavailable("corridor: the human brain in the eco pipeline needs its "
-                                        "recorded intention (profile_t_s, profile_v_mps)")
-            self._carried = (np.asarray(params.profile_t_s, float),
-                             np.asarray(params.profile_v_mps, float))
+        # a brain's recorded decisions (the A/A check): ("previews", [SpeedPreview in force
+        # from t]) or ("intention", (t, v) arrays); None: the arm's own brain, live
+        self._carried = decode_brain(params) if params.profile_t_s is not None or \
+            params.profile_v_mps is not None else None
+        self.human_live = not self.eco and self._carried is None  # SUMO's model decides live
+        self.brain_record: list = []  # the live brain's decisions, as decode_brain reads them
+        self._now_s = 0.0  # the time of the driver's current decision
         # one person in both arms: following an intended speed that is re-decided from the car's
         # own state all the time (speed only: no position of a line to keep)
         self.driver = DriverModel(seed=params.seed, params=dataclasses.replace(
             ADVICE, position_gain_per_s=0.0))
         self._intent: list[tuple[float, float, float]] = []  # (t, 0, v): the human's intention
-        self.intent_trace: list[tuple[float, float]] = []  # all of it: (t, v), for the A/A
         self.brain_speed_factor: float | None = None  # the human model's drawn speed factor
         self.traffic = traffic
         self.t0_s = float(traffic.depart_s)
@@ -259,7 +309,7 @@ class CorridorSource(SimSource):
         tr = self.traffic
         self.sim = CorridorSim(tr.corridor, seed=tr.seed, end_s=self.t0_s + (self.end_s or 0.0)
                                + 10.0, step_s=SUMO_STEP_S, penetration=tr.penetration,
-                               ego=self.ego_type, ego_depart_s=self.t0_s,
+                               ego=self.params.human_model, ego_depart_s=self.t0_s,
                                files=tr.files)
         self.sim.start()
         self.truth = self.sim.truth  # SUMO's ground-truth queues (evaluation only), kept after close
@@ -309,22 +359,20 @@ class CorridorSource(SimSource):
             import libsumo
 
             from ecoheat_core.traffic.sumo_sim import EGO_ID
-            # the human's own speed factor (SUMO drew it from the type's distribution) is the
-            # brain's; the shadow may follow a plant driving a little over the limit
-            self.brain_speed_factor = float(libsumo.vehicle.getSpeedFactor(EGO_ID))
+            self.brain_speed_factor = sim.ego_speed_factor()  # the human's, drawn by SUMO
+            # the shadow may follow a plant driving a little over the limit, and may accelerate
+            # and brake as the plant does: safe speed, right of way and the red kept
             libsumo.vehicle.setSpeedFactor(EGO_ID, SHADOW_SPEED_FACTOR)
-            # and may accelerate and brake as the plant does (its type's own limits are the
-            # human model's behaviour, not the car's): safe speed, right of way and the red kept
             libsumo.vehicle.setSpeedMode(EGO_ID, SHADOW_SPEED_MODE)
             self._shadow_set = True
-        elif st is not None and not self.eco and self._carried is None:
+        elif st is not None and self.human_live:
             v_cap = float(self.traffic.corridor.speed_limit_mps) * self.brain_speed_factor
             v_model = sim.ego_model_speed(v_cap)
             if v_model is not None and math.isfinite(v_model):
                 v_int = min(max(v_model, 0.0), v_cap)
                 self._intent.append((t, 0.0, v_int))
                 del self._intent[:-3]
-                self.intent_trace.append((t, v_int))
+                self.brain_record.append((t, v_int))
         if sim.ego_arrived_s is not None and self.arrived_t_s is None:
             self.arrived, self.arrived_t_s = True, t
         if abs(sim.t_s - round(sim.t_s)) < 1e-6:
@@ -350,11 +398,24 @@ class CorridorSource(SimSource):
         return _series_speed_at(self._ego, t)
 
     def _intent_at(self, t: float) -> float:
-        """The human brain's intended speed at ``t`` (its intention at each SUMO step, linear
-        between steps and extrapolated as the ego's speed is; the recorded one in the A/A)."""
-        if self._carried is not None:
-            return float(np.interp(t, *self._carried))
-        return _series_speed_at(self._intent, t) if self._intent else self.plant.v_mps
+        """The brain's intended speed at ``t``: the human's intention at each SUMO step, linear
+        between steps and extrapolated as the ego's speed is, or a recorded one (the A/A). A
+        recorded intention keeps its brain's form: the eco advice was a preview (the driver saw
+        the plan ahead: interpolated over the recording), the human's intention was not (only
+        the samples the live loop had by now, extrapolated the same way)."""
+        if self._carried is None:
+            return _series_speed_at(self._intent, t) if self._intent else self.plant.v_mps
+        form, rec = self._carried
+        if form == "previews":  # the preview in force now (the last one in force by now)
+            i = int(np.searchsorted(rec[0], self._now_s + 1e-6, side="right")) - 1
+            return rec[1][i].speed_at(t) if i >= 0 else self.plant.v_mps
+        ts, vs = rec
+        # the live loop had the samples up to the SUMO step after the last one on the 0.5 s grid
+        known = math.floor(self._now_s / SUMO_STEP_S + 1e-9) * SUMO_STEP_S + SUMO_STEP_S + 1e-6
+        i = int(np.searchsorted(ts, known, side="right"))
+        if i == 0:
+            return self.plant.v_mps
+        return _series_speed_at([(ts[j], 0.0, vs[j]) for j in range(max(i - 3, 0), i)], t)
 
     def _ego_position_at(self, t: float) -> float:
         e = self._ego
@@ -378,8 +439,12 @@ class CorridorSource(SimSource):
 
     def _drive(self, t: float, last: TickOutput):
         """The driver's pedal over the plant step from ``t``, and its reference speed."""
-        target = last.preview.speed_at if self.eco else self._intent_at
+        self._now_s = t
+        live_advice = self.eco and self._carried is None
+        target = last.preview.speed_at if live_advice else self._intent_at
         accel = self.driver.accel_cmd(t, self.plant.v_mps, target)
+        if live_advice and (not self.brain_record or self.brain_record[-1][1] is not last.preview):
+            self.brain_record.append((t, last.preview))  # the advice in force from t
         g = self._guard(t)
         if g < accel:
             accel = g
@@ -475,10 +540,9 @@ class CorridorSource(SimSource):
         n, s1, sa, s2 = self._err
         mean = s1 / n if n else math.nan
         return {"frames": self.frames_delivered, "arrived": self.arrived,
-                "coupling": f"plant leads, SUMO shadow ({self.ego_type})",
-                "brain": "planner" if self.eco else (
-                    f"{self.params.human_model} (recorded)" if self._carried is not None
-                    else self.params.human_model),
+                "coupling": "plant leads, SUMO shadow",
+                "brain": "recorded" if self._carried is not None else (
+                    "planner" if self.eco else self.params.human_model),
                 "brain_speed_factor": self.brain_speed_factor,
                 "drift_m_max": self.max_drift_m,
                 "drift_m_p50": d[len(d) // 2] if d else None,

@@ -57,10 +57,6 @@ class RunParams:
     type of the ego car in traffic): idm_city (IDM at Treiber & Kesting's city parameters: the
     baseline, inside the EU RDE bounds), or at SUMO's defaults wiedemann (VISSIM's urban
     default), w99, krauss, idm (docs/eco-driving.md)"""
-    pipeline: str | None = None
-    """corridor, the A/A check: drive this arm's brain through the other arm's pipeline ("eco":
-    the shadow car of the eco arm; "normal": the human-model car); null = the arm's own. The
-    human brain in the eco pipeline is its recorded intention (profile_t_s, profile_v_mps)"""
     driver: str | None = None
     """sim, profile trips: the driver model's preset (vehicle.driver.DRIVER_PRESETS); null =
     the driver follows the advice"""
@@ -70,7 +66,8 @@ class RunParams:
     profile: str | None = None
     """scenario "profile": the target profile's label"""
     profile_t_s: tuple[float, ...] | None = None
-    """scenario "profile": the target profile's times, s (so that its log replays anywhere)"""
+    """scenario "profile": the target profile's times, s (so that its log replays anywhere);
+    corridor: a recorded intended speed that replaces the arm's brain (the A/A check)"""
     profile_v_mps: tuple[float, ...] | None = None
     """scenario "profile": the target profile's speeds, m/s"""
     heating_beta_v_mph: tuple[float, ...] | None = None

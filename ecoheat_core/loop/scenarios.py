@@ -69,8 +69,9 @@ def _corridor(params: RunParams) -> Scenario:
                                  penetration=params.penetration)
     signals = tuple(Signal(id=i.id, position_m=float(i.position_m), plan=i.plan)
                     for i in cs.trip_intersections(traffic))  # plans on the trip clock
-    factory = (lambda: cs.make_planner(traffic)) if params.driving == "eco" \
-        else cs.HeldSpeedPlanner
+    # a recorded brain (the A/A check) replaces the arm's own: no planner then
+    live_eco = params.driving == "eco" and params.profile_t_s is None
+    factory = (lambda: cs.make_planner(traffic)) if live_eco else cs.HeldSpeedPlanner
     return Scenario(name="corridor", profile=None, signals=signals, end_s=cs.MAX_TRIP_S,
                     end_position_m=float(corr.length_m), planner_factory=factory,
                     traffic=traffic)

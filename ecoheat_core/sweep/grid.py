@@ -57,16 +57,16 @@ DP_DRIVING = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima (d
 # a corridor trip's speed trace driven again as a fixed profile by the advice-following person:
 # the paper's test protocol (a recorded trajectory on the tablet), the trip it follows first
 FOLLOWED_DRIVING = {"eco_followed": "eco", "normal_followed": "normal"}
-# the A/A check and the baseline's sensitivity rows: corridor trips of other run parameters
-# (``RunParams.pipeline``, ``RunParams.human_model``), each with the arm whose brain it drives
-VARIANT_DRIVING = {"aa_eco_in_normal": ("eco", {"pipeline": "normal"}),
-                   "normal_wiedemann": ("normal", {"human_model": "wiedemann"}),
+# the baseline's sensitivity rows: corridor trips of another human brain
+# (``RunParams.human_model``), each with the arm whose brain it drives
+VARIANT_DRIVING = {"normal_wiedemann": ("normal", {"human_model": "wiedemann"}),
                    "normal_w99": ("normal", {"human_model": "w99"}),
                    "normal_krauss": ("normal", {"human_model": "krauss"}),
                    "normal_idm": ("normal", {"human_model": "idm"})}
-# the human brain's recorded intention driven through the eco arm's pipeline (needs the normal
-# trip first, as the followed trajectories do)
-AA_REPLAYED_DRIVING = {"aa_normal_in_eco": "normal"}
+# the A/A check: each arm's brain, recorded, driven in the other arm (needs the recorded arm's
+# trip first, as the followed trajectories do): name -> (the recorded arm, the arm driven)
+AA_DRIVING = {"aa_eco_in_normal": ("eco", "normal"), "aa_normal_in_eco": ("normal", "eco")}
+AA_REPLAYED_DRIVING = {k: v[0] for k, v in AA_DRIVING.items()}
 DEPENDENT_DRIVING = {**FOLLOWED_DRIVING, **AA_REPLAYED_DRIVING}
 DERIVED_DRIVING = (*DP_DRIVING, *DEPENDENT_DRIVING, *VARIANT_DRIVING)  # corridor drivings that
 # are not an arm's own trip

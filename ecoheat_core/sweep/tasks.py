@@ -23,7 +23,7 @@ import time
 import traceback
 from pathlib import Path
 
-from ecoheat_core.sweep.grid import (AA_REPLAYED_DRIVING, DERIVED_DRIVING, FOLLOWED_DRIVING,
+from ecoheat_core.sweep.grid import (AA_DRIVING, DERIVED_DRIVING, FOLLOWED_DRIVING,
                                      VARIANT_DRIVING, Task)
 
 ROW_FIXED = ("key", "trip", "status", "error", "wall_s", "tick_log", "depends_on", "record", "code")
@@ -74,16 +74,18 @@ def _params_as_given(task: Task, payload: dict | None) -> tuple:
         p = corridor_params(arm, int(s["seed"]), ambient_c=float(s["ambient_c"]),
                             heating=s["heating"], penetration=float(s["penetration"]))
         return dataclasses.replace(p, **changes, **extra), {"variant": s["driving"]}
-    if kind == "corridor" and s["driving"] in AA_REPLAYED_DRIVING:  # the human in the eco pipeline
+    if kind == "corridor" and s["driving"] in AA_DRIVING:  # a recorded brain in the other arm
         import dataclasses
 
-        if not payload or "intent_t_s" not in payload:
-            raise RuntimeError(f"{s['driving']} needs its normal trip's recorded intention")
-        p = corridor_params("normal", int(s["seed"]), ambient_c=float(s["ambient_c"]),
+        rec_arm, arm = AA_DRIVING[s["driving"]]
+        if not payload or "brain" not in payload:
+            raise RuntimeError(f"{s['driving']} needs its {rec_arm} trip's recorded brain")
+        b = payload["brain"]
+        p = corridor_params(arm, int(s["seed"]), ambient_c=float(s["ambient_c"]),
                             heating=s["heating"], penetration=float(s["penetration"]))
-        return dataclasses.replace(p, pipeline="eco", profile=f"intention-seed{s['seed']}",
-                                   profile_t_s=tuple(payload["intent_t_s"]),
-                                   profile_v_mps=tuple(payload["intent_v_mps"]),
+        return dataclasses.replace(p, profile=f"{b['profile']}:{rec_arm}-seed{s['seed']}",
+                                   profile_t_s=tuple(b["profile_t_s"]),
+                                   profile_v_mps=tuple(b["profile_v_mps"]),
                                    **extra), {"variant": s["driving"]}
     if kind == "corridor" and s["driving"] not in DERIVED_DRIVING:
         p = corridor_params(s["driving"], int(s["seed"]), ambient_c=float(s["ambient_c"]),

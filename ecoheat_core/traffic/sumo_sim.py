@@ -96,6 +96,7 @@ class CorridorSim:
         if ego is not None and ego != "shadow" and ego not in HUMAN_MODELS:
             raise ValueError(f"ego must be None, 'shadow' or a human model "
                              f"({', '.join(HUMAN_MODELS)}), got {ego!r}")
+
         self.corr = corr
         self.files = files or build_network(corr)
         self.seed = int(seed)
@@ -208,20 +209,21 @@ class CorridorSim:
         ``LEADER_RANGE_M``; for Wiedemann and IDM this also gives their free-road
         acceleration) and, at a red or at a yellow it can stop for within its comfortable
         deceleration, the model's stop speed for the stop line. SUMO's own functions
-        (``getFollowSpeed``, ``getStopSpeed``) compute each; the choice between them is SUMO's
-        (``MSVehicle::planMove`` takes the least). Krauss's dawdling is applied later in SUMO's
+        (``getFollowSpeed``, ``getStopSpeed``) compute each with the ego's own model and state;
+        the least of them is taken, as ``MSVehicle::planMove`` does. Krauss's dawdling is applied later in SUMO's
         step and is not part of it. ``None`` when the ego is not driving."""
         if self.ego_state() is None:
             return None
         veh = self._traci.vehicle
+        me = EGO_ID
         v = float(veh.getSpeed(EGO_ID))
-        decel = float(veh.getDecel(EGO_ID))
-        cands = [float(v_desired_mps), v + float(veh.getAccel(EGO_ID)) * self.step_s,
-                 float(veh.getFollowSpeed(EGO_ID, v, FREE_GAP_M, v_desired_mps, decel))]
+        decel = float(veh.getDecel(me))
+        cands = [float(v_desired_mps), v + float(veh.getAccel(me)) * self.step_s,
+                 float(veh.getFollowSpeed(me, v, FREE_GAP_M, v_desired_mps, decel))]
         lead = veh.getLeader(EGO_ID, LEADER_RANGE_M)
         if lead and lead[0]:
             lid, gap = lead
-            cands.append(float(veh.getFollowSpeed(EGO_ID, v, max(float(gap), 0.0),
+            cands.append(float(veh.getFollowSpeed(me, v, max(float(gap), 0.0),
                                                   float(veh.getSpeed(lid)),
                                                   float(veh.getDecel(lid)), lid)))
         tls = veh.getNextTLS(EGO_ID)
@@ -230,8 +232,12 @@ class CorridorSim:
             dist = max(float(dist), 0.0)
             must_stop = state in "rRu" or (state in "yY" and v * v <= 2.0 * decel * dist)
             if must_stop:
-                cands.append(float(veh.getStopSpeed(EGO_ID, v, dist)))
+                cands.append(float(veh.getStopSpeed(me, v, dist)))
         return max(min(cands), 0.0)
+
+    def ego_speed_factor(self) -> float:
+        """The speed factor SUMO drew for the ego from its type's distribution."""
+        return float(self._traci.vehicle.getSpeedFactor(EGO_ID))
 
     def command_ego_speed(self, v_mps: float) -> None:
         """Ask SUMO to drive the ego at ``v_mps``; SUMO still keeps it behind other cars and
