@@ -1,6 +1,7 @@
-"""The person at the wheel in the corridor is the driver model (loop/corridor.py): eco, the plant
-leads and SUMO's ego is its shadow; normal, the plant follows SUMO's human-model car with a
-person's imprecision. Both cover the route, stay with SUMO's ego, and track like a person."""
+"""The person at the wheel in the corridor is the driver model (loop/corridor.py), one pipeline
+for both arms: the plant leads and SUMO's ego is its shadow; the arms differ in the brain (the
+planner's advice, or the human model's intention). Both cover the route, stay with SUMO's ego,
+and track like a person."""
 
 import numpy as np
 import pytest
@@ -25,8 +26,9 @@ def test_both_trips_cover_the_route(trips):
         assert abs(tr.summary["distance_m"] / ROUTE_M - 1.0) < 0.01, (d, tr.summary["distance_m"])
 
 
-def test_eco_sumo_ego_is_the_shadow_of_the_plant(trips):
-    src = trips["eco"].source
+@pytest.mark.parametrize("driving", ["eco", "normal"])
+def test_sumo_ego_is_the_shadow_of_the_plant(trips, driving):
+    src = trips[driving].source
     d = np.asarray(src.drift_m)
     assert len(d) > 500
     # the shadow is commanded to where the plant goes; the plant never gets more than the
@@ -35,19 +37,18 @@ def test_eco_sumo_ego_is_the_shadow_of_the_plant(trips):
         (np.percentile(np.abs(d), 50), d.max())
     st = src.stats()
     assert st["coupling"] == "plant leads, SUMO shadow"
-    # the speed error against the advice in force is the person's, not zero
-    assert 0.3 < st["tracking_mean_abs_mph"] < 2.0
-    assert st["tracking_mean_abs_mph"] == pytest.approx(
-        trips["eco"].summary["speed_error_mean_abs_mph"], rel=0.05)
+    assert st["brain"] == ("planner" if driving == "eco" else "idm_city")
+    # the speed error against the brain's intended speed is the person's, not zero
+    assert 0.3 < st["tracking_mean_abs_mph"] < 2.5, st
 
 
-def test_normal_person_drives_sumos_human_car_like_a_person(trips):
+def test_the_human_brain_is_the_models_choice(trips):
+    """The human's intention never exceeds the limit times the speed factor SUMO drew for
+    that driver (0.8-1.2 at SUMO's default normc(1, 0.1, 0.2, 2)), and stops at reds: it is 0
+    at some point after the start, and reaches the car's cruise near the limit."""
     src = trips["normal"].source
-    st = src.stats()
-    assert st["coupling"] == "SUMO human leads"
-    # the paper's normal driving: mean abs 1.5-1.9 mph, std 2.4-3.3
-    assert 1.2 < st["tracking_mean_abs_mph"] < 2.2 and 1.8 < st["tracking_std_mph"] < 3.3, st
-    d = np.asarray(src.drift_m)  # plant - SUMO's car
-    v_max = float(np.max(trips["normal"].trace["v_mps"]))
-    assert np.percentile(np.abs(d), 95) < 15.0
-    assert d.max() < cs.GUARD_MARGIN_NORMAL_M + cs.GUARD_MARGIN_NORMAL_S * v_max + 1.0
+    v = np.array([x for _, x in src.brain_record])
+    f = src.stats()["brain_speed_factor"]
+    assert 0.8 <= f <= 1.2
+    assert v.max() <= 17.88 * f + 1e-9 and v.max() > 0.8 * 17.88 * f
+    assert (v[len(v) // 10:] < 0.1).any()

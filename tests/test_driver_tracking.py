@@ -1,7 +1,6 @@
 """The driver model tracks position as well as speed (a trip on a profile covers the profile's
-distance within 1 %), with speed errors like the paper's tracking table, and its normal-driving
-preset is the less precise one. The plant is driven by hand here (no loop), so the checks do not
-depend on the stack."""
+distance within 1 %), with speed errors like the paper's tracking table. The plant is driven by
+hand here (no loop), so the checks do not depend on the stack."""
 
 import dataclasses
 
@@ -10,7 +9,7 @@ import pytest
 
 from ecoheat_core.profiles import ProfileTarget
 from ecoheat_core.units import mps_to_mph
-from ecoheat_core.vehicle.driver import ADVICE, NORMAL, DriverModel
+from ecoheat_core.vehicle.driver import ADVICE, DriverModel
 from ecoheat_core.vehicle.plant import Prius
 
 
@@ -42,12 +41,12 @@ def runs():
     t, v = corridor_like_profile()
     no_pos = dataclasses.replace(ADVICE, position_gain_per_s=0.0)
     return {name: [drive(t, v, p, s) for s in range(6)]
-            for name, p in (("advice", ADVICE), ("normal", NORMAL), ("speed_only", no_pos))}
+            for name, p in (("advice", ADVICE), ("speed_only", no_pos))}
 
 
 @pytest.mark.slow
 def test_a_trip_on_a_profile_covers_its_distance_within_one_percent(runs):
-    for name in ("advice", "normal"):
+    for name in ("advice",):
         worst = max(abs(d) for _, _, d in runs[name])
         assert worst < 0.01, (name, worst)
     # without the position term the personal offset drifts the distance (the 3.32-3.65 km
@@ -62,9 +61,6 @@ def test_speed_errors_like_the_papers_table(runs):
     # paper, following the advice: mean abs 1.1-1.4 mph, std 1.9-2.2 (a smooth trip like this
     # one has fewer transients than the paper's drives: its std sits a little lower)
     assert 1.1 <= ma <= 1.6 and 1.6 <= sd <= 2.2, (ma, sd)
-    mn = np.mean([m for m, _, _ in runs["normal"]])
-    sn = np.mean([s for _, s, _ in runs["normal"]])
-    assert mn > ma and sn > sd  # driving normally is the less precise (paper: 1.5-1.9 / 2.4-3.3)
 
 
 def test_seeded():

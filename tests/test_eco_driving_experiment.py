@@ -4,7 +4,9 @@ against limits that do not come from the code, its tick logs replayed; the figur
 import numpy as np
 import pytest
 
+from ecoheat_core import energy
 from ecoheat_core.experiments import eco_driving as ed
+from ecoheat_core.vehicle.params import load_vehicle_params
 from ecoheat_core.loop.run import replay_ticklog
 from ecoheat_core.loop.ticklog import read_ticklog
 
@@ -21,8 +23,7 @@ def one_pair(tmp_path_factory):
 def test_pair_physics_and_every_trip_replays(one_pair):
     r, _ = one_pair
     rows = {x["driving"]: x for x in r["runs"]}
-    assert set(rows) == {"normal", "eco", "optimal", "optimal_unconstrained", "eco_followed",
-                         "normal_followed"}
+    assert set(rows) == set(ed.DRIVINGS)
     # the driving alone: no heating load (20 C, the constant baseline hardly heats)
     assert r["ambient_c"] == 20.0 and r["heating"] == "constant"
     for d in ("normal", "eco"):
@@ -60,7 +61,23 @@ def test_pair_physics_and_every_trip_replays(one_pair):
     for x in (rows[d] for d in ("normal", "eco", "optimal", "optimal_unconstrained")):
         res = replay_ticklog(read_ticklog(x["tick_log"]))
         assert res.max_diff == 0.0 and res.log_error is None
-        assert res.summary["e_eq_mj"] == x["e_eq_mj"]
+        assert res.summary["e_eq_mj"] == x["e_eq_raw_mj"]
+    # the A/A check: each arm's recorded brain in the other arm reproduces its E_eq (issue 26:
+    # within 1 %; one pipeline makes it exact) and its trip time
+    aa = r["aa_check"]["per_seed"][0]
+    assert abs(aa["aa_eco_in_normal_diff_pct"]) <= 1.0 and abs(aa["aa_normal_in_eco_diff_pct"]) <= 1.0
+    assert r["aa_check"]["within_1pct"]
+    # the baseline human is inside the EU RDE dynamics bounds (experiments.rde); the kinetic
+    # energy left at the corridor's end is credited: 0.5 m v^2 at the identified rate
+    assert r["rde"]["summary"]["normal"]["inside"] == 1
+    for d in ("normal", "eco"):
+        x = rows[d]
+        m_kg = load_vehicle_params().body.mass_kg
+        eta = energy.battery_rate(None).eta_at(20.0)
+        assert x["kinetic_credit_mj"] == pytest.approx(0.5 * m_kg * x["v_end_mps"] ** 2 / eta * 1e-6)
+        assert x["v_end_mps"] > 5.0  # the corridor's trips end at speed
+        assert x["e_eq_mj"] == pytest.approx(x["e_eq_raw_mj"] - x["kinetic_credit_mj"])
+        assert r["trip_time_s"][d]["mean"] == x["travel_time_s"]
 
 
 @pytest.mark.slow

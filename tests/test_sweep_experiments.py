@@ -30,7 +30,9 @@ def test_named_grids_hold_the_experiments_settings():
         (20.0, "constant", 0.3)
     assert (ed.AMBIENT_C, ed.HEATING) == (20.0, "constant")
     assert set(g.axes["driving"]) == {"normal", "eco", "optimal", "optimal_unconstrained",
-                                      "eco_followed", "normal_followed"}
+                                      "eco_followed", "normal_followed", "aa_eco_in_normal",
+                                      "aa_normal_in_eco", "normal_wiedemann", "normal_w99",
+                                      "normal_krauss", "normal_idm"}
     c = load_grid("combined")
     assert c.axes["seed"] == list(range(10)) and c.single("ambient_c") == -8.0
     assert {(s["driving"], s["heating"]) for s in c.settings()} == {
@@ -40,7 +42,9 @@ def test_named_grids_hold_the_experiments_settings():
 def test_eco_driving_flags_become_axis_overrides_and_the_dp_waits_for_its_eco_trip():
     g = ed.grid(runs=2, seed=3, penetration=0.5, soak_min=30.0)
     tasks = g.tasks()
-    assert len(tasks) == 12  # 2 seeds x (normal, eco, two DP optima, two followed trajectories)
+    # 2 seeds x (normal, eco, two DP optima, two followed trajectories, the two A/A trips, four
+    # sensitivity rows)
+    assert len(tasks) == 24
     by_key = {t.key: t for t in tasks}
     for t in tasks:
         s = t.as_dict()
@@ -52,6 +56,8 @@ def test_eco_driving_flags_become_axis_overrides_and_the_dp_waits_for_its_eco_tr
             assert dep == {**s, "driving": "eco"}
         elif s["driving"].endswith("_followed"):  # the trip whose trace it follows
             assert by_key[t.depends_on].as_dict() == {**s, "driving": s["driving"].split("_")[0]}
+        elif s["driving"].startswith("aa_"):  # the A/A: the trip whose brain it records
+            assert by_key[t.depends_on].as_dict() == {**s, "driving": s["driving"].split("_")[1]}
         else:
             assert t.depends_on is None
     with pytest.raises(ValueError, match="runs"):
@@ -109,7 +115,8 @@ def _ed_row(seed, driving, e, dist=3540.0, status="ok", error=None, windows="tru
 
 
 def test_eco_driving_aggregate_savings_failures_and_infeasible_optima():
-    g = ed.grid(runs=3)
+    g = ed.grid(runs=3).with_axes(driving=["normal", "eco", "optimal", "optimal_unconstrained",
+                                           "eco_followed", "normal_followed"])
     rows = [_ed_row(0, "normal", 10.0), _ed_row(0, "eco", 8.0), _ed_row(0, "optimal", 7.0),
             _ed_row(0, "optimal_unconstrained", 6.0),
             _ed_row(1, "normal", 10.0, dist=3500.0), _ed_row(1, "eco", 9.0),

@@ -5,6 +5,7 @@ equivalent energy, the plant's own marginal behaviour), a closed form for the J1
 the rate file's physical range."""
 
 import json
+import numpy as np
 import math
 
 import pytest
@@ -82,3 +83,38 @@ def test_a_rate_outside_its_range_is_refused_with_the_file_named(tmp_path):
 def test_kinetic_credit_closed_form():
     # 1,500 kg from 15 to 18 m/s: 0.5 * 1500 * (324 - 225) = 74.25 kJ, at eta 0.37
     assert energy.kinetic_credit_j(1500.0, 18.0, 15.0, eta=0.37) == pytest.approx(74250 / 0.37)
+
+
+# -------------------------------------------------------------- the baseline human (RDE)
+def test_rde_indicators_closed_form():
+    """A steady 1 m/s^2 launch from 0 to 15 m/s, then 60 s at 15 m/s: on the launch v*a =
+    v (m^2/s^3), so its 95th percentile is that of 1..14 (central differences: the last launch
+    sample sees half the step); RPA = sum(v*a dt) / distance."""
+    from ecoheat_core.experiments import rde
+
+    v = np.r_[np.arange(0.0, 15.0, 1.0), np.full(60, 15.0)]
+    out = rde.indicators(v, v_limit_mps=17.88)
+    va = v[1:-1] * (v[2:] - v[:-2]) / 2.0
+    pos = va[(v[2:] - v[:-2]) / 2.0 > 0.1]
+    assert out["va_pos95_m2ps3"] == pytest.approx(np.percentile(pos, 95))
+    assert out["rpa_mps2"] == pytest.approx(pos.sum() / v.sum())
+    assert out["v_mean_kmh"] == pytest.approx(3.6 * v.mean())
+    # the regulation's bounds at this mean speed (Reg. (EU) 2017/1151 Annex IIIa App. 7a)
+    vm = 3.6 * v.mean()
+    assert out["va_pos95_bound"] == pytest.approx(0.136 * vm + 14.44)
+    assert out["rpa_bound"] == pytest.approx(-0.0016 * vm + 0.1755)
+    assert out["inside"] and out["stops_per_km"] == 0.0 and out["over_limit_share"] == 0.0
+
+
+def test_rde_flags_a_too_dynamic_and_a_too_timid_trip():
+    from ecoheat_core.experiments import rde
+
+    # stop-and-go at 3 m/s^2 up to 15 m/s: v*a up to 45 m^2/s^3
+    hard = np.tile(np.r_[np.arange(0.0, 15.0, 3.0), np.full(5, 15.0), np.arange(15.0, 0.0, -3.0),
+                         np.zeros(3)], 6)
+    out = rde.indicators(hard, v_limit_mps=17.88)
+    assert out["too_dynamic"] and not out["inside"] and out["stops_per_km"] > 0
+    # a long cruise with one gentle launch: RPA far below the bound
+    timid = np.r_[np.linspace(0.0, 15.0, 60), np.full(600, 15.0)]
+    out = rde.indicators(timid, v_limit_mps=17.88)
+    assert out["too_timid"] and not out["too_dynamic"]

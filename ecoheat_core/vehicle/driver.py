@@ -23,13 +23,14 @@ perception-response time of a driver who expects the event (M. Green, "How long 
 stop?", Transportation Human Factors 2(3), 2000: about 0.7-0.75 s when fully aware); before it,
 the driver's anticipation moved the car off 1 s ahead of the line at every launch.
 
-Two calibrated presets, each to the paper's tracking-error table (mean absolute / standard
-deviation of the speed error, mph): ``ADVICE`` (following the advice: 1.1-1.4 / 1.9-2.2), the
-default, and ``NORMAL`` (driving normally, here the person at the wheel of SUMO's human-model car:
-1.5-1.9 / 2.4-3.3). The paper's protocol (one person following the recorded eco and normal
-corridor trajectories, docs/eco-driving.md) is where the table applies; with the launch reaction
-fixed by its source, ``ADVICE``'s wander (1.0 m/s) is the one value fitted to it (1.25 before).
-``tests/test_driver_tracking.py`` checks both presets.
+The person preset ``ADVICE`` is calibrated to the paper's tracking-error table (mean absolute /
+standard deviation of the speed error, mph: following the advice 1.1-1.4 / 1.9-2.2, driving
+normally 1.5-1.9 / 2.4-3.3). The paper's protocol (one person following the recorded eco and
+normal corridor trajectories, docs/eco-driving.md) is where the table applies; with the launch
+reaction fixed by its source, ``ADVICE``'s wander (1.0 m/s) is the one value fitted to it (1.25
+before). It is the person of both corridor arms (loop/corridor.py): the livelier ``NORMAL``
+preset, once stacked on SUMO's own human car in the normal arm, is gone (issue 26).
+``tests/test_driver_tracking.py`` checks it.
 """
 
 from __future__ import annotations
@@ -64,12 +65,6 @@ class DriverParams:
 
 
 ADVICE = DriverParams()  # following the advice (the paper's advice-following drives)
-# the person at the wheel of SUMO's human-model car: that car (Krauss, its reaction time tau) already
-# moves off with a human's delay (a queue's measured discharge: 1.2 s, then 4.69 m/s back along the
-# queue, docs/eco-driving.md), so no second launch reaction on top of it
-NORMAL = dataclasses.replace(ADVICE, accel_max_mps2=3.0, decel_max_mps2=4.5, wander_std_mps=2.0,
-                             position_gain_per_s=0.3, position_corr_max_mps=4.0,
-                             launch_reaction_s=0.0)
 # The EPA tests' dynamometer driver, who must follow the schedule within the procedure's speed
 # tolerance (40 CFR 86.115, cited from memory: within 2 mph of the highest / lowest point of the
 # trace within 1 s of the given time; excursions beyond it allowed for less than 2 s each). The
@@ -82,7 +77,7 @@ NORMAL = dataclasses.replace(ADVICE, accel_max_mps2=3.0, decel_max_mps2=4.5, wan
 DYNO = dataclasses.replace(ADVICE, wander_std_mps=0.0, gain_per_s=2.0, lookahead_s=0.5,
                            launch_reaction_s=0.0)
 # the presets a run can name (RunParams.driver)
-DRIVER_PRESETS = {"advice": ADVICE, "normal": NORMAL, "dyno": DYNO}
+DRIVER_PRESETS = {"advice": ADVICE, "dyno": DYNO}
 
 
 LAUNCH_STANDING_MPS = 0.3  # below this the car counts as standing for the launch reaction
