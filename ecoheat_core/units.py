@@ -61,3 +61,13 @@ def mpg(fuel_kg: float, distance_m: float, density_kg_per_l: float) -> float:
     if fuel_kg <= 0:
         return float("nan")
     return (distance_m / MILE_M) / (fuel_kg / density_kg_per_l / US_GALLON_L)
+
+
+KWH_PER_US_GALLON_GASOLINE = 33.705  # the EPA's energy of one gallon of gasoline (MPGe)
+
+
+def mpg_e(energy_j: float, distance_m: float) -> float:
+    """Miles per gallon of gasoline equivalent (the EPA's MPGe) of an energy over a distance."""
+    if energy_j <= 0:
+        return float("nan")
+    return (distance_m / MILE_M) / (energy_j / (KWH_PER_US_GALLON_GASOLINE * KWH_TO_J))

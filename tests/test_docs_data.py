@@ -29,3 +29,16 @@ def test_eco_heating_page_describes_the_beta_table_in_the_repo():
     assert m, cal["profile"]
     assert f"{m.group(1)} of seed {m.group(2)}" in doc
     assert f"parity gap {cal['parity_gap_pct']:+.2f} %" in doc
+
+
+def test_yardstick_page_quotes_the_identified_battery_rates():
+    """docs/yardstick.md's table of eta_batt is the one in params/battery_rate.json (re-made by
+    scripts/identify_battery_rate.py): every variant's rate at every ambient, to 3 decimals."""
+    data = json.loads((ROOT / "ecoheat_core" / "params" / "battery_rate.json").read_text())
+    doc = (ROOT / "docs" / "yardstick.md").read_text()
+    for name, v in data["variants"].items():
+        label = "default" if name == "default" else f"`{name}`"
+        row = next(line for line in doc.splitlines() if line.startswith(f"| {label} "))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        pts = sorted(v["points"], key=lambda p: p["ambient_c"])
+        assert cells[1:1 + len(pts)] == [f"{p['eta_batt']:.3f}" for p in pts], (name, cells)

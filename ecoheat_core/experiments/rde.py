@@ -14,23 +14,22 @@ The regulation applies these per speed category to at least 16 km of driving. Ap
 one 3.5 km corridor trip is an adaptation of ours: a short trip's indicators scatter more.
 
 Beside them, the figures a reader checks a human against: stops and braking episodes per km,
-the share of moving time over the limit, the top speed, and mpg-e (E_eq in US gallons of
-gasoline equivalent, 33.705 kWh each: the EPA's figure).
+the share of moving time over the limit, the top speed, and mpg-e (``units.mpg_e``: E_eq in US
+gallons of gasoline equivalent, 33.705 kWh each, the EPA's figure).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ecoheat_core.units import mps_to_mph  # noqa: F401 - the one conversions module
+from ecoheat_core.loop.corridor import count_stops
+from ecoheat_core.units import mpg_e, mps_to_kph
 
 A_POS_MPS2 = 0.1  # the regulation's threshold of a positive acceleration
 BRAKE_MPS2 = -1.0  # a braking episode: deceleration beyond this ...
 BRAKE_MIN_S = 1.0  # ... for at least this long, while moving
 MOVING_MPS = 1.0
 OVER_LIMIT_MPS = 0.5  # a sample counts as over the limit above limit + this (speedometer slack)
-KWH_PER_GALLON = 33.705  # EPA: the energy of one US gallon of gasoline, for MPGe
-STOP_MPS, REARM_MPS = 0.5, 3.0  # a stop (loop.corridor.count_stops' hysteresis)
 
 
 def dynamic_bound(v_mean_kmh: float) -> float:
@@ -48,7 +47,7 @@ def indicators(v_mps, *, v_limit_mps: float, e_eq_j: float | None = None) -> dic
     v = np.asarray(v_mps, float)
     if v.size < 3:
         raise ValueError("RDE indicators need at least 3 samples at 1 Hz")
-    vk = v * 3.6
+    vk = mps_to_kph(v)
     a = np.zeros_like(v)
     a[1:-1] = (vk[2:] - vk[:-2]) / (2.0 * 3.6)
     va = vk * a / 3.6
@@ -61,25 +60,15 @@ def indicators(v_mps, *, v_limit_mps: float, e_eq_j: float | None = None) -> dic
     over = float(np.mean(v[moving] > v_limit_mps + OVER_LIMIT_MPS)) if moving.any() else 0.0
     out = {"v_mean_kmh": v_mean_kmh, "va_pos95_m2ps3": va95, "rpa_mps2": rpa,
            "va_pos95_bound": dynamic_bound(v_mean_kmh), "rpa_bound": timid_bound(v_mean_kmh),
-           "stops_per_km": _stops(v) / (dist_m / 1e3) if dist_m > 0 else float("nan"),
+           "stops_per_km": count_stops(v) / (dist_m / 1e3) if dist_m > 0 else float("nan"),
            "braking_per_km": _brakings(v, a) / (dist_m / 1e3) if dist_m > 0 else float("nan"),
            "over_limit_share": over, "v_max_mps": float(v.max())}
     out["too_dynamic"] = bool(va95 > out["va_pos95_bound"])
     out["too_timid"] = bool(rpa < out["rpa_bound"])
     out["inside"] = not (out["too_dynamic"] or out["too_timid"])
     if e_eq_j is not None and e_eq_j > 0:
-        out["mpg_e"] = (dist_m / 1609.344) / (e_eq_j / (KWH_PER_GALLON * 3.6e6))
+        out["mpg_e"] = mpg_e(e_eq_j, dist_m)
     return out
-
-
-def _stops(v: np.ndarray) -> int:
-    n, armed = 0, False
-    for x in v:
-        if armed and x < STOP_MPS:
-            n, armed = n + 1, False
-        elif x > REARM_MPS:
-            armed = True
-    return n
 
 
 def _brakings(v: np.ndarray, a: np.ndarray) -> int:
