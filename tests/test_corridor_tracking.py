@@ -45,10 +45,36 @@ def test_sumo_ego_is_the_shadow_of_the_plant(trips, driving):
 def test_the_human_brain_is_the_models_choice(trips):
     """The human's intention never exceeds the limit times the speed factor SUMO drew for
     that driver (0.8-1.2 at SUMO's default normc(1, 0.1, 0.2, 2)), and stops at reds: it is 0
-    at some point after the start, and reaches the car's cruise near the limit."""
+    at some point after the start, and reaches the car's cruise near the limit. Its preview is
+    the model's chosen acceleration held for 2 s (a model decides an acceleration)."""
     src = trips["normal"].source
-    v = np.array([x for _, x in src.brain_record])
+    v = np.array([pv.v_mps[0] for _, pv in src.brain_record])
+    for _, pv in src.brain_record:
+        assert pv.dt_s == cs.EXTRAPOLATE_MAX_S and len(pv.v_mps) == 2
     f = src.stats()["brain_speed_factor"]
     assert 0.8 <= f <= 1.2
     assert v.max() <= 17.88 * f + 1e-9 and v.max() > 0.8 * 17.88 * f
     assert (v[len(v) // 10:] < 0.1).any()
+
+
+def test_the_baseline_human_is_inside_the_rde_bounds_on_a_few_seeds(trips):
+    """The EU RDE dynamics bounds (Reg. (EU) 2017/1151 Annex IIIa App. 7a, computed here from
+    the plant's 1 Hz speed by experiments.rde) on the normal trips of seeds 0-3: neither too
+    dynamic nor too timid (issue 26); SUMO's default Wiedemann, through the same pipeline, is
+    too dynamic on seed 0 (why it is not the baseline)."""
+    from ecoheat_core.experiments import rde
+    from ecoheat_core.experiments.trips import trace_1hz
+
+    def ind(tr):
+        return rde.indicators(trace_1hz(tr.trace)[1], v_limit_mps=17.88)
+
+    runs = [trips["normal"]] + [run_keyed(corridor_params("normal", s, ambient_c=20.0),
+                                          record_trace=True) for s in (1, 2, 3)]
+    for tr in runs:
+        x = ind(tr)
+        assert x["inside"], x
+    import dataclasses
+
+    w = run_keyed(dataclasses.replace(corridor_params("normal", 0, ambient_c=20.0),
+                                      human_model="wiedemann"), record_trace=True)
+    assert ind(w)["too_dynamic"]

@@ -136,6 +136,10 @@ def test_combined_with_injected_trips(tmp_path):
         (e["normal_constant"] - e["eco_eco"]) / e["normal_constant"] * 100, abs=1e-4)
     # the gentler profile with shorter stops needs less energy at the same heating
     assert e["eco_constant"] < e["normal_constant"]
+    # both trips' times beside the saving; these profiles end standing: nothing to credit
+    for case in combined.CASES:
+        assert r["trip_time_s"][case] == row[case]["duration_s"] > 100.0
+        assert row[case]["kinetic_credit_mj"] == 0.0
     # heating parity by mean delivered power (the trips differ in length), failures named
     for key in ("", "predictive_"):
         assert row[f"{key}parity"]["heat_basis"] == "mean delivered power"

@@ -5,8 +5,9 @@ Each run is one seed: four trips through the product's loop on the SUMO corridor
 traffic (same seed): normal + constant, eco + constant, eco + eco (the paper's MPC), eco +
 eco-predictive. On the eco trips the heating MPC runs on the eco planner's own preview (its
 speed plan and its green windows: ``IntersectionPlan.window``, from which the predictive MPC
-takes the stop's expected length). Savings on the SOC-corrected fuel energy E_eq (the paper:
-> 19 %); the decomposition (eco-driving alone, eco-heating alone on the eco trip) beside it.
+takes the stop's expected length). Savings on the SOC-corrected fuel energy E_eq at the plant's
+identified battery rate, with the kinetic energy at the corridor's end credited
+(``trips.end_state_credit``; the paper: > 19 %), each case's trip time beside; the decomposition (eco-driving alone, eco-heating alone on the eco trip) beside it.
 
 Eco-heating counts at parity only (``heating.comfort.parity`` with ``unequal_length``: the trips
 differ in length, so the mean delivered power E_DAHE / trip time is compared), eco + eco heating
@@ -37,8 +38,13 @@ def _case_figures(run, comfort_from_s: float | None) -> dict:
     interior node as MRT, standstill heat-forced fuel."""
     from ecoheat_core.experiments.eco_heating import trip_metrics
 
+    from ecoheat_core.experiments.trips import end_state_credit
+
     m = trip_metrics(run, comfort_from_s=comfort_from_s)
     out = {k: float(run.summary[k]) for k in KEPT}
+    out.update(end_state_credit(run))  # E_eq with the end's kinetic energy credited
+    out.update(nec_pct_of_fuel=float(run.summary["nec_pct_of_fuel"]),
+               within_j1711=bool(run.summary["within_j1711"]))
     out.update({k: m[k] for k in ("heat_idle_fuel_g", "heat_idle_s", "comfort", "heat_balance")})
     out["tick_log"] = run.summary.get("tick_log")
     for k in ("fallback_count", "bad_preview_count"):
@@ -193,6 +199,9 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
                 if r[k] is not None and math.isfinite(r[k])]
         return float(np.mean(vals)) if vals else None
 
+    def mean_of_case(case, k):
+        return float(np.mean([r[case][k] for r in rows]))
+
     st = pair_statistics([r["saving_pct"] for r in rows])
     st_km = pair_statistics([r["saving_per_km_pct"] for r in rows])
     at = {key: [r for r in rows if r[f"{key}parity_ok"]] for key in HEATING_OF.values()}
@@ -221,6 +230,8 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
             "not_at_parity": {m: [{"seed": r["seed"], "failed": r[f"{k}parity_failed"]}
                                   for r in rows if not r[f"{k}parity_ok"]]
                               for m, k in (("eco", ""), ("eco-predictive", "predictive_"))},
+            "trip_time_s": {c: mean_of_case(c, "duration_s") for c in CASES},
+            "e_eq_raw_mj_mean": {c: mean_of_case(c, "e_eq_raw_mj") for c in CASES},
             "target_pct": 19.0,
             "config": {"runs": len(seeds), "seed": seeds[0],
                        "scenario": "given" if grid.trip.startswith("profile") else "corridor",

@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ecoheat_core import energy
 from ecoheat_core.experiments import rde
 from ecoheat_core.experiments.trips import (DP_BIN_S, DP_DS_M, DP_DV_MPS,  # noqa: F401
-                                            corridor_params, dp_optimum, pair_statistics,
+                                            corridor_params, dp_optimum, end_state_credit,
+                                            pair_statistics,
                                             trace_1hz, trip_windows)
 from ecoheat_core.loop.corridor import count_stops, trip_intersections
 from ecoheat_core.planner.dp import drivability
@@ -43,24 +43,16 @@ LIVE = ("normal", "eco", *AA, *SENSITIVITY)  # corridor trips of the live loop
 DRIVINGS = ("normal", "eco", *DP_DRIVINGS, *FOLLOWED, *AA, *SENSITIVITY)  # one seed's trips
 
 
-def _mass_kg(run) -> float:
-    """The car's mass, for its kinetic energy at the end (the plant's parameter: evaluation)."""
-    plant = getattr(run.source, "plant", None)
-    return float(plant.p.body.mass_kg) if plant is not None else float("nan")
-
-
 def _trip_fields(driving: str, seed: int, s: dict, run=None) -> dict:
     """What every trip's row carries from its summary ``s``: E_eq, and E_eq with the kinetic
     energy the car ends with credited at the plant's identified battery rate
-    (``e_eq_end_mj``: the saving is scored on it, so that a trip ending faster is not charged
-    for energy it still has), the J1711 check, the trip time."""
-    ke_mj = 0.0
-    if run is not None:
-        ke_mj = energy.kinetic_credit_j(_mass_kg(run), float(s["v_end_mps"]), 0.0,
-                                        eta=float(s["eta_batt"])) * 1e-6
-    return {"driving": driving, "seed": seed, "e_eq_mj": float(s["e_eq_mj"]) - ke_mj,
-            "e_eq_raw_mj": float(s["e_eq_mj"]), "kinetic_credit_mj": ke_mj,
-            "v_end_mps": float(s["v_end_mps"]), "fuel_g": float(s["fuel_g"]),
+    (``trips.end_state_credit``: the saving is scored on it, so that a trip ending faster is not
+    charged for energy it still has), the J1711 check, the trip time."""
+    credit = end_state_credit(run) if run is not None else {
+        "e_eq_mj": float(s["e_eq_mj"]), "e_eq_raw_mj": float(s["e_eq_mj"]),
+        "kinetic_credit_mj": 0.0, "v_end_mps": float(s["v_end_mps"])}
+    return {"driving": driving, "seed": seed, **credit,
+            "fuel_g": float(s["fuel_g"]),
             "nec_pct_of_fuel": float(s["nec_pct_of_fuel"]),
             "within_j1711": bool(s["within_j1711"]),
             "distance_m": float(s["distance_m"]),

@@ -78,6 +78,23 @@ def truth_queue_of(source, plan, intersection_index: int, queue_params):
     return q_of
 
 
+def end_state_credit(run) -> dict:
+    """A trip's E_eq with the kinetic energy the car ends with credited at the plant's
+    identified battery rate (docs/yardstick.md, "The end state"): ``e_eq_mj`` (credited),
+    ``e_eq_raw_mj`` (the summary's), ``kinetic_credit_mj``, ``v_end_mps``. The mass is the
+    plant's parameter (evaluation side)."""
+    from ecoheat_core import energy
+
+    s = run.summary
+    plant = getattr(run.source, "plant", None)
+    m_kg = float(plant.p.body.mass_kg) if plant is not None else float("nan")
+    v_end = float(s["v_end_mps"])
+    ke_mj = energy.kinetic_credit_j(m_kg, v_end, 0.0, eta=float(s["eta_batt"])) * 1e-6 \
+        if v_end > 0 else 0.0
+    return {"e_eq_mj": float(s["e_eq_mj"]) - ke_mj, "e_eq_raw_mj": float(s["e_eq_mj"]),
+            "kinetic_credit_mj": ke_mj, "v_end_mps": v_end}
+
+
 def with_(params: RunParams, **changes) -> RunParams:
     return dataclasses.replace(params, **changes)
 
@@ -137,7 +154,7 @@ def corridor_trip_payload(run, *, windows: bool = True) -> dict | None:
     if record:  # the live brain's decisions (the A/A check drives them in the other arm)
         from ecoheat_core.loop.corridor import encode_brain
 
-        out["brain"] = encode_brain(record, eco=src.eco)
+        out["brain"] = encode_brain(record)
     if windows:
         out["windows_truth"] = trip_windows(run, queues=True)
         out["windows_signal"] = trip_windows(run, queues=False)

@@ -107,53 +107,55 @@ def _series_speed_at(e: list, t: float) -> float:
     return e[-1][2]
 
 
-BRAIN_FORMS = ("previews", "intention")  # a recorded brain's label prefix (RunParams.profile)
+def human_preview(t_s: float, v_now_mps: float, v_model_mps: float, v_cap_mps: float) -> SpeedPreview:
+    """The human brain's decision as the person sees it: the speed its car-following model
+    chose for the next SUMO step, and the acceleration that choice means, held for
+    ``EXTRAPOLATE_MAX_S`` (a car-following model decides an acceleration: a person presses the
+    pedal for it, and does not merely chase the next step's speed), within 0 and the driver's
+    desired speed."""
+    v1 = min(max(v_model_mps, 0.0), v_cap_mps)
+    a = (v1 - max(v_now_mps, 0.0)) / SUMO_STEP_S
+    v2 = min(max(v1 + a * EXTRAPOLATE_MAX_S, 0.0), v_cap_mps)
+    return SpeedPreview(t0_s=float(t_s), dt_s=EXTRAPOLATE_MAX_S, v_mps=(v1, v2), strategy="none")
 
 
-def encode_brain(record: list, eco: bool) -> dict:
+BRAIN_PROFILE = "previews"  # a recorded brain's label prefix (RunParams.profile)
+
+
+def encode_brain(record: list) -> dict:
     """A live brain's decisions as run parameters (``profile``, ``profile_t_s``,
-    ``profile_v_mps``), for the A/A check. The eco brain: every preview when it came in force,
-    each as its in-force time repeated over ``[t0, dt, v...]``; the human brain: its intention
-    at each SUMO step, (t, v)."""
-    if eco:
-        ts, vs = [], []
-        for t, pv in record:
-            vals = (float(pv.t0_s), float(pv.dt_s), *map(float, pv.v_mps))
-            ts += [round(float(t), 6)] * len(vals)
-            vs += vals
-        return {"profile": "previews", "profile_t_s": ts, "profile_v_mps": vs}
-    return {"profile": "intention", "profile_t_s": [round(float(t), 6) for t, _ in record],
-            "profile_v_mps": [float(v) for _, v in record]}
+    ``profile_v_mps``), for the A/A check: every preview it gave when it came in force, each as
+    its in-force time repeated over ``[t0, dt, v...]``."""
+    ts, vs = [], []
+    for t, pv in record:
+        vals = (float(pv.t0_s), float(pv.dt_s), *map(float, pv.v_mps))
+        ts += [round(float(t), 6)] * len(vals)
+        vs += vals
+    return {"profile": BRAIN_PROFILE, "profile_t_s": ts, "profile_v_mps": vs}
 
 
 def decode_brain(params: RunParams):
-    """The recorded brain a corridor trip's parameters carry (``encode_brain``), checked."""
-    from ecoheat_core.types import SpeedPreview
-
+    """The recorded brain a corridor trip's parameters carry (``encode_brain``), checked:
+    (in-force times, previews)."""
     ts, vs = params.profile_t_s, params.profile_v_mps
     form = (params.profile or "").split(":")[0]
-    if ts is None or vs is None or len(ts) != len(vs) or len(ts) < 2 or form not in BRAIN_FORMS:
-        raise SourceUnavailable("corridor: a recorded brain needs profile 'previews' or "
-                                "'intention' and profile_t_s, profile_v_mps of one length (>= 2)")
+    if ts is None or vs is None or len(ts) != len(vs) or len(ts) < 3 or form != BRAIN_PROFILE:
+        raise SourceUnavailable(f"corridor: a recorded brain needs profile '{BRAIN_PROFILE}' and "
+                                "profile_t_s, profile_v_mps of one length (>= 3)")
     t, v = np.asarray(ts, float), np.asarray(vs, float)
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
         raise SourceUnavailable("corridor: a recorded brain's values must be finite")
-    if form == "intention":
-        if np.any(np.diff(t) <= 0) or np.any(v < 0):
-            raise SourceUnavailable("corridor: a recorded intention needs increasing times and "
-                                    "speeds >= 0")
-        return form, (t, v)
-    starts = np.r_[0, np.nonzero(np.diff(t))[0] + 1]
     if np.any(np.diff(t) < 0):
         raise SourceUnavailable("corridor: recorded previews must come in force in order")
+    starts = np.r_[0, np.nonzero(np.diff(t))[0] + 1]
     t_force, previews = [], []
     for a, b in zip(starts, np.r_[starts[1:], t.size]):
-        if b - a < 3 or not v[a + 1] > 0:
-            raise SourceUnavailable("corridor: a recorded preview needs t0, dt > 0 and a speed")
+        if b - a < 3 or not v[a + 1] > 0 or np.any(v[a + 2:b] < 0):
+            raise SourceUnavailable("corridor: a recorded preview needs t0, dt > 0 and speeds >= 0")
         t_force.append(float(t[a]))
         previews.append(SpeedPreview(t0_s=float(v[a]), dt_s=float(v[a + 1]),
                                      v_mps=tuple(float(x) for x in v[a + 2:b])))
-    return form, (np.asarray(t_force), previews)
+    return np.asarray(t_force), previews
 
 
 def count_stops(v_mps) -> int:
@@ -271,12 +273,12 @@ class CorridorSource(SimSource):
             params.profile_v_mps is not None else None
         self.human_live = not self.eco and self._carried is None  # SUMO's model decides live
         self.brain_record: list = []  # the live brain's decisions, as decode_brain reads them
-        self._now_s = 0.0  # the time of the driver's current decision
+        self._now_s = 0.0  # the time of the driver's current decision (a recorded brain's clock)
         # one person in both arms: following an intended speed that is re-decided from the car's
         # own state all the time (speed only: no position of a line to keep)
         self.driver = DriverModel(seed=params.seed, params=dataclasses.replace(
             ADVICE, position_gain_per_s=0.0))
-        self._intent: list[tuple[float, float, float]] = []  # (t, 0, v): the human's intention
+        self._human_preview: SpeedPreview | None = None  # the human brain's latest decision
         self.brain_speed_factor: float | None = None  # the human model's drawn speed factor
         self.traffic = traffic
         self.t0_s = float(traffic.depart_s)
@@ -369,10 +371,7 @@ class CorridorSource(SimSource):
             v_cap = float(self.traffic.corridor.speed_limit_mps) * self.brain_speed_factor
             v_model = sim.ego_model_speed(v_cap)
             if v_model is not None and math.isfinite(v_model):
-                v_int = min(max(v_model, 0.0), v_cap)
-                self._intent.append((t, 0.0, v_int))
-                del self._intent[:-3]
-                self.brain_record.append((t, v_int))
+                self._human_preview = human_preview(t, st[1], v_model, v_cap)
         if sim.ego_arrived_s is not None and self.arrived_t_s is None:
             self.arrived, self.arrived_t_s = True, t
         if abs(sim.t_s - round(sim.t_s)) < 1e-6:
@@ -397,25 +396,15 @@ class CorridorSource(SimSource):
         extrapolated (at most EXTRAPOLATE_MAX_S) beyond the last one."""
         return _series_speed_at(self._ego, t)
 
-    def _intent_at(self, t: float) -> float:
-        """The brain's intended speed at ``t``: the human's intention at each SUMO step, linear
-        between steps and extrapolated as the ego's speed is, or a recorded one (the A/A). A
-        recorded intention keeps its brain's form: the eco advice was a preview (the driver saw
-        the plan ahead: interpolated over the recording), the human's intention was not (only
-        the samples the live loop had by now, extrapolated the same way)."""
-        if self._carried is None:
-            return _series_speed_at(self._intent, t) if self._intent else self.plant.v_mps
-        form, rec = self._carried
-        if form == "previews":  # the preview in force now (the last one in force by now)
-            i = int(np.searchsorted(rec[0], self._now_s + 1e-6, side="right")) - 1
-            return rec[1][i].speed_at(t) if i >= 0 else self.plant.v_mps
-        ts, vs = rec
-        # the live loop had the samples up to the SUMO step after the last one on the 0.5 s grid
-        known = math.floor(self._now_s / SUMO_STEP_S + 1e-9) * SUMO_STEP_S + SUMO_STEP_S + 1e-6
-        i = int(np.searchsorted(ts, known, side="right"))
-        if i == 0:
-            return self.plant.v_mps
-        return _series_speed_at([(ts[j], 0.0, vs[j]) for j in range(max(i - 3, 0), i)], t)
+    def _brain_preview(self, last: TickOutput) -> SpeedPreview | None:
+        """The brain's preview in force: the planner's advice (eco), the human model's short
+        preview (normal, ``human_preview``), or a recorded one (the A/A: the last to have come
+        in force by now)."""
+        if self._carried is not None:
+            t_force, previews = self._carried
+            i = int(np.searchsorted(t_force, self._now_s + 1e-6, side="right")) - 1
+            return previews[i] if i >= 0 else None
+        return last.preview if self.eco else self._human_preview
 
     def _ego_position_at(self, t: float) -> float:
         e = self._ego
@@ -440,11 +429,14 @@ class CorridorSource(SimSource):
     def _drive(self, t: float, last: TickOutput):
         """The driver's pedal over the plant step from ``t``, and its reference speed."""
         self._now_s = t
-        live_advice = self.eco and self._carried is None
-        target = last.preview.speed_at if live_advice else self._intent_at
+        pv = self._brain_preview(last)
+        if pv is None:  # no decision yet (the human's first comes after SUMO's first step)
+            v_hold = self.plant.v_mps
+            pv = SpeedPreview(t0_s=t, dt_s=1.0, v_mps=(v_hold,), strategy="none")
+        elif self._carried is None and (not self.brain_record or self.brain_record[-1][1] is not pv):
+            self.brain_record.append((t, pv))  # the brain's preview in force from t
+        target = pv.speed_at
         accel = self.driver.accel_cmd(t, self.plant.v_mps, target)
-        if live_advice and (not self.brain_record or self.brain_record[-1][1] is not last.preview):
-            self.brain_record.append((t, last.preview))  # the advice in force from t
         g = self._guard(t)
         if g < accel:
             accel = g

@@ -1,0 +1,85 @@
+"""Markdown tables of an eco-driving result (``ecoheat experiment eco-driving --json > R.json``,
+or ``DIR/result.json`` of ``--out DIR``) for docs/eco-driving.md: the headline figures, the
+baseline's sensitivity rows, the RDE indicators per arm, the A/A check and the per-seed table.
+
+    python scripts/eco_driving_tables.py R.json
+"""
+
+import json
+import sys
+
+
+def f(x, n=1):
+    return "n/a" if x is None else f"{x:.{n}f}"
+
+
+def main(path: str) -> None:
+    r = json.load(open(path))
+    tt = r["trip_time_s"]
+    print("| | value |\n|---|---|")
+    print(f"| pairs | {r['pairs']} (failed: {len(r['failed'])}) |")
+    print(f"| normal / eco E_eq, mean (end's kinetic energy credited) | "
+          f"{f(r['normal_e_eq_mj_mean'], 3)} / {f(r['eco_e_eq_mj_mean'], 3)} MJ |")
+    ci = r["saving_pct_ci95"]
+    print(f"| **saving**, mean +- std, 95 % CI, median, worst pair | **{f(r['saving_pct_mean'])} +- "
+          f"{f(r['saving_pct_std'])} %**, [{f(ci[0])}, {f(ci[1])}], {f(r['saving_pct_median'])} %, "
+          f"{f(r['worst_pair_saving_pct'])} %; {r['pairs_worse_than_normal']} pairs worse than normal |")
+    ck = r["saving_per_km_pct_ci95"]
+    print(f"| saving per km | {f(r['saving_per_km_pct_mean'])} %, [{f(ck[0])}, {f(ck[1])}] |")
+    print(f"| **trip time**, normal / eco, mean +- std | **{f(tt['normal']['mean'])} +- "
+          f"{f(tt['normal']['std'])} / {f(tt['eco']['mean'])} +- {f(tt['eco']['std'])} s** |")
+    print(f"| stops per trip, normal / eco | {f(r['stops_mean']['normal'], 2)} / "
+          f"{f(r['stops_mean']['eco'], 2)} |")
+    print(f"| drivable DP optimum; share of it | {f(r['optimal_saving_pct'])} %; "
+          f"{f(r['share_of_optimal'], 2)} |")
+    print(f"| unconstrained DP optimum | {f(r['unconstrained_saving_pct'])} % |")
+    pp = r.get("paper_protocol") or {}
+    if pp:
+        c = pp["saving_pct_ci95"]
+        print(f"| the paper's protocol (both traces followed again by one person) | "
+              f"{f(pp['saving_pct_mean'])} +- {f(pp['saving_pct_std'])} %, [{f(c[0])}, {f(c[1])}], "
+              f"worst {f(pp['worst_pair_saving_pct'])} % |")
+    aa = r["aa_check"]
+    w = aa["worst_abs_diff_pct"]
+    print(f"| A/A: worst abs E_eq difference, eco brain in the normal arm / human brain in the eco "
+          f"arm | {f(w['aa_eco_in_normal'], 3)} % / {f(w['aa_normal_in_eco'], 3)} % over {aa['n']} "
+          f"seeds (within 1 %: {aa['within_1pct']}) |")
+    print(f"| trips outside J1711's 1 % band | {len(r['j1711_outside'])} of {len(r['runs'])} |")
+    print()
+    print("| human brain | saving, mean [CI] | worst pair | trip time, human / eco (s) | RDE inside | v*a_pos[95] / bound | RPA / bound | stops/km | braking/km | over the limit | mpg-e |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    rs = r["rde"]["summary"]
+    rows = [("normal", "idm_city (the baseline)", {"saving_pct_mean": r["saving_pct_mean"],
+             "saving_pct_ci95": r["saving_pct_ci95"], "worst_pair_saving_pct": r["worst_pair_saving_pct"],
+             "trip_time_s_mean": tt["normal"]["mean"], "eco_trip_time_s_mean": tt["eco"]["mean"]})]
+    rows += [(d, d.replace("normal_", "") + " (SUMO's defaults)", v) for d, v in r["sensitivity"].items()]
+    for d, name, v in rows:
+        x = rs.get(d, {})
+        c = v["saving_pct_ci95"]
+        print(f"| {name} | {f(v['saving_pct_mean'])} % [{f(c[0])}, {f(c[1])}] | "
+              f"{f(v['worst_pair_saving_pct'])} % | {f(v['trip_time_s_mean'], 0)} / "
+              f"{f(v['eco_trip_time_s_mean'], 0)} | {x.get('inside')} of {x.get('n')} | "
+              f"{f(x.get('va_pos95_m2ps3'))} / {f(x.get('va_pos95_bound'))} | "
+              f"{f(x.get('rpa_mps2'), 3)} / {f(x.get('rpa_bound'), 3)} | "
+              f"{f(x.get('stops_per_km'), 2)} | {f(x.get('braking_per_km'), 2)} | "
+              f"{f(100 * x['over_limit_share'] if 'over_limit_share' in x else None)} % | "
+              f"{f(x.get('mpg_e'))} |")
+    x = rs["eco"]
+    print(f"| (the eco arm) | | | | {x['inside']} of {x['n']} | {f(x['va_pos95_m2ps3'])} / "
+          f"{f(x['va_pos95_bound'])} | {f(x['rpa_mps2'], 3)} / {f(x['rpa_bound'], 3)} | "
+          f"{f(x['stops_per_km'], 2)} | {f(x['braking_per_km'], 2)} | "
+          f"{f(100 * x['over_limit_share'])} % | {f(x['mpg_e'])} |")
+    print()
+    print("| seed | saving % | time normal / eco (s) | stops normal / eco | drivable DP % | A/A eco in normal / human in eco (%) |")
+    print("|---|---|---|---|---|---|")
+    aas = {a["seed"]: a for a in aa["per_seed"]}
+    for p in r["per_seed"]:
+        a = aas.get(p["seed"], {})
+        print(f"| {p['seed']} | {f(p['saving_pct'])} | {f(p['normal_time_s'], 0)} / "
+              f"{f(p['eco_time_s'], 0)} | {p['normal_stops']} / {p['eco_stops']} | "
+              f"{f(p.get('optimal_saving_pct'))} | {f(a.get('aa_eco_in_normal_diff_pct'), 2)} / "
+              f"{f(a.get('aa_normal_in_eco_diff_pct'), 2)} |")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
