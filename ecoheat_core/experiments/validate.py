@@ -122,32 +122,21 @@ SOC_CORRECTION = (
 
 
 # ---------------------------------------------------------------- the yardstick (energy.py)
-# The identified marginal rate and the J1711 band come from energy.py (issue 26). Until that API
-# is on this branch the paper's eta_sys and a J1711 band computed here stand in (same meaning).
 def eta_batt(vehicle: str | None, ambient_c: float) -> float:
-    """The marginal fuel-to-battery rate the E_eq uses for ``vehicle`` at ``ambient_c``."""
-    f = getattr(energy, "eta_batt", None)
-    if f is None:
-        return energy.ETA_SYS
-    return float(f(vehicle, ambient_c))
+    """The marginal fuel-to-battery rate the E_eq uses for ``vehicle`` at ``ambient_c``: the rate
+    identified on that plant variant (``energy.eta_batt``, ``params/battery_rate.json``)."""
+    return float(energy.eta_batt(vehicle, ambient_c))
 
 
 def e_eq_j(fuel_j: float, soc_start: float, soc_end: float, e_batt_j: float, eta: float) -> float:
-    try:
-        return energy.e_eq_j(fuel_j, soc_start, soc_end, e_batt_j, eta=eta)
-    except TypeError:  # energy.py before issue 26: eta_sys
-        return energy.e_eq_j(fuel_j, soc_start, soc_end, e_batt_j, eta_sys=eta)
+    return energy.e_eq_j(fuel_j, soc_start, soc_end, e_batt_j, eta=eta)
 
 
 def j1711(fuel_j: float, soc_start: float, soc_end: float, e_batt_j: float) -> dict:
-    """SAE J1711's charge-sustaining check of one test: {"nec_mj", "nec_pct_of_fuel",
-    "within_j1711"} (NEC: the battery's net energy change, positive = discharged)."""
-    f = getattr(energy, "j1711", None)
-    if f is not None:
-        return dict(f(fuel_j, soc_start, soc_end, e_batt_j))
-    nec_j = e_batt_j * (soc_start - soc_end)
-    pct = 100.0 * nec_j / fuel_j if fuel_j > 0 else math.nan
-    return {"nec_mj": nec_j / 1e6, "nec_pct_of_fuel": pct, "within_j1711": bool(abs(pct) <= 1.0)}
+    """SAE J1711's charge-sustaining check of one test (``energy.j1711``): {"nec_mj",
+    "nec_pct_of_fuel" (> 0: the battery gained), "within_j1711"}."""
+    return dict(energy.j1711(fuel_j, soc_start, soc_end, e_batt_j))
+
 
 # ---------------------------------------------------------------- the paper's cases
 PAPER_SEEDS = (0, 1, 2)
