@@ -1,8 +1,9 @@
 """Where the energy of an EPA test goes on the plant: the energy ledger of a hot-start UDDS and a
-HWFET (24 C, HVAC off, the dynamometer driver), per km, and each candidate cause of a city/highway
-difference measured as its effect on ``validate.epa_tests`` (``--candidates``).
+HWFET (24 C, HVAC off, the dynamometer driver), per km; with ``--epa`` the EPA tests' figures
+(``validate.epa_tests``) of the same plant, so that a candidate cause of the city gap is measured
+as one ``--set`` (e.g. ``--set powertrain.aux_power_w=600``).
 
-    .venv/bin/python scripts/city_gap.py [--variant NAME] [--set body.key=value ...] [--candidates]
+    .venv/bin/python scripts/city_gap.py [--variant NAME] [--set section.key=JSON ...] [--epa]
 
 Nothing is written: the figures are printed (docs/calibration.md, "The city gap").
 """
@@ -52,11 +53,9 @@ def ledger(cycle: str, vp, *, ambient_c: float = V.WARM_AMBIENT_C) -> dict:
 def _wheel_power(tr, vp):
     import numpy as np
 
-    from ecoheat_core.vehicle import components as comp
     v = np.asarray(tr["v_mps"])
     a = np.asarray(tr["accel_mps2"])
-    m = vp.body.mass_kg * vp.body.rotating_mass_factor if hasattr(vp.body, "mass_kg") else comp.effective_mass_kg(vp.body)
-    return m * a * v  # inertial power (the braking part is what regeneration can take)
+    return vp.body.mass_kg * vp.body.rotating_mass_factor * a * v  # inertial power (its negative part: braking)
 
 
 def main(argv=None) -> int:
