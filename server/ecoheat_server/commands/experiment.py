@@ -144,13 +144,24 @@ def _paper_protocol_lines(pp: dict | None) -> list[str]:
             f"(paper: eco 1.1-1.4 / 1.9-2.2, normal 1.5-1.9 / 2.4-3.3)"]
 
 
+def _aa_lines(aa: dict | None) -> list[str]:
+    if not aa or not aa.get("n"):
+        return []
+    w = aa["worst_abs_diff_pct"]
+    return [f"  A/A (each arm's brain in the other arm's trip): worst |E_eq difference| "
+            f"{w['aa_eco_in_normal']:.3f} % / {w['aa_normal_in_eco']:.3f} % over {aa['n']} seeds "
+            f"({'within' if aa['within_1pct'] else 'NOT within'} 1 %)"]
+
+
 def _summary_lines(name: str, r: dict) -> list[str]:
     if name == "eco-driving":
         return [f"eco-driving over {len([x for x in r['runs'] if x['driving'] == 'eco'])} seeded trip pairs "
                 f"at {r['ambient_c']:+.0f} C (constant heating):",
                 f"  E_eq normal {r['normal_e_eq_mj_mean']:.2f} MJ, eco {r['eco_e_eq_mj_mean']:.2f} MJ",
                 f"  saving {r['saving_pct_mean']:.1f} +/- {r['saving_pct_std']:.1f} %  (paper: 14.5 % measured, 13-18 % simulated)",
+                f"  trip time normal {r['trip_time_s']['normal']['mean']:.0f} s, eco {r['trip_time_s']['eco']['mean']:.0f} s",
                 f"  optimal (DP) saving {r['optimal_saving_pct']:.1f} %; planner reaches {r['share_of_optimal']:.2f} of it"] \
+            + _aa_lines(r.get("aa_check")) \
             + _paper_protocol_lines(r.get("paper_protocol"))
     if name == "eco-heating":
         lines = [f"eco-heating over {len(r['pairs'])} pairs (constant vs eco vs eco-predictive), eco-trajectory with a stop extended:"]
@@ -162,7 +173,10 @@ def _summary_lines(name: str, r: dict) -> list[str]:
             lines.append(f"  heat-forced idle fuel avoided: {r['heat_idle_fuel_avoided_pct']}")
         return lines
     if name == "combined":
-        return [f"combined (normal + constant vs eco-driving + eco-heating): saving {r['saving_pct']:.1f} % (paper: > 19 %)"]
+        tt = r.get("trip_time_s") or {}
+        times = (f"; trip time normal {tt['normal_constant']:.0f} s, eco {tt['eco_eco']:.0f} s"
+                 if "normal_constant" in tt and "eco_eco" in tt else "")
+        return [f"combined (normal + constant vs eco-driving + eco-heating): saving {r['saving_pct']:.1f} % (paper: > 19 %){times}"]
     if name == "queue-error" and "by_penetration" in r:
         lines = [f"queue estimator vs SUMO's truth over seeds {r['seeds'][0]}-{r['seeds'][-1]}:"]
         for pen, st in r["by_penetration"].items():
