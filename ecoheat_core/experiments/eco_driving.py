@@ -1,10 +1,14 @@
 """Eco-driving experiment: N seeded corridor trips each way through the product's loop (normal =
-SUMO's human driver model, no advice; eco = the queue-aware EAD planner advising live from SUMO's
+a human car-following model, IDM at city parameters, no advice, in one pipeline with the eco arm;
+eco = the queue-aware EAD planner advising live from SUMO's
 V2I frames, the driver model following the advice), and two DP optima of each eco trip (perfect
 signal and SUMO ground-truth queue knowledge, same window rule, the eco trip's time): the
 *drivable* one (the planner's limits, no pulse-and-glide: ``planner.dp.drivable_profile``) and
 the *unconstrained* one (``planner.dp.optimal_profile``), each driven by the same driver model and
-plant as a profile trip. The driving alone is measured: at 20 C (``AMBIENT_C``) with
+plant as a profile trip; the A/A check (each arm's recorded brain driving the other arm's trip) and
+the baseline's sensitivity rows (SUMO's human models at their defaults); per trip the EU RDE
+dynamics indicators (``experiments.rde``), both trip times, and E_eq with the kinetic energy at the
+corridor's end credited (docs/yardstick.md). The driving alone is measured: at 20 C (``AMBIENT_C``) with
 ``constant`` heating (there is no "off" mode in ``heating.registry``), whose heat then comes from
 the coolant's waste heat and never keeps the engine on. Every trip is a ``loop.run.run_trip``;
 with ``out_dir`` each writes its tick log (``ecoheat replay`` reproduces it).

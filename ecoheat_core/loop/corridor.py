@@ -221,7 +221,7 @@ def make_planner(traffic: CorridorTraffic):
 
 class HeldSpeedPlanner:
     """No advice (driving ``baseline``): the preview is the current speed held, strategy
-    ``none``; SUMO's human driver model drives the ego."""
+    ``none``; the human car-following model is the brain (``CorridorSource``)."""
 
     def plan(self, t_s: float, position_m: float, speed_mps: float, v2i) -> SpeedPreview:
         v = max(float(speed_mps), 0.0) if math.isfinite(speed_mps) else 0.0
@@ -245,7 +245,7 @@ class CorridorSource(SimSource):
     """Sim source of the corridor with SUMO in the loop (see the module docstring).
 
     ``params.driving``: ``"eco"`` (the SUMO ego is commanded to the advice in force) or
-    ``"normal"`` (SUMO's human driver model). The plant, driver model, HVAC in force and the
+    ``"normal"`` (a human car-following model). The plant, driver model, HVAC in force and the
     ``--can-sim`` bridge are ``SimSource``'s."""
 
     def __init__(self, params: RunParams, traffic: CorridorTraffic, *, dt_s: float,

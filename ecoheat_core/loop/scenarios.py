@@ -7,7 +7,8 @@ lists derive from ``SCENARIOS`` and ``DRIVING_MODES``).
   ``profile_v_mps``: a file's content, a built-in cycle, a recorded eco-trajectory).
 - ``corridor``: the signalized SUMO corridor with its seeded rush-hour traffic in the loop
   (``loop.corridor``); ``eco`` is advised live by the EAD planner from SUMO's V2I frames,
-  ``normal`` is driven by SUMO's human driver model.
+  ``normal`` by a human car-following model (``RunParams.human_model``), in one pipeline with
+  the eco arm (``loop.corridor``).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from ecoheat_core.loop.route import Signal, spat_frame  # noqa: F401 - part of t
 
 DRIVING_MODES = {
     "eco": "the EAD planner advises (corridor); the profile is the advice (profile scenarios)",
-    "normal": "no advice: SUMO's human driver model (corridor); the profile (profile scenarios)",
+    "normal": "no advice: a human car-following model in SUMO's traffic (corridor); the profile (profile scenarios)",
 }
 
 
