@@ -118,3 +118,16 @@ def test_rde_flags_a_too_dynamic_and_a_too_timid_trip():
     timid = np.r_[np.linspace(0.0, 15.0, 60), np.full(600, 15.0)]
     out = rde.indicators(timid, v_limit_mps=17.88)
     assert out["too_timid"] and not out["too_dynamic"]
+
+
+def test_the_packaged_rate_is_the_plants_own():
+    """The rate file is identified from the plant: re-identified now at +20 C on the paper's car
+    (five city trips), it must agree with the packaged point (a plant change that was not
+    followed by ``scripts/identify_battery_rate.py --out`` fails here)."""
+    from ecoheat_core.identify.battery_rate import city_trips, fit
+
+    now = fit(city_trips(None, 20.0))
+    packaged = energy.battery_rate(None)
+    assert now["eta_batt"] == pytest.approx(packaged.eta_at(20.0), abs=1e-6)
+    assert now["soc_cs"] == pytest.approx(packaged.soc_cs_at(20.0), abs=1e-6)
+    assert now["r2"] > 0.99
