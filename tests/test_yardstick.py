@@ -131,3 +131,33 @@ def test_the_packaged_rate_is_the_plants_own():
     assert now["eta_batt"] == pytest.approx(packaged.eta_at(20.0), abs=1e-6)
     assert now["soc_cs"] == pytest.approx(packaged.soc_cs_at(20.0), abs=1e-6)
     assert now["r2"] > 0.99
+
+
+# -------------------------------------------------------------- bad input to the corridor's brain
+def test_an_unknown_human_model_or_a_malformed_recorded_brain_is_refused_by_name():
+    import dataclasses
+
+    from ecoheat_core.experiments.trips import corridor_params
+    from ecoheat_core.loop.corridor import decode_brain
+    from ecoheat_core.loop.params import SourceUnavailable
+    from ecoheat_core.loop.run import make_sim_source
+    from ecoheat_core.loop.scenarios import load_scenario
+
+    p = dataclasses.replace(corridor_params("normal", 0, ambient_c=20.0), human_model="nope")
+    with pytest.raises(SourceUnavailable, match="unknown human model 'nope'"):
+        make_sim_source(p, load_scenario(p))
+    base = corridor_params("eco", 0, ambient_c=20.0)
+    good = dict(profile="previews:eco-seed0", profile_t_s=(0.0, 0.0, 0.0, 0.0),
+                profile_v_mps=(0.0, 1.0, 15.0, 15.0))
+    t_force, previews = decode_brain(dataclasses.replace(base, **good))
+    assert list(t_force) == [0.0] and previews[0].speed_at(0.5) == 15.0
+    for bad, needle in [
+        (dict(good, profile="intention"), "needs profile 'previews'"),
+        (dict(good, profile_v_mps=(0.0, 1.0, float("nan"), 15.0)), "finite"),
+        (dict(good, profile_t_s=(1.0, 1.0, 0.0, 0.0)), "in order"),
+        (dict(good, profile_v_mps=(0.0, 0.0, 15.0, 15.0)), "dt > 0"),
+        (dict(good, profile_v_mps=(0.0, 1.0, -1.0, 15.0)), "speeds >= 0"),
+        (dict(good, profile_v_mps=(0.0, 1.0, 15.0)), "one length"),
+    ]:
+        with pytest.raises(SourceUnavailable, match=needle):
+            decode_brain(dataclasses.replace(base, **bad))
