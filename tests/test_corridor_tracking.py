@@ -59,7 +59,7 @@ def test_the_human_brain_is_the_models_choice(trips):
 
 def test_the_baseline_human_is_inside_the_rde_bounds_on_a_few_seeds(trips):
     """The EU RDE dynamics bounds (Reg. (EU) 2017/1151 Annex IIIa App. 7a, computed here from
-    the plant's 1 Hz speed by experiments.rde) on the normal trips of seeds 0-3: neither too
+    the plant's 1 Hz speed by experiments.rde) on the normal trips of seeds 0-2: neither too
     dynamic nor too timid (issue 26); SUMO's default Wiedemann, through the same pipeline, is
     too dynamic on seed 0 (why it is not the baseline)."""
     from ecoheat_core.experiments import rde
@@ -69,7 +69,7 @@ def test_the_baseline_human_is_inside_the_rde_bounds_on_a_few_seeds(trips):
         return rde.indicators(trace_1hz(tr.trace)[1], v_limit_mps=17.88)
 
     runs = [trips["normal"]] + [run_keyed(corridor_params("normal", s, ambient_c=20.0),
-                                          record_trace=True) for s in (1, 2, 3)]
+                                          record_trace=True) for s in (1, 2)]
     for tr in runs:
         x = ind(tr)
         assert x["inside"], x

@@ -11,19 +11,22 @@ from ecoheat_core.loop.run import replay_ticklog
 from ecoheat_core.loop.ticklog import read_ticklog
 
 SPEED_LIMIT_MPS = 17.88  # 40 mph, the corridor's posted limit (traffic/plymouth.toml)
+DRIVINGS = tuple(d for d in ed.DRIVINGS if d not in ed.SENSITIVITY)
 
 
 @pytest.fixture(scope="module")
 def one_pair(tmp_path_factory):
     out = tmp_path_factory.mktemp("ed")
-    return ed.run(runs=1, seed=1, out_dir=out), out
+    # every trip of the grid but the sensitivity rows (other human models: corridor trips like
+    # the normal one, tests/test_corridor_tracking.py drives one)
+    return ed.run(runs=1, seed=1, out_dir=out, drivings=DRIVINGS), out
 
 
 @pytest.mark.slow
 def test_pair_physics_and_every_trip_replays(one_pair):
     r, _ = one_pair
     rows = {x["driving"]: x for x in r["runs"]}
-    assert set(rows) == set(ed.DRIVINGS)
+    assert set(rows) == set(DRIVINGS)
     # the driving alone: no heating load (20 C, the constant baseline hardly heats)
     assert r["ambient_c"] == 20.0 and r["heating"] == "constant"
     for d in ("normal", "eco"):
@@ -120,15 +123,18 @@ def test_the_same_json_through_sweep_as_through_experiment(one_pair, tmp_path, c
         return strip_volatile(x, extra=("tick_log",))
 
     r, out = one_pair
+    import re
+
     text = (Path(load_grid("eco-driving").path).read_text()
             .replace("seed = { start = 0, stop = 30 }", "seed = [1]"))
+    text = re.sub(r"driving = \[[^\]]*\]", "driving = " + json.dumps(list(DRIVINGS)), text)
     grid = tmp_path / "ed.toml"
     grid.write_text(text)
     shutil.copytree(out, tmp_path / "sw")
     capsys.readouterr()
     assert main(["sweep", str(grid), "--out", str(tmp_path / "sw"), "-q", "--json"]) == 0
     printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert printed["ran"] == 0 and printed["skipped"] == len(ed.DRIVINGS)
+    assert printed["ran"] == 0 and printed["skipped"] == len(DRIVINGS)
     a = json.loads(result_json(r))  # as `experiment --json` prints it
     b = json.loads((tmp_path / "sw" / "result.json").read_text())
     assert a["failed"] == [] and a["pairs"] == 1

@@ -141,7 +141,8 @@ EXPERIMENT = _Experiment()
 
 def grid(*, runs: int | None = None, seed: int = 0, penetration: float | None = None,
          cold_start: bool = False, soak_min: float | None = None,
-         ambient_c: float | None = None, heating: str | None = None):
+         ambient_c: float | None = None, heating: str | None = None,
+         drivings: tuple | None = None):
     """The experiment's grid with the CLI's flags as axis overrides: ``runs`` seeds from
     ``seed`` (default: the grid's count), ``penetration``, the start, and (Python callers)
     the ambient and the heating mode."""
@@ -153,6 +154,8 @@ def grid(*, runs: int | None = None, seed: int = 0, penetration: float | None = 
     check_seed_range(runs, seed, penetration)
     n = runs if runs is not None else len(g.axes["seed"])
     over = {"seed": range(seed, seed + n), "cold_start": [bool(cold_start)]}
+    if drivings is not None:  # a subset of the trips (Python callers: the normal and eco arms
+        over["driving"] = list(drivings)  # are always needed)
     for axis, v in (("penetration", penetration), ("ambient_c", ambient_c), ("heating", heating),
                     ("soak_min", soak_min)):
         if v is not None:
@@ -163,7 +166,7 @@ def grid(*, runs: int | None = None, seed: int = 0, penetration: float | None = 
 def run(*, runs: int = 30, seed: int = 0, ambient_c: float = AMBIENT_C, progress: bool = False,
         penetration: float = 0.3, out_dir: str | Path | None = None,
         workers: int | None = None, heating: str = HEATING, cold_start: bool = False,
-        soak_min: float | None = None) -> dict:
+        soak_min: float | None = None, drivings: tuple | None = None) -> dict:
     """``runs`` seeded pairs (seeds ``seed .. seed + runs - 1``): the experiment's grid with
     these settings on the sweep's local executor (``workers`` processes, one per core by
     default); returns the JSON-ready result (``aggregate``). With ``out_dir`` the sweep's rows
@@ -171,7 +174,7 @@ def run(*, runs: int = 30, seed: int = 0, ambient_c: float = AMBIENT_C, progress
     from ecoheat_core.sweep.run import run_experiment
 
     g = grid(runs=runs, seed=seed, penetration=penetration, cold_start=cold_start,
-             soak_min=soak_min, ambient_c=ambient_c, heating=heating)
+             soak_min=soak_min, ambient_c=ambient_c, heating=heating, drivings=drivings)
     return run_experiment(g, EXPERIMENT, out_dir=out_dir, workers=workers, progress=progress)
 
 
