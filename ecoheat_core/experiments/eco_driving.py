@@ -47,14 +47,12 @@ LIVE = ("normal", "eco", *AA, *SENSITIVITY)  # corridor trips of the live loop
 DRIVINGS = ("normal", "eco", *DP_DRIVINGS, *FOLLOWED, *AA, *SENSITIVITY)  # one seed's trips
 
 
-def _trip_fields(driving: str, seed: int, s: dict, run=None) -> dict:
+def _trip_fields(driving: str, seed: int, s: dict, run) -> dict:
     """What every trip's row carries from its summary ``s``: E_eq, and E_eq with the kinetic
     energy the car ends with credited at the plant's identified battery rate
     (``trips.end_state_credit``: the saving is scored on it, so that a trip ending faster is not
     charged for energy it still has), the J1711 check, the trip time."""
-    credit = end_state_credit(run) if run is not None else {
-        "e_eq_mj": float(s["e_eq_mj"]), "e_eq_raw_mj": float(s["e_eq_mj"]),
-        "kinetic_credit_mj": 0.0, "v_end_mps": float(s["v_end_mps"])}
+    credit = end_state_credit(run)
     return {"driving": driving, "seed": seed, **credit,
             "fuel_g": float(s["fuel_g"]),
             "nec_pct_of_fuel": float(s["nec_pct_of_fuel"]),

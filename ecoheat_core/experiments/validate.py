@@ -121,23 +121,6 @@ SOC_CORRECTION = (
     "over LHV 43 MJ/kg), bag by bag; both figures are reported")
 
 
-# ---------------------------------------------------------------- the yardstick (energy.py)
-def eta_batt(vehicle: str | None, ambient_c: float) -> float:
-    """The marginal fuel-to-battery rate the E_eq uses for ``vehicle`` at ``ambient_c``: the rate
-    identified on that plant variant (``energy.eta_batt``, ``params/battery_rate.json``)."""
-    return float(energy.eta_batt(vehicle, ambient_c))
-
-
-def e_eq_j(fuel_j: float, soc_start: float, soc_end: float, e_batt_j: float, eta: float) -> float:
-    return energy.e_eq_j(fuel_j, soc_start, soc_end, e_batt_j, eta=eta)
-
-
-def j1711(fuel_j: float, soc_start: float, soc_end: float, e_batt_j: float) -> dict:
-    """SAE J1711's charge-sustaining check of one test (``energy.j1711``): {"nec_mj",
-    "nec_pct_of_fuel" (> 0: the battery gained), "within_j1711"}."""
-    return dict(energy.j1711(fuel_j, soc_start, soc_end, e_batt_j))
-
-
 # ---------------------------------------------------------------- the paper's cases
 PAPER_SEEDS = (0, 1, 2)
 PAPER_AMBIENTS_C = (-8.0, -11.0, 6.0)
@@ -172,7 +155,8 @@ class Phase:
     def corrected_fuel_g(self) -> float:
         """The fuel with the battery's net energy change charged (or credited) as E_eq."""
         fuel_j = self.fuel_g * 1e-3 * energy.LHV_J_PER_KG
-        return e_eq_j(fuel_j, self.soc_start, self.soc_end, self.e_batt_j, self.eta) / energy.LHV_J_PER_KG * 1e3
+        return energy.e_eq_j(fuel_j, self.soc_start, self.soc_end, self.e_batt_j,
+                             eta=self.eta) / energy.LHV_J_PER_KG * 1e3
 
     @property
     def nec_share(self) -> float:
@@ -329,7 +313,7 @@ def ftp(ambient_c: float, hvac, *, seed: int = FUEL_ECONOMY_SEED, vehicle: str |
     tr = cold.trace
     s_start = cold.summary["soc_start"]
     e_batt = _e_batt_j(plant)
-    eta = eta_batt(vehicle, ambient_c)
+    eta = energy.eta_batt(vehicle, ambient_c)
     bag1 = _phase(tr, -1.0, FTP_BAG1_END_S, soc0=s_start, e_batt_j=e_batt, eta=eta)
     bag2 = _phase(tr, FTP_BAG1_END_S, float(udds.t_s[-1]), soc0=s_start, e_batt_j=e_batt, eta=eta)
     coolant_soak, cabin_soak = parked_soak(ambient_c, FTP_SOAK_S / 60.0, coolant_c=_last(tr, "coolant_c"),
@@ -347,7 +331,7 @@ def ftp(ambient_c: float, hvac, *, seed: int = FUEL_ECONOMY_SEED, vehicle: str |
     test_fuel_j = (bag1.fuel_g + bag2.fuel_g + bag3.fuel_g) * 1e-3 * energy.LHV_J_PER_KG
     d_soc = (bag1.soc_start - bag2.soc_end) + (bag3.soc_start - bag3.soc_end)
     nec = e_batt * d_soc / test_fuel_j
-    band = j1711(test_fuel_j, d_soc, 0.0, e_batt)
+    band = energy.j1711(test_fuel_j, d_soc, 0.0, e_batt)
     pt_c, pt_h = cold.summary["plant_truth"], hot.summary["plant_truth"]
     return {
         "mpg": raw if band["within_j1711"] else corr, "mpg_uncorrected": raw, "mpg_corrected": corr,
@@ -377,10 +361,10 @@ def hwfet(ambient_c: float, hvac, *, seed: int = FUEL_ECONOMY_SEED, vehicle: str
     tr = pre.trace
     test = _trip(cycle, ambient_c, hvac, seed=seed, log_path=logs[1], **car,
                  coolant0_c=_last(tr, "coolant_c"), cabin0_c=_last(tr, "cabin_c"), soc0=_last(tr, "soc"))
-    eta = eta_batt(vehicle, ambient_c)
+    eta = energy.eta_batt(vehicle, ambient_c)
     ph = _whole(test.trace, test.summary["soc_start"], _e_batt_j(plant), eta)
     rho = _density(plant)
-    band = j1711(ph.fuel_g * 1e-3 * energy.LHV_J_PER_KG, ph.soc_start, ph.soc_end, ph.e_batt_j)
+    band = energy.j1711(ph.fuel_g * 1e-3 * energy.LHV_J_PER_KG, ph.soc_start, ph.soc_end, ph.e_batt_j)
     raw, corr = _mpg(ph.fuel_g, ph.distance_m, rho), _mpg(ph.corrected_fuel_g, ph.distance_m, rho)
     return {"mpg": raw if band["within_j1711"] else corr, "mpg_uncorrected": raw, "mpg_corrected": corr,
             "nec_share": ph.nec_share, "j1711": band, "eta_batt": eta,

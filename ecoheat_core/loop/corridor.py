@@ -90,23 +90,6 @@ REARM_ABOVE_MPS = 3.0  # ... after having been above this
 _SUMO_LOCK = threading.Lock()  # libsumo is one simulation per process
 
 
-def _series_speed_at(e: list, t: float) -> float:
-    """Speed at ``t`` of a series of (t, x, v) samples: linear between samples, the last
-    acceleration extrapolated (at most EXTRAPOLATE_MAX_S) beyond the last one."""
-    if not e:
-        return 0.0
-    if len(e) >= 2:
-        for (ta, _, va), (tb, _, vb) in zip(e[:-1], e[1:]):
-            if ta <= t <= tb:
-                return va + (vb - va) * (t - ta) / (tb - ta)
-        (ta, _, va), (tb, _, vb) = e[-2], e[-1]
-        if t > tb:
-            a = (vb - va) / (tb - ta)
-            return max(vb + a * min(t - tb, EXTRAPOLATE_MAX_S), 0.0)
-        return e[0][2]
-    return e[-1][2]
-
-
 def human_preview(t_s: float, v_now_mps: float, v_model_mps: float, v_cap_mps: float) -> SpeedPreview:
     """The human brain's decision as the person sees it: the speed its car-following model
     chose for the next SUMO step, and the acceleration that choice means, held for
@@ -394,7 +377,19 @@ class CorridorSource(SimSource):
     def _ego_speed_at(self, t: float) -> float:
         """SUMO ego speed at trip time ``t``: linear between SUMO steps, the last acceleration
         extrapolated (at most EXTRAPOLATE_MAX_S) beyond the last one."""
-        return _series_speed_at(self._ego, t)
+        e = self._ego
+        if not e:
+            return 0.0
+        if len(e) >= 2:
+            for (ta, _, va), (tb, _, vb) in zip(e[:-1], e[1:]):
+                if ta <= t <= tb:
+                    return va + (vb - va) * (t - ta) / (tb - ta)
+            (ta, _, va), (tb, _, vb) = e[-2], e[-1]
+            if t > tb:
+                a = (vb - va) / (tb - ta)
+                return max(vb + a * min(t - tb, EXTRAPOLATE_MAX_S), 0.0)
+            return e[0][2]
+        return e[-1][2]
 
     def _brain_preview(self, last: TickOutput) -> SpeedPreview | None:
         """The brain's preview in force: the planner's advice (eco), the human model's short

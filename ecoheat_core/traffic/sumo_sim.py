@@ -215,15 +215,14 @@ class CorridorSim:
         if self.ego_state() is None:
             return None
         veh = self._traci.vehicle
-        me = EGO_ID
         v = float(veh.getSpeed(EGO_ID))
-        decel = float(veh.getDecel(me))
-        cands = [float(v_desired_mps), v + float(veh.getAccel(me)) * self.step_s,
-                 float(veh.getFollowSpeed(me, v, FREE_GAP_M, v_desired_mps, decel))]
+        decel = float(veh.getDecel(EGO_ID))
+        cands = [float(v_desired_mps), v + float(veh.getAccel(EGO_ID)) * self.step_s,
+                 float(veh.getFollowSpeed(EGO_ID, v, FREE_GAP_M, v_desired_mps, decel))]
         lead = veh.getLeader(EGO_ID, LEADER_RANGE_M)
         if lead and lead[0]:
             lid, gap = lead
-            cands.append(float(veh.getFollowSpeed(me, v, max(float(gap), 0.0),
+            cands.append(float(veh.getFollowSpeed(EGO_ID, v, max(float(gap), 0.0),
                                                   float(veh.getSpeed(lid)),
                                                   float(veh.getDecel(lid)), lid)))
         tls = veh.getNextTLS(EGO_ID)
@@ -232,7 +231,7 @@ class CorridorSim:
             dist = max(float(dist), 0.0)
             must_stop = state in "rRu" or (state in "yY" and v * v <= 2.0 * decel * dist)
             if must_stop:
-                cands.append(float(veh.getStopSpeed(me, v, dist)))
+                cands.append(float(veh.getStopSpeed(EGO_ID, v, dist)))
         return max(min(cands), 0.0)
 
     def ego_speed_factor(self) -> float:

@@ -1,20 +1,28 @@
-"""Markdown tables of an eco-driving result (``ecoheat experiment eco-driving --json > R.json``,
-or ``DIR/result.json`` of ``--out DIR``) for docs/eco-driving.md: the headline figures, the
-baseline's sensitivity rows, the RDE indicators per arm, the A/A check and the per-seed table.
+"""Markdown tables of an experiment's result for the docs (``ecoheat experiment NAME --json > R.json``,
+or ``DIR/result.json`` of ``--out DIR``):
 
-    python scripts/eco_driving_tables.py R.json
+- ``eco-driving`` (docs/eco-driving.md): the headline figures, the baseline's sensitivity rows,
+  the RDE indicators per arm, the A/A check and the per-seed table;
+- ``eco-heating`` (docs/eco-heating.md): per trip set and temperature group, each eco mode's
+  pairs at parity and savings; the failed conditions counted.
+
+    python scripts/result_tables.py eco-driving R.json
 """
 
 import json
 import sys
+from collections import Counter
 
 
 def f(x, n=1):
     return "n/a" if x is None else f"{x:.{n}f}"
 
 
-def main(path: str) -> None:
-    r = json.load(open(path))
+def pct(x, n=2):
+    return "n/a" if x is None else f"{x:+.{n}f} %"
+
+
+def eco_driving(r: dict) -> None:
     tt = r["trip_time_s"]
     print("| | value |\n|---|---|")
     print(f"| pairs | {r['pairs']} (failed: {len(r['failed'])}) |")
@@ -81,5 +89,53 @@ def main(path: str) -> None:
               f"{f(a.get('aa_normal_in_eco_diff_pct'), 2)} |")
 
 
+def eco_heating(r: dict) -> None:
+    modes = r["modes"]
+    groups = {"le_m5": "<= -5 C", "m5_0": "-5..0 C", "gt_0": "> 0 C"}
+    print("| set | group | pairs | eco: at parity | eco: saving at parity | eco: saving all pairs (dE_DAHE) "
+          "| predictive: at parity | predictive: saving at parity | predictive: saving all pairs (dE_DAHE) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for s in sorted(modes["eco"]["sets"]):
+        for g, label in groups.items():
+            cells = []
+            n = None
+            for m in ("eco", "eco-predictive"):
+                st = modes[m]["sets"][s]["groups"][g]
+                n = st["n"]
+                cells += [str(st["n_at_parity"]), pct(st["saving_pct_mean_at_parity"]),
+                          f"{pct(st['saving_pct_mean_all_pairs'])} "
+                          f"({pct(st['e_dahe_change_pct_mean_all_pairs'], 1)})"]
+            if n:
+                print(f"| {s} | {label} | {n} | " + " | ".join(cells) + " |")
+    print()
+    for m in ("eco", "eco-predictive"):
+        a = modes[m]["all"]
+        why = Counter(f.split(":")[0] for p in modes[m]["not_at_parity"] for f in p["failed"])
+        print(f"- {m}: {a['n_at_parity']} of {a['n']} pairs at parity (failed: "
+              f"{', '.join(f'{k} {v}' for k, v in sorted(why.items()))}); saving at parity "
+              f"{pct(a['saving_pct_mean_at_parity'])}, over all pairs "
+              f"{pct(a['saving_pct_mean_all_pairs'])} (dE_DAHE "
+              f"{pct(a['e_dahe_change_pct_mean_all_pairs'], 1)}); heat-forced idle fuel avoided at "
+              f"parity {pct(a['heat_idle_fuel_avoided_pct_at_parity'], 1)} of "
+              f"{a['heat_idle_fuel_constant_g_at_parity']:.0f} g")
+    t = r["targets"]
+    print(f"- targets (the better mode, {t['better_mode']}): city family <= -5 C at parity "
+          f"{pct(t['saving_city_family_le_m5_pct']['value'])} (target {t['saving_city_family_le_m5_pct']['target']} %), "
+          f"heat-forced idle fuel avoided {pct(t['heat_idle_fuel_avoided_pct']['value'], 1)} "
+          f"(target {t['heat_idle_fuel_avoided_pct']['target']} %); fallbacks {r['fallback_count_total']}")
+
+
+TABLES = {"eco-driving": eco_driving, "eco-heating": eco_heating}
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2 or argv[0] not in TABLES:
+        print(f"usage: result_tables.py {{{'|'.join(TABLES)}}} RESULT.json", file=sys.stderr)
+        return 2
+    with open(argv[1]) as fh:
+        TABLES[argv[0]](json.load(fh))
+    return 0
+
+
 if __name__ == "__main__":
-    main(sys.argv[1])
+    sys.exit(main(sys.argv[1:]))
