@@ -148,7 +148,7 @@ def test_sim_through_the_can_codec_runs_closed_loop(tmp_path):
     assert all(t.input.vehicle.valid for t in ticks)
     assert max(t.input.vehicle.speed_mps for t in ticks) > 3.0  # the driver followed the advice
     assert ticks[-1].input.vehicle.tsp_c == pytest.approx(25.0, abs=0.1)  # command reached the car
-    assert src.plant.sensors().tsp_c == pytest.approx(25.0, abs=0.1)
+    assert src.inner.plant.sensors().tsp_c == pytest.approx(25.0, abs=0.1)
 
 
 def test_live_v2i_feed_over_udp_is_merged_restamped_and_survives_garbage():

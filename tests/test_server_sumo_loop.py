@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from ecoheat_core.loop import corridor as cs
+from ecoheat_core.loop.corridor import CorridorSource
+from ecoheat_server.can.source import CanSimSource
 from ecoheat_server.runtime import FreeClock, Runtime, make_source, make_stack
 from ecoheat_server.sources import RunParams
 
@@ -169,11 +171,13 @@ def test_sumo_dying_ends_the_run_flagged_and_the_next_run_works():
 def test_can_sim_passes_the_corridor_car_through_the_can_codec():
     rt, _, _, src, rec = build("eco", seed=0, can_sim=True, max_ticks=150)
     rt.run()
-    assert rt.state == "finished" and rt.error is None and src.bridge is not None
+    assert rt.state == "finished" and rt.error is None
+    assert isinstance(src, CanSimSource) and isinstance(src.inner, CorridorSource)
     assert all(i.vehicle.valid for i in rec.inputs[5:])
     assert max(i.vehicle.speed_mps for i in rec.inputs) > 5.0  # decoded: the car drives
     assert rec.inputs[-1].vehicle.position_m > 50.0
-    assert rec.inputs[-1].vehicle.speed_mps == pytest.approx(src.plant.v_mps, abs=0.1)  # CAN lsb
+    assert rec.inputs[-1].vehicle.speed_mps == pytest.approx(src.inner.plant.v_mps, abs=0.1)  # CAN lsb
+    assert src.truth().extra["can"]["state_frames"]["fed"] >= 150  # every tick went over the bus
 
 
 def test_session_stop_start_reset_runs_sumo_afresh_each_time(tmp_path):

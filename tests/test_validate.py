@@ -199,7 +199,7 @@ def test_energy_balance_closes_with_a_cold_start(car):
     rp = profile_params(BAG1.t_s, BAG1.v_mps, ambient_c=amb, heating="constant", seed=0, cold_start=True)
     r = run_trip(rp, heating=V.COLD_TEST_HVAC, record_trace=True, vehicle_params=vp)
     assert r.summary["plant_truth"]["heat_forced_engine_on_s"] > 0.0
-    L, fin = r.truth["ledger"], r.truth["final"]
+    L, fin = r.truth.ledger, r.truth.final
     sources = L["fuel_j"] + L["battery_chem_j"]
     sinks = (fin["kinetic_j"] + L["aero_j"] + L["rolling_j"] + L["friction_brake_j"] + L["driveline_loss_j"]
              + L["mg_loss_j"] + L["battery_loss_j"] + L["aux_j"] + L["start_j"] + L["exhaust_j"] + L["coolant_in_j"])

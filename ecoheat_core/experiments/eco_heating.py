@@ -239,7 +239,7 @@ def trip_metrics(run, *, comfort_from_s: float | None) -> dict:
     out["heat_forced_fuel_g"] = float(truth["heat_forced_fuel_g"])
     out["heat_idle_s"] = float(np.count_nonzero(still) * dt)
     out["heat_idle_fuel_g"] = float(np.sum(tr["fuel_rate_gps"][still]) * dt)
-    led = run.truth.get("ledger", {})
+    led = run.truth.ledger
     th = run.source.plant.p.thermal
     c0 = float(run.source.initial_state()["coolant_c"])
     out["heat_balance"] = {

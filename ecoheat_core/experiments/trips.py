@@ -60,7 +60,8 @@ def truth_queue_of(source, plan, intersection_index: int, queue_params):
     discharge end the planner's rule gives it (start-up lost time + queue at saturation flow)."""
     from ecoheat_core.types import QueueEstimate
 
-    truth = source.truth
+    gt = source.truth()
+    truth = gt.queues if gt is not None else None
     if truth is None or not truth.t_s:
         return lambda n: None
     t0 = float(source.t0_s)

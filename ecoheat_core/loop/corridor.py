@@ -64,6 +64,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ecoheat_core.loop.contracts import GroundTruth
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.sources import SimSource
 from ecoheat_core.stack import PREVIEW_HORIZON_S
@@ -228,14 +229,14 @@ class CorridorSource(SimSource):
     """Sim source of the corridor with SUMO in the loop (see the module docstring).
 
     ``params.driving``: ``"eco"`` (the SUMO ego is commanded to the advice in force) or
-    ``"normal"`` (a human car-following model). The plant, driver model, HVAC in force and the
-    ``--can-sim`` bridge are ``SimSource``'s."""
+    ``"normal"`` (a human car-following model). The plant, driver model and HVAC in force are
+    ``SimSource``'s; ``truth()`` adds SUMO's true queues."""
 
     def __init__(self, params: RunParams, traffic: CorridorTraffic, *, dt_s: float,
-                 max_trip_s: float = MAX_TRIP_S, bridge=None, vehicle_params=None,
+                 max_trip_s: float = MAX_TRIP_S, vehicle_params=None,
                  record_trace: bool = False) -> None:
         super().__init__(params, dt_s=dt_s, end_s=max_trip_s,
-                         end_position_m=float(traffic.corridor.length_m), bridge=bridge,
+                         end_position_m=float(traffic.corridor.length_m),
                          vehicle_params=vehicle_params, record_trace=record_trace)
         if params.driving not in ("eco", "normal"):
             raise SourceUnavailable(f"corridor: unknown driving {params.driving!r}")
@@ -277,7 +278,7 @@ class CorridorSource(SimSource):
         self.frames_delivered = 0
         self.max_drift_m = 0.0
         self.drift_m: list[float] = []  # plant - SUMO position at each SUMO step (m)
-        self.truth = None  # sumo_sim.TruthLog once SUMO started
+        self._queues = None  # sumo_sim.TruthLog once SUMO started
         self._accel = 0.0  # the pedal applied over the last plant step
         self._shadow_set = False
         self.guard_s = 0.0  # time the guard braked the plant (s)
@@ -297,7 +298,7 @@ class CorridorSource(SimSource):
                                ego=self.params.human_model, ego_depart_s=self.t0_s,
                                files=tr.files)
         self.sim.start()
-        self.truth = self.sim.truth  # SUMO's ground-truth queues (evaluation only), kept after close
+        self._queues = self.sim.truth  # SUMO's ground-truth queues (evaluation only), kept after close
         if tr.depart_speed != "max":  # CorridorSim adds the ego rolling: re-add it as asked
             import libsumo
 
@@ -481,7 +482,7 @@ class CorridorSource(SimSource):
             else:
                 accel, target = -1.0, None  # waiting to be inserted: hold the brake
             self._accel = accel
-            self._step_plant(accel, self._hvac_in_force(t_s, last), target)
+            self._step_plant(accel, last.hvac, target)
         self._t_s = t_s
         frame = self._frames.pop(round(t_s, 6), None)
         if frame is not None:
@@ -495,7 +496,6 @@ class CorridorSource(SimSource):
         return TickInput(t_s=t_s, vehicle=self._sensed(t_s), v2i=v2i)
 
     def apply(self, out: TickOutput, t_s: float) -> None:
-        super().apply(out, t_s)
         if self.sim is None:
             return
         n = t_s / SUMO_STEP_S
@@ -514,10 +514,11 @@ class CorridorSource(SimSource):
         self._after_step()
 
     def close(self, t_s: float) -> None:
-        try:
-            super().close(t_s)
-        finally:
-            self._close_sumo()
+        self._close_sumo()
+
+    def truth(self) -> GroundTruth:
+        """The plant's ground truth and SUMO's true queues (kept after SUMO closed)."""
+        return dataclasses.replace(super().truth(), queues=self._queues)
 
     def stats(self) -> dict:
         """Coupling figures: V2I frames delivered, plant - SUMO position drift (m: p50, p95,

@@ -15,10 +15,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ecoheat_core.loop import TICK_HZ, TICK_S
+from ecoheat_core.loop.contracts import GroundTruth, Sink, Source
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.scenarios import Scenario, load_scenario
 from ecoheat_core.loop.sources import ReplaySource, SimSource
@@ -87,8 +89,8 @@ def make_stack(params: RunParams, *, heating=None, timer=None) -> tuple[Advisory
     return AdvisoryStack(preview_source=preview_source, heating=ctl, timer=timer), scenario
 
 
-def make_sim_source(params: RunParams, scenario: Scenario, *, bridge=None, vehicle_params=None,
-                    record_trace: bool = False, end_s: float | None = None):
+def make_sim_source(params: RunParams, scenario: Scenario, *, vehicle_params=None,
+                    record_trace: bool = False, end_s: float | None = None) -> Source:
     """The simulated car of a scenario: SUMO in the loop for the corridor, else the plant and
     the driver model on the scenario's advice. The plant: ``vehicle_params``, else the variant
     ``params.vehicle`` names, else the default."""
@@ -103,24 +105,24 @@ def make_sim_source(params: RunParams, scenario: Scenario, *, bridge=None, vehic
     if scenario.traffic is not None:
         from ecoheat_core.loop.corridor import CorridorSource
 
-        return CorridorSource(params, scenario.traffic, dt_s=TICK_S, bridge=bridge,
+        return CorridorSource(params, scenario.traffic, dt_s=TICK_S,
                               vehicle_params=vehicle_params, record_trace=record_trace,
                               max_trip_s=end_s or scenario.end_s)
     return SimSource(params, dt_s=TICK_S, end_s=end_s if end_s is not None else scenario.end_s,
                      end_position_m=scenario.end_position_m, signals=scenario.signals,
-                     bridge=bridge, vehicle_params=vehicle_params, record_trace=record_trace)
+                     vehicle_params=vehicle_params, record_trace=record_trace)
 
 
 # ---------------------------------------------------------------- the loop
 class TickLoop:
-    """One run: a source, a stack, a trip meter, an optional tick log and sinks (each with
-    ``tick(k, inp, out, extra)`` and ``close(reason)``). ``state``: idle -> running ->
+    """One run: a source and sinks (``loop.contracts``), a stack, a trip meter, an optional
+    tick log. ``state``: idle -> running ->
     finished | stopped | failed; ``error`` says why a run failed (a fault ends the run, never
     the caller)."""
 
-    def __init__(self, *, params: RunParams, stack: AdvisoryStack, source,
+    def __init__(self, *, params: RunParams, stack: AdvisoryStack, source: Source,
                  log_path: str | Path | None = None, tick_hz: float = TICK_HZ,
-                 max_ticks: int | None = None, sinks: tuple = (), meter: TripMeter | None = None,
+                 max_ticks: int | None = None, sinks: tuple[Sink, ...] = (), meter: TripMeter | None = None,
                  header_extra: dict | None = None) -> None:
         self.params = params
         self.stack = stack
@@ -156,9 +158,9 @@ class TickLoop:
         if self.log_path is None:
             return None
         extra = dict(self.header_extra)
-        initial = getattr(self.source, "initial_state", None)
-        if callable(initial):
-            extra.setdefault("initial_state", initial())
+        initial = self.source.initial_state()
+        if initial is not None:
+            extra.setdefault("initial_state", initial)
         return TickLogWriter(self.log_path, mode=self.params.mode, tick_hz=self.tick_hz,
                              params=to_jsonable(self.params), extra=extra)
 
@@ -171,7 +173,6 @@ class TickLoop:
         reason = "finished"
         last: TickOutput | None = None
         k = 0
-        apply = getattr(self.source, "apply", None)
         try:
             writer = self._open_log()  # inside the try: an unwritable log fails the run
             while not self._stop.is_set():
@@ -182,8 +183,7 @@ class TickLoop:
                 if inp is None:
                     break
                 out = self.stack.step(inp)
-                if apply is not None:
-                    apply(out, inp.t_s)
+                self.source.apply(out, inp.t_s)
                 extra = self.trip.update(k, inp, out)
                 if writer is not None:
                     writer.tick(k, inp, out, extra)
@@ -202,12 +202,10 @@ class TickLoop:
             self.error = f"{type(exc).__name__}: {exc}"
             self.state = reason = "failed"
         finally:
-            close = getattr(self.source, "close", None)
-            if close is not None:
-                try:
-                    close(self.t_s)
-                except Exception as exc:  # report, the run is over anyway
-                    self.error = self.error or f"closing the source: {type(exc).__name__}: {exc}"
+            try:
+                self.source.close(self.t_s)
+            except Exception as exc:  # report, the run is over anyway
+                self.error = self.error or f"closing the source: {type(exc).__name__}: {exc}"
             for sink in self.sinks:
                 try:
                     sink.close(reason)
@@ -225,26 +223,34 @@ class TripFailed(RuntimeError):
 @dataclass
 class TripRun:
     """A finished trip: its key, the summary from the recorded signals (plus the plant's truth
-    for a simulated car), the plant trace if kept, the source (SUMO truth, coupling stats)."""
+    for a simulated car), the source (coupling stats), its ground truth and the plant trace if
+    kept (``truth.trace``)."""
 
     params: RunParams
     summary: dict
     loop: TickLoop
-    source: object
-    trace: dict | None = None
-    truth: dict = field(default_factory=dict)
+    source: Source
+    truth: GroundTruth | None = None
+
+    @property
+    def trace(self) -> dict | None:
+        return self.truth.trace if self.truth is not None else None
 
 
-def run_trip(params: RunParams, *, heating=None, vehicle_params=None, bridge=None,
+def run_trip(params: RunParams, *, heating=None, vehicle_params=None,
+             wrap: Callable[[Source], Source] | None = None,
              log_path: str | Path | None = None, sinks: tuple = (), record_trace: bool = False,
              end_s: float | None = None, collect: bool = False,
              eta: float | None = None) -> TripRun:
     """One trip through the loop, free-running. Raises ``SourceUnavailable`` (cannot be set up)
-    or ``TripFailed`` (a fault during the run). The summary carries ``ambient_c``, ``heating``,
-    ``seed``; a simulated car adds ``plant_truth`` (ground truth for evaluation)."""
+    or ``TripFailed`` (a fault during the run). ``wrap``: a source around the simulated car
+    (the server's CAN path). The summary carries ``ambient_c``, ``heating``, ``seed``; a
+    simulated car adds ``plant_truth`` (ground truth for evaluation)."""
     stack, scenario = make_stack(params, heating=heating)
-    source = make_sim_source(params, scenario, bridge=bridge, vehicle_params=vehicle_params,
+    source = make_sim_source(params, scenario, vehicle_params=vehicle_params,
                              record_trace=record_trace, end_s=end_s)
+    if wrap is not None:
+        source = wrap(source)
     meter = TripMeter(TICK_S, vehicle=params.vehicle, eta=eta) if eta is not None else None
     loop = TickLoop(params=params, stack=stack, source=source, log_path=log_path, sinks=sinks,
                     meter=meter)
@@ -255,16 +261,14 @@ def run_trip(params: RunParams, *, heating=None, vehicle_params=None, bridge=Non
     name = getattr(stack.heating, "name", None) if heating is not None else params.heating
     summary.update({"ambient_c": params.ambient_c, "heating": name or type(heating).__name__,
                     "driving": params.driving, "scenario": params.scenario, "seed": params.seed})
-    truth = source.truth() if hasattr(source, "truth") and callable(source.truth) else {}
-    trace = getattr(source, "trace", None)
-    if trace is not None:
-        summary["plant_truth"] = plant_truth(trace, TICK_S)
-    if truth:
-        summary["hvac_rejected_commands"] = truth["hvac_rejected"]
+    truth = source.truth()
+    if truth is not None:
+        if truth.trace is not None:
+            summary["plant_truth"] = plant_truth(truth.trace, TICK_S)
+        summary["hvac_rejected_commands"] = truth.hvac_rejected
     if log_path is not None:
         summary["tick_log"] = str(log_path)
-    return TripRun(params=params, summary=summary, loop=loop, source=source, trace=trace,
-                   truth=truth)
+    return TripRun(params=params, summary=summary, loop=loop, source=source, truth=truth)
 
 
 # ---------------------------------------------------------------- replay
@@ -354,7 +358,7 @@ def profile_params(t_s, v_mps, *, ambient_c: float, heating: str = "constant", s
                      profile_v_mps=tuple(float(x) for x in v_mps), **kw)
 
 
-class _OnControl:
+class _OnControl(Sink):
     """Sink calling ``fn(state, preview, hvac)`` at each planning instant."""
 
     def __init__(self, fn) -> None:
@@ -388,5 +392,5 @@ def simulate_profile(t_s, v_mps, *, ambient_c: float, heating="constant", seed: 
                    vehicle_params=params, record_trace=True, end_s=duration_s, sinks=sinks,
                    log_path=log_path)
     trace = {c: np.asarray(v) for c, v in run.trace.items()}
-    return SimResult(summary=run.summary, trace=trace, ledger=run.truth.get("ledger", {}),
-                     final=run.truth.get("final", {}), run=run)
+    return SimResult(summary=run.summary, trace=trace, ledger=run.truth.ledger,
+                     final=run.truth.final, run=run)

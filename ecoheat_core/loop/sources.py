@@ -1,15 +1,9 @@
 """Input sources of the loop: where each tick's ``TickInput`` comes from.
 
-A source is asked once per tick: ``read(k, t_s, last) -> TickInput | None`` (``None``: the run is
-over), where ``last`` is the stack's previous ``TickOutput`` (the advice and HVAC command in
-force, which the simulated car and driver react to). Optional hooks: ``apply(out, t_s)`` right
-after the stack's step (send the HVAC command to the car), ``close(t_s)`` at the end.
-
-``SimSource`` is the simulated car (plant + driver model). It may see the stack through a
-``bridge`` (the server's CAN codec on a virtual bus, ``ecoheat_server.can.CanSimBridge``): the
-car's signals go out as frames and come back decoded, and the HVAC command in force is the one the
-car received. Without a bridge the stack sees the plant's sensors directly (headless
-experiments; stated by ``RunParams.can_sim=False``).
+The contract is ``loop.contracts.Source``. ``SimSource`` is the simulated car (plant + driver
+model): the stack sees the plant's sensors, and the car applies the stack's HVAC command. The
+server's ``--can-sim`` path wraps it (``ecoheat_server.can.source.CanSimSource``: the signals and
+the command through the CAN codec on a virtual bus); ``ReplaySource`` is a recorded log.
 """
 
 from __future__ import annotations
@@ -17,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from operator import itemgetter
 
+from ecoheat_core.loop.contracts import GroundTruth, Source
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.route import Signal, spat_frame
 from ecoheat_core.types import TickInput, TickOutput, VehicleState
@@ -49,7 +44,7 @@ def initial_temperatures(params: RunParams, vehicle_params=None) -> tuple[float 
     return params.coolant0_c, params.cabin0_c
 
 
-class SimSource:
+class SimSource(Source):
     """Closed loop: simulated Prius + driver model following the advice in force.
 
     Tick k=0 reads the initial sensors; each later tick first advances the plant by ``dt_s`` with
@@ -59,7 +54,7 @@ class SimSource:
 
     def __init__(self, params: RunParams, *, dt_s: float, end_s: float | None = None,
                  end_position_m: float | None = None, signals: tuple[Signal, ...] = (),
-                 bridge=None, vehicle_params=None, record_trace: bool = False) -> None:
+                 vehicle_params=None, record_trace: bool = False) -> None:
         try:
             from ecoheat_core.vehicle.driver import DriverModel
             from ecoheat_core.vehicle.plant import Prius
@@ -84,12 +79,6 @@ class SimSource:
             raise SourceUnavailable(f"unknown driver {params.driver!r} (known: {', '.join(DRIVER_PRESETS)})")
         self.driver = DriverModel(seed=params.seed, params=preset)
         self._t_s = 0.0
-        self.bridge = bridge
-        self._own_hvac = None
-        if bridge is not None:
-            from ecoheat_core.heating.constant import ConstantHeating
-
-            self._own_hvac = ConstantHeating()  # the car's own HVAC setting, without override
         self._rows: list[dict] | None = [] if record_trace else None
 
     @property
@@ -107,12 +96,6 @@ class SimSource:
                 "start": "cold" if self.params.cold_start else
                 ("soak" if self.params.soak_min is not None else "warm")}
 
-    def attach_can_log(self, path) -> None:
-        """Record the stack side of the simulated bus (Rx vehicle frames, Tx HVAC commands) to
-        an ASC/BLF file, like a logger on the car's bus would (needs a bridge)."""
-        if self.bridge is not None and self.bridge.stack.log is None:
-            self.bridge.attach_log(path)
-
     def _arrived(self) -> bool:
         return self.end_position_m is not None and self.plant.position_m >= self.end_position_m
 
@@ -124,7 +107,7 @@ class SimSource:
         if k > 0 and last is not None:
             target = last.preview.speed_at
             accel = self.driver.accel_cmd(self._t_s, self.plant.v_mps, target)
-            self._step_plant(accel, self._hvac_in_force(t_s, last), target)
+            self._step_plant(accel, last.hvac, target)
         self._t_s = t_s
         v2i = spat_frame(t_s, self.signals) if self.signals else None
         return TickInput(t_s=t_s, vehicle=self._sensed(t_s), v2i=v2i)
@@ -137,42 +120,26 @@ class SimSource:
             row["hvac_valid"] = cmd_valid
             self._rows.append(row)
 
-    def _hvac_in_force(self, t_s: float, last: TickOutput) -> object:
-        """The HVAC command the car applies: the stack's, or (with a bridge) the one received
-        over CAN, or the car's own setting without an override."""
-        if self.bridge is None:
-            return last.hvac
-        ov = self.bridge.car_override(t_s)
-        return ov.command if ov.active else self._own_hvac.command(self.plant.sensors())
-
     def _sensed(self, t_s: float) -> VehicleState:
         """The plant's sensors at tick time ``t_s`` as the stack sees them."""
         state = self.plant.sensors()
         # the plant keeps its own clock; the tick clock is authoritative for the stack
         if abs(state.t_s - t_s) > 1e-6:
             state = dataclasses.replace(state, t_s=t_s)
-        if self.bridge is not None:
-            state = self.bridge.exchange(state).state  # encoded, sent, decoded (valid if fresh)
         return state
 
-    def apply(self, out: TickOutput, t_s: float) -> None:
-        if self.bridge is not None:
-            self.bridge.stack.send_command(out.hvac, t_s, override=out.hvac.valid)
-
-    def close(self, t_s: float) -> None:
-        if self.bridge is not None:
-            self.bridge.close()
-
-    def truth(self) -> dict:
+    def truth(self) -> GroundTruth:
         """Plant-side figures of the run (evaluation only): the energy ledger, the final stored
-        energies, the HVAC commands the plant rejected."""
+        energies, the HVAC commands the plant rejected, the trace if recorded."""
         car = self.plant
-        return {"ledger": vars(car.ledger).copy(), "hvac_rejected": car.hvac_rejected,
-                "final": {"kinetic_j": car.kinetic_energy_j(), "coolant_j": car.coolant_energy_j(),
-                          "cabin_j": car.cabin_energy_j()}}
+        return GroundTruth(
+            ledger=vars(car.ledger).copy(), hvac_rejected=car.hvac_rejected,
+            final={"kinetic_j": car.kinetic_energy_j(), "coolant_j": car.coolant_energy_j(),
+                   "cabin_j": car.cabin_energy_j()},
+            trace=self.trace)
 
 
-class ReplaySource:
+class ReplaySource(Source):
     """The recorded inputs of a tick log (``TickLog``, or any object with ``.ticks`` of records
     with ``.input``), tick by tick."""
 

@@ -43,6 +43,7 @@ from typing import Annotated, Any, Literal, get_args, get_origin, get_type_hints
 
 from ecoheat_core import __version__ as CORE_VERSION
 from ecoheat_core.heating import registry as heating_registry
+from ecoheat_core.loop.contracts import Sink
 from ecoheat_core.types import HeatingMode, TickInput, TickOutput
 
 FORMAT = "ecoheat-ticklog"
@@ -226,7 +227,7 @@ def _open_write(path: Path):
     return io.TextIOWrapper(raw, encoding="utf-8"), raw
 
 
-class TickLogWriter:
+class TickLogWriter(Sink):
     """Appends records; flushes every ``flush_every`` ticks and fsyncs every ``fsync_every``
     ticks in the background (module doc: what a kill or a power loss can lose). ``fsync_every``
     None: never fsync (tests of throughput, throwaway logs)."""

@@ -20,8 +20,7 @@ from pathlib import Path
 from ecoheat_core.loop import TICK_HZ
 from ecoheat_core.loop.params import RunParams, SourceUnavailable, params_from_header  # noqa: F401
 from ecoheat_core.loop.run import (ReplayResult, TickLoop, make_sim_source,  # noqa: F401
-                                   replay_ticklog)
-from ecoheat_core.loop.run import make_stack as _make_stack
+                                   make_stack, replay_ticklog)
 from ecoheat_core.loop.scenarios import Scenario, load_scenario
 from ecoheat_core.loop.sources import ReplaySource
 from ecoheat_core.loop.ticklog import TickLog
@@ -29,6 +28,7 @@ from ecoheat_core.stack import AdvisoryStack
 from ecoheat_core.types import TickInput, TickOutput
 
 from ecoheat_server.advice import InstructionFilter, plan_instruction
+from ecoheat_server.can.source import CanSimSource
 from ecoheat_server.sources import LiveSource
 FRAME_HZ = 10.0  # websocket frames per wall-clock second, whatever the speedup
 SIGNALS_SHOWN = 3  # next intersections in a frame
@@ -85,33 +85,14 @@ class FreeClock:
 
 
 # ---------------------------------------------------------------- building a run
-def make_stack(params: RunParams) -> tuple[AdvisoryStack, Scenario]:
-    """The stack of a run's parameters (the loop's own), timed by the wall clock (the timings
-    go to diagnostics only, and replay ignores them)."""
-    return _make_stack(params, timer=time.perf_counter)
-
-
 def make_source(params: RunParams, *, scenario: Scenario | None = None,
                 replay_log: TickLog | None = None, v2i_allow=None, v2i_key: str | None = None):
     """The input source of ``params.mode``: the loop's simulated car (through the CAN codec on a
     virtual bus with ``can_sim``), a recorded log, or the car over CAN (with the V2I feed's
     sender allow-list ``v2i_allow`` and HMAC key ``v2i_key``; ``None``: the feed's defaults)."""
     if params.mode == "sim":
-        scenario = scenario or load_scenario(params)
-        bridge = None
-        if params.can_sim:
-            try:
-                from ecoheat_server.can import CanSimBridge
-            except ImportError:
-                raise SourceUnavailable("--can-sim needs the CAN adapter (ecoheat_server.can)") \
-                    from None
-            bridge = CanSimBridge()
-        try:
-            return make_sim_source(params, scenario, bridge=bridge)
-        except Exception:
-            if bridge is not None:
-                bridge.close()
-            raise
+        source = make_sim_source(params, scenario or load_scenario(params))
+        return CanSimSource(source) if params.can_sim else source
     if params.mode == "replay":
         if replay_log is None:
             raise SourceUnavailable("replay mode needs a tick log (--replay LOG)")
@@ -231,6 +212,8 @@ class Runtime(TickLoop):
                          tick_hz=tick_hz, max_ticks=max_ticks, sinks=sinks)
         self.clock = clock
         self.on_frame = on_frame
+        if stack.timer is None:  # the server's loop times its planner and MPC by the wall clock
+            stack.timer = time.perf_counter  # (into diagnostics only: replay ignores them)
         # frames on tick counts, not on measured wall time (jitter must not drop frames):
         # every n-th tick so that frames stay <= frame_hz at this clock's speedup
         speedup = getattr(clock, "speedup", 1.0)

@@ -98,22 +98,19 @@ class Session:
                              scenario=scenario if params.mode == "sim" else None,
                              v2i_allow=self.v2i_allow, v2i_key=self.v2i_key)
         log_path = Path(self._first_log_path or default_log_path(self.runs_dir, params.mode))
-        attach = getattr(source, "attach_can_log", None)
-        if attach is not None:  # sim over the CAN codec: the drive's bus log beside its tick log
-            try:
-                log_path.parent.mkdir(parents=True, exist_ok=True)
-                attach(sidecar(log_path, ".blf"))
-            except (OSError, ValueError) as exc:
-                raise SourceUnavailable(f"CAN log: {exc}") from None
+        try:  # over CAN (sim through the codec, live): the drive's bus log beside its tick log
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+            source.attach_can_log(sidecar(log_path, ".blf"))
+        except (OSError, ValueError) as exc:
+            source.close(0.0)
+            raise SourceUnavailable(f"CAN log: {exc}") from None
         sinks = []
         if self.rerun or self.rerun_connect:
             try:
                 rrd = Path(self._first_rrd_path or sidecar(log_path, ".rrd"))
                 sinks.append(RerunSink(rrd if self.rerun else None, self.rerun_connect))
             except SinkUnavailable as exc:
-                close = getattr(source, "close", None)
-                if close is not None:
-                    close(0.0)
+                source.close(0.0)
                 raise SourceUnavailable(f"Rerun: {exc}") from None
         self._first_log_path = None
         self._first_rrd_path = None

@@ -1,12 +1,13 @@
 """Per-tick sinks of the runtime besides the tick log: the Rerun engineering record.
 
-A sink has ``tick(k, inp, out, extra)`` and ``close(reason)``; it never raises into the tick
-(errors are counted and kept in ``error``)."""
+A sink (``ecoheat_core.loop.contracts.Sink``) has ``tick(k, inp, out, extra)`` and
+``close(reason)``; it never raises into the tick (errors are counted and kept in ``error``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from ecoheat_core.loop.contracts import Sink
 from ecoheat_core.types import TickInput, TickOutput
 
 
@@ -14,7 +15,7 @@ class SinkUnavailable(RuntimeError):
     """A sink could not be opened (the message says why)."""
 
 
-class RerunSink:
+class RerunSink(Sink):
     """Vehicle signals, advised speed, fallback flag and solve time every tick; the preview at
     every replan (``ecoheat_server.rerun_log.RerunRecorder``, ``sim_time`` = the tick's ``t_s``)."""
 

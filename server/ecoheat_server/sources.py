@@ -1,16 +1,17 @@
 """The server's own input source: the car over CAN (``LiveSource``). The simulated car and the
-replayed log are the loop's (``ecoheat_core.loop.sources``); the source protocol is described
-there."""
+replayed log are the loop's (``ecoheat_core.loop.sources``); the contract is
+``ecoheat_core.loop.contracts.Source``."""
 
 from __future__ import annotations
 
+from ecoheat_core.loop.contracts import Source
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.types import TickInput, TickOutput
 
 __all__ = ["LiveSource", "RunParams", "SourceUnavailable"]
 
 
-class LiveSource:
+class LiveSource(Source):
     """The car: vehicle signals from CAN (``ecoheat_server.can.CanStackLink``), HVAC commands back
     over CAN after every step. A stale or never-received signal gives ``valid=False`` (the stack
     then falls back); an invalid HVAC command releases the override, so the car's own HVAC
@@ -46,12 +47,13 @@ class LiveSource:
                 raise SourceUnavailable(str(exc)) from None
         self.v2i_feed = v2i_feed
 
-    def attach_can_log(self, path) -> None:
+    def attach_can_log(self, path) -> bool:
         """Log the drive's bus traffic the stack sees and sends (ASC/BLF by suffix)."""
         if self.link.log is None:
             from ecoheat_server.can import CanLogWriter
 
             self.link.log = CanLogWriter(path)
+        return True
 
     def read(self, k: int, t_s: float, last: TickOutput | None) -> TickInput | None:
         snap = self.link.poll(t_s)

@@ -12,6 +12,8 @@ from typing import Annotated
 
 import typer
 
+from ecoheat_core.loop.contracts import Sink
+
 from ecoheat_server.commands import common
 
 # (section, module, function): each returns a dict of figures. Later components add a line here.
@@ -155,7 +157,7 @@ def bench_tick_ms(scenario: str = "corridor", heating: str = "eco") -> float:
     return round(_corridor_trip(heating=heating, can=True, max_ticks=2001)["tick_ms_mean"], 4)
 
 
-class _FirstTick:
+class _FirstTick(Sink):
     """Sink marking the wall time of the first tick's end (SUMO's start and warm-up)."""
 
     def __init__(self) -> None:

@@ -18,6 +18,7 @@ import typing
 
 import typer
 
+from ecoheat_core.loop.contracts import Sink
 from ecoheat_core.profiles import BUILTIN_PROFILES
 from ecoheat_server.errors import CliError
 
@@ -240,7 +241,7 @@ def chatter_to_stderr(enabled: bool):
     stream.flush()
 
 
-class ProgressSink:
+class ProgressSink(Sink):
     """A tick-loop sink (``tick``/``close``) moving a bar by one unit per ``ticks_per_unit``."""
 
     def __init__(self, bar, ticks_per_unit: int = 1) -> None:

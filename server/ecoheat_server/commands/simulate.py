@@ -146,11 +146,13 @@ def run(args) -> int:
         log_path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CliError(f"cannot write to {log_path.parent}: {exc}") from None
-    bridge, sinks = None, []
+    wrap, sinks = None, []
     if args.can:
         from ecoheat_server.can import CanSimBridge
+        from ecoheat_server.can.source import CanSimSource
 
-        bridge = CanSimBridge(log=(out or log_path.parent) / "drive.blf")
+        blf = (out or log_path.parent) / "drive.blf"
+        wrap = lambda inner: CanSimSource(inner, CanSimBridge(log=blf))  # noqa: E731
     if args.rerun:
         from ecoheat_server.sinks import RerunSink, SinkUnavailable
 
@@ -165,15 +167,15 @@ def run(args) -> int:
         if bar is not None:
             sinks.append(common.ProgressSink(bar, ticks_per_unit=round(TICK_HZ)))
         try:
-            trip = run_trip(params, bridge=bridge, log_path=log_path, sinks=tuple(sinks),
+            trip = run_trip(params, wrap=wrap, log_path=log_path, sinks=tuple(sinks),
                             record_trace=True)
         except (SourceUnavailable, TripFailed, ParamError, ValueError) as exc:
             raise CliError(str(exc)) from None
     s = trip.summary
     s["profile"] = params.profile if params.scenario == "profile" else f"corridor-{params.driving}"
-    initial = getattr(trip.source, "initial_state", None)
-    if callable(initial):  # as in the tick log's header
-        s["initial_state"] = initial()
+    initial = trip.source.initial_state()
+    if initial is not None:  # as in the tick log's header
+        s["initial_state"] = initial
     if out is not None:
         try:
             (out / "summary.json").write_text(json.dumps(s, indent=2) + "\n")

@@ -1,0 +1,152 @@
+"""The loop's contracts (``loop.contracts``), tested once for every source and sink: each
+declares the protocol it implements, and each honours it in a real loop (the same checks for
+all, as python-can's tests hold every bus to ``BusABC``)."""
+
+from __future__ import annotations
+
+import ast
+import math
+import uuid
+from pathlib import Path
+
+import pytest
+
+from ecoheat_core.loop import TICK_S
+from ecoheat_core.loop.contracts import GroundTruth, Sink, Source
+from ecoheat_core.loop.params import RunParams
+from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
+from ecoheat_core.loop.scenarios import load_scenario
+from ecoheat_core.loop.sources import ReplaySource
+from ecoheat_core.loop.ticklog import read_ticklog
+from ecoheat_core.types import TickInput
+
+ROOT = Path(__file__).resolve().parents[1]
+TICKS = 25
+
+
+def _sim(params=None):
+    params = params or RunParams(scenario="default", heating="eco", ambient_c=-5.0)
+    stack, scenario = make_stack(params)
+    return params, stack, make_sim_source(params, scenario)
+
+
+def _can_sim():
+    from ecoheat_server.can.source import CanSimSource
+
+    params, stack, src = _sim()
+    return params, stack, CanSimSource(src)
+
+
+def _replay(tmp_path):
+    params, stack, src = _sim()
+    TickLoop(params=params, stack=stack, source=src, log_path=tmp_path / "a.jsonl",
+             max_ticks=TICKS + 5).run()
+    log = read_ticklog(tmp_path / "a.jsonl")
+    stack2, _ = make_stack(params)
+    return params, stack2, ReplaySource(log)
+
+
+def _live():
+    from ecoheat_server.sources import LiveSource
+
+    params = RunParams(mode="live", can_interface="virtual",
+                       can_channel=f"contract-{uuid.uuid4().hex[:8]}")
+    stack, _ = make_stack(params)
+    return params, stack, LiveSource(params)
+
+
+def _corridor():
+    params = RunParams(scenario="corridor", driving="eco", seed=0)
+    stack, scenario = make_stack(params)
+    return params, stack, make_sim_source(params, scenario)
+
+
+SOURCES = {"sim": lambda tmp: _sim(), "can-sim": lambda tmp: _can_sim(), "replay": _replay,
+           "live": lambda tmp: _live(),
+           "corridor": pytest.param(lambda tmp: _corridor(), marks=pytest.mark.slow)}
+
+
+class _Recorder(Sink):
+    def __init__(self) -> None:
+        self.ticks: list[int] = []
+        self.closed: list[str] = []
+
+    def tick(self, k, inp, out, extra) -> None:
+        self.ticks.append(k)
+
+    def close(self, reason) -> None:
+        self.closed.append(reason)
+
+
+@pytest.mark.parametrize("make", list(SOURCES.values()), ids=list(SOURCES))
+def test_every_source_honours_the_contract(make, tmp_path):
+    params, stack, src = make(tmp_path)
+    assert isinstance(src, Source)
+    init = src.initial_state()
+    assert init is None or isinstance(init, dict)
+    rec = _Recorder()
+    loop = TickLoop(params=params, stack=stack, source=src, max_ticks=TICKS, sinks=(rec,),
+                    log_path=tmp_path / "b.jsonl")
+    loop.run(collect=True)
+    assert loop.state == "finished", loop.error
+    # one read per tick, on the tick clock: t_s = k * dt
+    ticks = read_ticklog(tmp_path / "b.jsonl").ticks
+    assert [t.k for t in ticks] == list(range(TICKS)) == rec.ticks
+    assert all(isinstance(t.input, TickInput) for t in ticks)
+    assert all(math.isclose(t.input.t_s, t.k * TICK_S, abs_tol=1e-9) for t in ticks)
+    assert rec.closed == ["finished"]  # every sink closed once, with the reason
+    truth = src.truth()
+    assert truth is None or isinstance(truth, GroundTruth)
+    if truth is not None:  # a simulation: the plant's energies are physical
+        assert truth.ledger["fuel_j"] >= 0.0 and truth.final["kinetic_j"] >= 0.0
+
+
+def test_a_source_that_raises_ends_the_run_not_the_caller(tmp_path):
+    params, stack, src = _sim()
+
+    class Broken(Source):
+        def read(self, k, t_s, last):
+            if k == 3:
+                raise RuntimeError("sensor bus gone")
+            return src.read(k, t_s, last)
+
+    rec = _Recorder()
+    loop = TickLoop(params=params, stack=stack, source=Broken(), sinks=(rec,), max_ticks=10)
+    loop.run()
+    assert loop.state == "failed" and "sensor bus gone" in loop.error
+    assert rec.ticks == [0, 1, 2] and rec.closed == ["failed"]
+
+
+def _classes(path: Path):
+    """(name, {method: its argument names}, base names) of every class in ``path``."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ClassDef):
+            methods = {n.name: [a.arg for a in n.args.args] for n in node.body
+                       if isinstance(n, ast.FunctionDef)}
+            bases = {b.id if isinstance(b, ast.Name) else getattr(b, "attr", "") for b in node.bases}
+            yield node.name, methods, bases
+
+
+def test_every_source_and_sink_declares_its_protocol():
+    """A class with the source's ``read(k, t_s, last)`` or the sink's ``tick(k, inp, out,
+    extra)`` anywhere in the core or the server subclasses ``Source`` / ``Sink`` (directly or
+    through a source that does)."""
+    declared = {"Source", "Sink", "SimSource"}
+    found, missing = [], []
+    files = sorted([*ROOT.glob("ecoheat_core/**/*.py"), *ROOT.glob("server/ecoheat_server/**/*.py")])
+    for f in files:
+        for name, methods, bases in _classes(f):
+            if name in ("Source", "Sink"):
+                continue
+            if methods.get("read") == ["self", "k", "t_s", "last"]:
+                kind = "source"
+            elif methods.get("tick") == ["self", "k", "inp", "out", "extra"]:
+                kind = "sink"
+            else:
+                continue
+            found.append(name)
+            if not bases & declared:
+                missing.append(f"{f.relative_to(ROOT)}: {name} ({kind})")
+    assert not missing, missing
+    assert {"SimSource", "CorridorSource", "ReplaySource", "LiveSource", "CanSimSource",
+            "RerunSink", "ProgressSink"} <= set(found)
