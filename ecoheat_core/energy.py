@@ -24,11 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ecoheat_core.heating.dahp import CP_AIR_J_PER_KGK
-
 AFR_STOICH = 14.7
 LHV_J_PER_KG = 43.0e6
 E_BATT_J = 750.0 * 3600.0  # 0.75 kWh Li-ion pack of the Prius Four Touring
+CP_AIR_J_PER_KGK = 1006.0  # specific heat of dry air near 0-40 C, J/(kg K)
 J1711_BAND = 0.01  # SAE J1711: charge-sustaining when |NEC| <= 1 % of the fuel energy
 ETA_BATT_RANGE = (0.2, 0.6)  # physical range of a fuel -> battery marginal rate (a rate file
 #                              outside it is refused)
@@ -180,6 +179,10 @@ def kinetic_credit_j(mass_kg: float, v_end_mps: float, v_ref_mps: float, *, eta:
     return 0.5 * mass_kg * (v_end_mps ** 2 - v_ref_mps ** 2) / eta
 
 
-def p_dahp_w(t_ain_c: np.ndarray, ambient_c: float | np.ndarray, m_bl_kgps: np.ndarray) -> np.ndarray:
-    """Discharge air heating power, fresh-air mode, W."""
+def p_dahp_w(t_ain_c, ambient_c, m_bl_kgps):
+    """Discharge air heating power in fresh-air mode, ``P_DAHP = c_p (T_ain - T_amb) m_bl``, W
+    (positive = heating): the paper's measure of the heat delivered to the cabin, for the
+    controllers (``heating/``) and the accounting alike. Floats give a float, arrays an array."""
+    if isinstance(t_ain_c, (int, float)) and isinstance(m_bl_kgps, (int, float)):
+        return CP_AIR_J_PER_KGK * (t_ain_c - ambient_c) * m_bl_kgps
     return CP_AIR_J_PER_KGK * (np.asarray(t_ain_c, float) - ambient_c) * np.asarray(m_bl_kgps, float)

@@ -359,3 +359,58 @@ def default_profile_arrays() -> tuple[np.ndarray, np.ndarray]:
     """The built-in city trip as ``(t_s, v_mps)`` arrays."""
     p = default_profile()
     return p.t_s, p.v_mps
+
+
+# ------------------------------------------------- the eco-heating profile: a stop extended
+THIRD_STOP_EXTRA_S = 60.0  # how much longer the third stop is made (paper: "extended")
+STOP_SPEED_MPS = 0.1
+
+
+def find_stops(t_s, v_mps, stop_mps: float = STOP_SPEED_MPS) -> list[tuple[int, int]]:
+    """(first, last) sample index of each standstill after the car first moved."""
+    v = np.asarray(v_mps, dtype=float)
+    moving = np.nonzero(v > stop_mps)[0]
+    if len(moving) == 0:
+        return []
+    stops, i, n = [], int(moving[0]), len(v)
+    while i < n:
+        if v[i] <= stop_mps:
+            j = i
+            while j + 1 < n and v[j + 1] <= stop_mps:
+                j += 1
+            stops.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    return stops
+
+
+def extend_stop(t_s, v_mps, index: int, extra_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The profile with ``extra_s`` of standstill inserted in the middle of stop ``index``
+    (0-based, see ``find_stops``); uniform sampling kept. Raises ValueError if there is no such
+    stop."""
+    t, v = np.asarray(t_s, dtype=float), np.asarray(v_mps, dtype=float)
+    stops = find_stops(t, v)
+    if not 0 <= index < len(stops):
+        raise ValueError(f"profile has {len(stops)} stops; stop {index + 1} cannot be extended")
+    dt = float(np.median(np.diff(t)))
+    i0, i1 = stops[index]
+    mid = (i0 + i1) // 2
+    k = int(round(extra_s / dt))
+    v2 = np.r_[v[:mid + 1], np.zeros(k), v[mid + 1:]]
+    return t[0] + dt * np.arange(len(v2)), v2
+
+
+def extend_third_stop(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's eco-heating profile: the third stop made ``extra_s`` longer."""
+    return extend_stop(t_s, v_mps, 2, extra_s)
+
+
+def eco_heating_profile(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S):
+    """Third stop extended; with fewer than 3 stops the last one (none: unchanged), and a note."""
+    n = len(find_stops(t_s, v_mps))
+    if n >= 3:
+        return extend_third_stop(t_s, v_mps, extra_s), "third stop extended"
+    if n >= 1:
+        return extend_stop(t_s, v_mps, n - 1, extra_s), f"only {n} stop(s): the last one extended"
+    return (np.asarray(t_s, float), np.asarray(v_mps, float)), "no stop: profile unchanged"

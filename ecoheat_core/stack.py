@@ -23,7 +23,7 @@ from typing import Protocol
 from ecoheat_core.heating.constant import baseline_command
 from ecoheat_core.types import HvacCommand, SpeedPreview, TickInput, TickOutput, VehicleState
 
-from ecoheat_core.loop import PLAN_PERIOD_S  # planner and MPC rate: the paper's dt
+from ecoheat_core.rates import PLAN_PERIOD_S  # planner and MPC rate: the paper's dt
 PREVIEW_HORIZON_S = 40.0  # > 30 s so that, between two plans, >= 30 s remain ahead of "now"
 # A recorded profile is known to its end: its preview reaches as far as the EAD planner's does
 # (EadParams.horizon_s), so the heating MPC sees how long a stop beyond its own horizon lasts

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from ecoheat_core.loop import TICK_S
+from ecoheat_core.rates import TICK_S
 from ecoheat_core.loop.contracts import GroundTruth, Sink, Source
 from ecoheat_core.loop.params import RunParams
 from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack

@@ -95,7 +95,7 @@ def test_write_figures(tmp_path):
     res = {"saving_pct_mean": 10.0, "saving_pct_std": 2.0, "optimal_saving_pct": 20.0,
            "unconstrained_saving_pct": 25.0, "runs": rows, "figure_data": fd}
     paths = ed.write_figures(res, tmp_path)
-    # each figure as a PNG and an SVG (experiments.figures), none empty
+    # each figure as a PNG and an SVG (figures), none empty
     assert sorted(p.stem for p in paths if p.suffix == ".png") == \
         sorted(p.stem for p in paths if p.suffix == ".svg")
     assert paths and all(p.stat().st_size > 1000 for p in paths)

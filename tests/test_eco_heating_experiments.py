@@ -85,7 +85,7 @@ def test_eco_heating_run_shape_figures_and_replay(tmp_path):
     n = int(np.searchsorted(np.asarray(ft["t_s"]), 150.0, side="right"))
     ft["t_s"], ft["v_mps"] = ft["t_s"][:n], ft["v_mps"][:n]
     paths = eh.write_figures(short, tmp_path)
-    # five figures, each as a PNG and an SVG (experiments.figures), none empty
+    # five figures, each as a PNG and an SVG (figures), none empty
     pngs = sorted(q.stem for q in paths if q.suffix == ".png")
     assert len(pngs) == 5 and pngs == sorted(q.stem for q in paths if q.suffix == ".svg")
     assert all(q.stat().st_size > 1000 for q in paths)

@@ -1,4 +1,4 @@
-"""The experiments' figures (``experiments.figures``) on small synthetic results, no SUMO: each is
+"""The experiments' figures (``figures``) on small synthetic results, no SUMO: each is
 a 300 dpi PNG plus an SVG, no legend covers an axes, the signal phases are drawn with a legend,
 error bars only where there is a spread, labels grammatical."""
 
@@ -11,8 +11,9 @@ import pytest
 from matplotlib.container import ErrorbarContainer
 from PIL import Image
 
-from ecoheat_core.experiments import combined, eco_driving, figures
-from ecoheat_core.sweep import run as sweep_run
+from ecoheat_core import figures
+from ecoheat_core.experiments import combined, eco_driving
+from ecoheat_core.sweep.trips import LOOP_TRIPS
 
 SIGNALS = [{"id": "I1", "position_m": 300.0, "cycle_s": 60.0, "green_s": 30.0, "yellow_s": 3.0,
             "offset_s": 10.0},
@@ -145,8 +146,8 @@ def test_error_bars_only_where_there_is_a_spread():
     assert st["n"] == 1 and st["ci95"] == (5.0, 5.0)
     st = figures.mean_ci([1.0, 2.0, 3.0, float("nan"), None])
     assert st["n"] == 3 and st["ci95"][0] < 2.0 < st["ci95"][1]
-    # the method of eco_driving.pair_statistics
-    assert st["ci95"] == pytest.approx(eco_driving.pair_statistics([1.0, 2.0, 3.0])["ci95"])
+    # exact: a resample's mean is 1 with probability 1/27 = 3.7 % (> 2.5 %), 3 likewise
+    assert st["mean"] == 2.0 and st["ci95"] == pytest.approx((1.0, 3.0))
     assert figures.plural(1, "trip pair") == "1 trip pair"
     assert figures.plural(2, "trip pair") == "2 trip pairs"
 
@@ -201,7 +202,7 @@ def test_combined_and_sweep_figures(tmp_path, captured):
         {"penetration": p, "heating": "constant", "pairs": n, "saving_pct_mean": 10 * p,
          "saving_pct_ci95": [10 * p - w, 10 * p + w]}
         for p, n, w in ((0.1, 3, 1.0), (0.5, 1, 0.0), (1.0, 3, 2.0))]}
-    paths += sweep_run.write_figures(summary, tmp_path)
+    paths += LOOP_TRIPS.write_figures(summary, tmp_path)
     _check_files(paths, captured)
     assert set(captured) == {"combined_savings", "saving_vs_penetration"}
     # combined: eco-driving alone has no spread, the predictive eco-heating has no data

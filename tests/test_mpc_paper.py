@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ecoheat_core.heating.beta import BetaTable
-from ecoheat_core.heating.dahp import p_dahp_w
+from ecoheat_core.energy import p_dahp_w
 from ecoheat_core.heating.models import BlowerMap, HvacModels, TainModel
 from ecoheat_core.heating.mpc import EcoHeatingMPC, MpcSettings, reference_solve
 from ecoheat_core.types import SpeedPreview, VehicleState

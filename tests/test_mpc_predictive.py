@@ -13,7 +13,7 @@ import pytest
 from ecoheat_core.heating.beta import BetaTable
 from ecoheat_core.heating.coolant_model import fit_coolant_model
 from ecoheat_core.heating.constant import ConstantHeating
-from ecoheat_core.heating.dahp import CP_AIR_J_PER_KGK
+from ecoheat_core.energy import CP_AIR_J_PER_KGK
 from ecoheat_core.heating.models import BlowerMap, HvacModels, TainModel
 from ecoheat_core.heating.mpc import EcoHeatingMPC
 from ecoheat_core.types import SpeedPreview, VehicleState

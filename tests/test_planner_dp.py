@@ -4,7 +4,7 @@ windows; closed-form free-road check."""
 import numpy as np
 import pytest
 
-from ecoheat_core.planner.dp import optimal_profile, profile_energy_j
+from ecoheat_core.experiments.dp import optimal_profile, profile_energy_j
 from ecoheat_core.planner.ead import EadPlanner, PlannedIntersection
 from ecoheat_core.planner.windows import green_windows
 from ecoheat_core.types import SignalPlan, Spat, V2IFrame
@@ -84,7 +84,7 @@ def _glides_then_pulses(t, v, stop_lines):
 
 @pytest.mark.slow
 def test_drivable_optimum_has_no_pulse_and_glide():
-    from ecoheat_core.planner.dp import drivability, drivable_profile
+    from ecoheat_core.experiments.dp import drivability, drivable_profile
 
     # A free road with time to spare: the unconstrained optimum pulses and glides.
     u = optimal_profile(1500.0, 0.0, [], 125.0, ds_m=20.0, dt_bin_s=1.0)
@@ -100,7 +100,7 @@ def test_drivable_optimum_has_no_pulse_and_glide():
 
 @pytest.mark.slow
 def test_drivable_optimum_keeps_windows_limits_and_speeds_up_only_past_a_stop_line():
-    from ecoheat_core.planner.dp import DrivableLimits, drivable_profile
+    from ecoheat_core.experiments.dp import DrivableLimits, drivable_profile
 
     pos = 600.0
     wins = [(pos, [(40.0, 70.0), (130.0, 160.0)])]

@@ -87,7 +87,7 @@ class _StubEstimator:
     given uncertainty."""
 
     def __init__(self, queue_m, std_m):
-        from ecoheat_core.traffic.queue import QueueParams
+        from ecoheat_core.planner.queue import QueueParams
         self.p, self.q, self.sd = QueueParams(), queue_m, std_m
         self.plan = None
 
@@ -243,7 +243,7 @@ def test_for_corridor_configures_the_planner_from_the_corridor():
 
 
 def test_planner_does_not_depend_on_the_sumo_adapter():
-    code = ("import sys, ecoheat_core.planner.ead, ecoheat_core.planner.dp, "
+    code = ("import sys, ecoheat_core.planner.ead, "
             "ecoheat_core.planner.windows; "
             "print(sorted(m for m in sys.modules if 'sumo' in m))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from ecoheat_core.traffic.queue import QueueParams, ShockwaveQueueEstimator
+from ecoheat_core.planner.queue import QueueParams, ShockwaveQueueEstimator
 from ecoheat_core.types import Bsm, DetectorEvent, SignalPlan, Spat, V2IFrame
 
 STOP_M = 1000.0

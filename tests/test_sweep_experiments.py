@@ -364,7 +364,7 @@ def test_eco_heating_grid_is_the_suite_and_the_flags_override_it():
 def test_a_grid_beta_reaches_the_eco_modes_trips(tmp_path):
     from ecoheat_core.experiments import eco_heating as eh
     from ecoheat_core.heating.beta import BetaTable
-    from ecoheat_core.sweep.tasks import _params
+    from ecoheat_core.experiments.tasks import TRIPS
 
     beta = BetaTable(v_mph=(0.0, 30.0), beta=(1.0, 2.5), calibration={"note": "given"})
     g = eh.grid(profile="city", ambients=(-8.0,), beta=beta)
@@ -372,7 +372,7 @@ def test_a_grid_beta_reaches_the_eco_modes_trips(tmp_path):
     tasks = g.tasks()
     assert not plain & {t.key for t in tasks}  # another beta: other trips
     for t in tasks:
-        params, info = _params(t, None)
+        params, info = TRIPS.params(t, None)
         want = (0.0, 30.0), (1.0, 2.5)
         got = (params.heating_beta_v_mph, params.heating_beta)
         assert got == (want if t.get("heating") != "constant" else (None, None)), t.get("heating")

@@ -113,7 +113,7 @@ def grid(*, runs: int | None = None, seed: int = 0, ambient_c: float | None = No
     from ecoheat_core.experiments.trips import check_seed_range
 
     check_seed_range(runs, seed, penetration)
-    g = load_grid("combined")
+    g = load_grid("combined", TRIPS)
     n = runs if runs is not None else len(g.axes["seed"])
     over = {"seed": range(seed, seed + n), "cold_start": [bool(cold_start)]}
     for axis, v in (("penetration", penetration), ("ambient_c", ambient_c), ("soak_min", soak_min)):
@@ -169,7 +169,7 @@ def _case_row(seed: int, ambient_c: float, e: dict) -> dict:
 def aggregate(grid, rows: list[dict], meta: dict) -> dict:
     """The result from the grid's rows: per seed its four cases (a seed with a failed trip is
     listed under ``failed`` with the reason), the savings over the seeds, at parity and not."""
-    from ecoheat_core.experiments.trips import pair_statistics
+    from ecoheat_core.stats import pair_statistics
     from ecoheat_core.sweep.tasks import record_of
 
     ambient = float(grid.single("ambient_c"))
@@ -241,8 +241,8 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
 
 def write_figures(result: dict, out_dir) -> list:
     """The combined saving and its decomposition (eco-driving alone, eco-heating alone), means
-    with 95 % CIs over the runs, the paper's target beside (``experiments.figures``), as a
+    with 95 % CIs over the runs, the paper's target beside (``figures``), as a
     300 dpi PNG and an SVG. Returns the files written."""
-    from ecoheat_core.experiments import figures
+    from ecoheat_core import figures
 
     return figures.combined_savings(result, out_dir)

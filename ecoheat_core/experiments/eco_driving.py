@@ -3,8 +3,8 @@ a human car-following model, IDM at city parameters, no advice, in one pipeline 
 eco = the queue-aware EAD planner advising live from SUMO's
 V2I frames, the driver model following the advice), and two DP optima of each eco trip (perfect
 signal and SUMO ground-truth queue knowledge, same window rule, the eco trip's time): the
-*drivable* one (the planner's limits, no pulse-and-glide: ``planner.dp.drivable_profile``) and
-the *unconstrained* one (``planner.dp.optimal_profile``), each driven by the same driver model and
+*drivable* one (the planner's limits, no pulse-and-glide: ``experiments.dp.drivable_profile``) and
+the *unconstrained* one (``experiments.dp.optimal_profile``), each driven by the same driver model and
 plant as a profile trip; the A/A check (each arm's recorded brain driving the other arm's trip) and
 the baseline's sensitivity rows (SUMO's human models at their defaults); per trip the EU RDE
 dynamics indicators (``experiments.rde``), both trip times, and E_eq with the kinetic energy at the
@@ -31,16 +31,16 @@ import numpy as np
 from ecoheat_core.experiments import rde
 from ecoheat_core.experiments.trips import (DP_BIN_S, DP_DS_M, DP_DV_MPS,  # noqa: F401
                                             corridor_params, dp_optimum, end_state_credit,
-                                            pair_statistics,
                                             trace_1hz, trip_windows)
 from ecoheat_core.loop.corridor import count_stops, trip_intersections
-from ecoheat_core.planner.dp import drivability
+from ecoheat_core.experiments.dp import drivability
+from ecoheat_core.stats import pair_statistics
 
 AMBIENT_C = 20.0   # the driving alone: no heating load (item 5 of issue 11)
 HEATING = "constant"  # no "off" mode exists; at 20 C it never keeps the engine on for heat
 GRID = "eco-driving"  # its grid (sweep/grids/eco-driving.toml)
 DP_DRIVINGS = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima
-FOLLOWED = ("eco_followed", "normal_followed")  # the paper's protocol (sweep.grid.FOLLOWED_DRIVING)
+FOLLOWED = ("eco_followed", "normal_followed")  # the paper's protocol (experiments.tasks.FOLLOWED_DRIVING)
 AA = ("aa_eco_in_normal", "aa_normal_in_eco")  # each arm's recorded brain in the other arm
 SENSITIVITY = ("normal_wiedemann", "normal_w99", "normal_krauss", "normal_idm")  # other humans
 LIVE = ("normal", "eco", *AA, *SENSITIVITY)  # corridor trips of the live loop
@@ -146,7 +146,7 @@ def grid(*, runs: int | None = None, seed: int = 0, penetration: float | None = 
     the ambient and the heating mode."""
     from ecoheat_core.sweep.grid import load_grid
 
-    g = load_grid(GRID)
+    g = load_grid(GRID, TRIPS)
     from ecoheat_core.experiments.trips import check_seed_range
 
     check_seed_range(runs, seed, penetration)
@@ -422,11 +422,11 @@ def _mean_of(by: list[dict], driving: str, key: str) -> float:
 
 
 def write_figures(result: dict, out_dir: Path) -> list[Path]:
-    """The figures of a result (``experiments.figures.eco_driving``), each as a 300 dpi PNG and
+    """The figures of a result (``figures.eco_driving``), each as a 300 dpi PNG and
     an SVG: the speed profiles over time and over distance with the signal phases at the stop
     lines (``figure_data``), and E_eq per trip and the savings with 95 % CIs (``runs``).
     Returns every file written."""
-    from ecoheat_core.experiments import figures
+    from ecoheat_core import figures
 
     return figures.eco_driving(result, out_dir)
 

@@ -348,7 +348,7 @@ def grid(*, profile=None, ambients: Sequence[float] | None = None, beta=None, se
 
     if seed < 0:
         raise ValueError("seed must be >= 0")
-    g = load_grid("eco-heating")
+    g = load_grid("eco-heating", TRIPS)
     if profile is not None:
         cases = [{"profile": _profile_file(profile, folder),
                   "extend_stop_s": float(third_stop_extra_s), "cold_start": bool(cold_start)}]
@@ -638,12 +638,12 @@ FIGURE_CASES_C = (-8.0, -11.0, 6.0)  # the paper's three highlighted pairs
 
 
 def write_figures(result: dict, out_dir) -> list[Path]:
-    """Figures like the paper's (``experiments.figures``), each as a 300 dpi PNG and an SVG:
+    """Figures like the paper's (``figures``), each as a 300 dpi PNG and an SVG:
     the result's first trip re-simulated (same models, seed) at ``FIGURE_CASES_C`` in every
     mode for T_sp, W_bl, coolant and cabin at -8 C, engine speed + coolant at -8 C, SOC +
     engine speed at -11 C, the +6 C case; the savings at parity by group with 95 % CIs.
     Returns every file written."""
-    from ecoheat_core.experiments import figures
+    from ecoheat_core import figures
     from ecoheat_core.heating.comfort import default_params
 
     cfg = result["config"]

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from ecoheat_core.traffic.corridor import build_network, load_corridor, planner_intersections
-from ecoheat_core.traffic.queue import QueueParams, ShockwaveQueueEstimator
+from ecoheat_core.planner.queue import QueueParams, ShockwaveQueueEstimator
 from ecoheat_core.traffic.sumo_sim import CorridorSim, frame_at_penetration
 
 PENETRATIONS = (0.1, 0.25, 0.5, 1.0)
@@ -177,7 +177,8 @@ def run_seeds(*, seed: int = 0, runs: int = 1, workers: int | None = None, progr
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
-    from ecoheat_core.experiments.trips import check_seed_range, pair_statistics
+    from ecoheat_core.experiments.trips import check_seed_range
+    from ecoheat_core.stats import pair_statistics
 
     check_seed_range(runs, seed)
     build_network(load_corridor())  # once, before the workers read it

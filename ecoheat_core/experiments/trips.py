@@ -12,38 +12,6 @@ import numpy as np
 from ecoheat_core.loop.params import RunParams
 from ecoheat_core.loop.run import TripRun, profile_params, run_trip  # noqa: F401
 
-TICK_LOG_SUFFIX = ".jsonl.gz"
-
-
-def trip_key(params: RunParams) -> str:
-    """A short, file-safe name of a trip (its full key is the parameters in its log header)."""
-    parts = [params.scenario]
-    if params.scenario == "corridor":
-        parts.append(params.driving)
-    elif params.profile:
-        parts.append(Path(params.profile).stem)
-    parts += [params.heating, f"{params.ambient_c:+g}C", f"seed{params.seed}"]
-    return "-".join(p.replace("/", "_") for p in parts)
-
-
-def run_keyed(params: RunParams, *, out_dir: str | Path | None = None, key: str | None = None,
-              record_trace: bool = False) -> TripRun:
-    """One trip through the loop; with ``out_dir`` its tick log is ``out_dir/ticks/KEY.jsonl.gz``
-    (the summary's ``tick_log``)."""
-    log = None
-    if out_dir is not None:
-        log = Path(out_dir) / "ticks" / f"{key or trip_key(params)}{TICK_LOG_SUFFIX}"
-    return run_trip(params, log_path=log, record_trace=record_trace)
-
-
-def corridor_params(driving: str, seed: int, *, ambient_c: float = -5.0,
-                    heating: str = "constant", penetration: float = RunParams.penetration,
-                    cold_start: bool = False, soak_min: float | None = None) -> RunParams:
-    return RunParams(scenario="corridor", driving=driving, seed=seed, ambient_c=ambient_c,
-                     heating=heating, penetration=penetration, cold_start=cold_start,
-                     soak_min=soak_min)
-
-
 def trace_1hz(trace: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The plant's trace at 1 s from its start: (t_s, v_mps, x_m), x from the trip start."""
     t = np.asarray(trace["t_s"], float)
@@ -126,7 +94,7 @@ def trip_windows(run, *, truth: bool = True, queues: bool = True):
     start (the DP benchmark's perfect knowledge); ``queues=False``: the plain signal windows."""
     from ecoheat_core.loop.corridor import MAX_TRIP_S, trip_intersections
     from ecoheat_core.planner.windows import green_windows
-    from ecoheat_core.traffic.queue import QueueParams
+    from ecoheat_core.planner.queue import QueueParams
 
     src = run.source
     corr = src.traffic.corridor
@@ -164,7 +132,7 @@ def corridor_trip_payload(run, *, windows: bool = True) -> dict | None:
 
 def dp_optimum(eco: dict, *, drivable: bool = True):
     """The DP optimum of an eco trip from its payload (``corridor_trip_payload``): ``drivable``, the
-    planner's limits and no pulse-and-glide (``planner.dp.drivable_profile``); else
+    planner's limits and no pulse-and-glide (``experiments.dp.drivable_profile``); else
     unconstrained (``optimal_profile``). Truth-queue windows at the eco trip's time first. The
     window rule counts the whole standing queue, and a car that is itself in that queue can
     leave earlier, so the rule may leave no trajectory within the eco trip's time; then the plain
@@ -176,7 +144,7 @@ def dp_optimum(eco: dict, *, drivable: bool = True):
     speed grid): the corridor trips end at speed, and one that brakes to a stop at the end
     has no kinetic energy left over and charges its battery with it, which the SOC term of
     E_eq credits at 1 / eta_sys (a 15 m/s end is ~0.4 MJ in this plant)."""
-    from ecoheat_core.planner.dp import drivable_profile, optimal_profile
+    from ecoheat_core.experiments.dp import drivable_profile, optimal_profile
 
     solve = drivable_profile if drivable else optimal_profile
     v_end = float(eco["v_mps"][-1]) if eco.get("v_mps") else 0.0
@@ -193,73 +161,6 @@ def dp_optimum(eco: dict, *, drivable: bool = True):
                 (f", trip time +{round(100 * (slack - 1))} %" if slack > 1 else "")
             return res, note
     return res, "infeasible"
-
-
-def pair_statistics(savings, *, n_boot: int = 10_000, seed: int = 0) -> dict:
-    """Mean, spread, 95 % bootstrap confidence interval (percentile, ``n_boot`` resamples of the
-    pairs, seeded), median, worst pair and the count of pairs worse than normal."""
-    s = np.asarray(savings, float)
-    rng = np.random.default_rng(seed)
-    boot = s[rng.integers(0, s.size, size=(n_boot, s.size))].mean(axis=1) if s.size > 1 else s
-    return {"mean": float(s.mean()), "std": float(s.std(ddof=1)) if s.size > 1 else 0.0,
-            "ci95": [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))],
-            "median": float(np.median(s)), "worst": float(s.min()),
-            "worse_than_normal": int(np.sum(s < 0.0)), "n": int(s.size)}
-
-
-# ------------------------------------------------- the eco-heating profile: a stop extended
-THIRD_STOP_EXTRA_S = 60.0  # how much longer the third stop is made (paper: "extended")
-STOP_SPEED_MPS = 0.1
-
-
-def find_stops(t_s, v_mps, stop_mps: float = STOP_SPEED_MPS) -> list[tuple[int, int]]:
-    """(first, last) sample index of each standstill after the car first moved."""
-    v = np.asarray(v_mps, dtype=float)
-    moving = np.nonzero(v > stop_mps)[0]
-    if len(moving) == 0:
-        return []
-    stops, i, n = [], int(moving[0]), len(v)
-    while i < n:
-        if v[i] <= stop_mps:
-            j = i
-            while j + 1 < n and v[j + 1] <= stop_mps:
-                j += 1
-            stops.append((i, j))
-            i = j + 1
-        else:
-            i += 1
-    return stops
-
-
-def extend_stop(t_s, v_mps, index: int, extra_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """The profile with ``extra_s`` of standstill inserted in the middle of stop ``index``
-    (0-based, see ``find_stops``); uniform sampling kept. Raises ValueError if there is no such
-    stop."""
-    t, v = np.asarray(t_s, dtype=float), np.asarray(v_mps, dtype=float)
-    stops = find_stops(t, v)
-    if not 0 <= index < len(stops):
-        raise ValueError(f"profile has {len(stops)} stops; stop {index + 1} cannot be extended")
-    dt = float(np.median(np.diff(t)))
-    i0, i1 = stops[index]
-    mid = (i0 + i1) // 2
-    k = int(round(extra_s / dt))
-    v2 = np.r_[v[:mid + 1], np.zeros(k), v[mid + 1:]]
-    return t[0] + dt * np.arange(len(v2)), v2
-
-
-def extend_third_stop(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S) -> tuple[np.ndarray, np.ndarray]:
-    """The paper's eco-heating profile: the third stop made ``extra_s`` longer."""
-    return extend_stop(t_s, v_mps, 2, extra_s)
-
-
-def eco_heating_profile(t_s, v_mps, extra_s: float = THIRD_STOP_EXTRA_S):
-    """Third stop extended; with fewer than 3 stops the last one (none: unchanged), and a note."""
-    n = len(find_stops(t_s, v_mps))
-    if n >= 3:
-        return extend_third_stop(t_s, v_mps, extra_s), "third stop extended"
-    if n >= 1:
-        return extend_stop(t_s, v_mps, n - 1, extra_s), f"only {n} stop(s): the last one extended"
-    return (np.asarray(t_s, float), np.asarray(v_mps, float)), "no stop: profile unchanged"
 
 
 def check_seed_range(runs: int | None, seed: int, penetration: float | None = None) -> None:

@@ -55,7 +55,7 @@ import numpy as np
 
 from ecoheat_core import energy
 from ecoheat_core.heating.constant import ConstantHeating
-from ecoheat_core.loop import TICK_S
+from ecoheat_core.rates import TICK_S
 from ecoheat_core.loop.run import profile_params, run_trip
 from ecoheat_core.profiles import (CITY_FAMILY_SIZE, FTP_BAG1_END_S, FTP_SOAK_S, Profile, standstills,
                                    city_family, profile_by_name_or_path, validate)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ecoheat_core.heating.dahp import CP_AIR_J_PER_KGK
+from ecoheat_core.energy import CP_AIR_J_PER_KGK
 from ecoheat_core.heating.models import BlowerMap
 from ecoheat_core.params import PARAMS_DIR, ParamError, load_json
 

@@ -55,7 +55,7 @@ import scipy.sparse as sp
 
 from ecoheat_core.heating.beta import BetaTable, load_beta_table
 from ecoheat_core.heating.constant import BASELINE_TSP_C, BASELINE_W_BL_PCT, baseline_command
-from ecoheat_core.heating.dahp import CP_AIR_J_PER_KGK
+from ecoheat_core.energy import CP_AIR_J_PER_KGK
 from ecoheat_core.heating.models import HvacModels, TainModel, load_hvac_models
 from ecoheat_core.types import HvacCommand, SpeedPreview, VehicleState
 

@@ -161,7 +161,7 @@ def city_family_profiles(n: int = 3) -> list:
     return [(p.t_s, p.v_mps) for p in (city_family(i) for i in range(n))]
 
 
-def calibrate_beta(profile=None, *, ambients: Sequence[float] = CALIBRATION_AMBIENTS_C,
+def calibrate_beta(profile, *, profile_source: str = "given", ambients: Sequence[float] = CALIBRATION_AMBIENTS_C,
                    models: HvacModels | None = None, beta_high: float = BETA_HIGH_DEFAULT,
                    seed: int = 0, tol_pct: float = 0.1, max_iter: int = 25,
                    progress: bool = False, save: bool = False,
@@ -175,13 +175,10 @@ def calibrate_beta(profile=None, *, ambients: Sequence[float] = CALIBRATION_AMBI
     ``beta_high`` is a design choice (how hard to pre-heat at speed), bounded by what the
     actuators can deliver (24 C / 70 % is about 1.6-1.7 x the baseline power). Raises ValueError
     if parity is not reachable with a stop value below 1 (the paper's shape then fails)."""
-    from ecoheat_core.experiments.trips import eco_trajectory_profile
     from ecoheat_core.heating.constant import ConstantHeating
     from ecoheat_core.heating.mpc import EcoHeatingMPC
 
-    src = "given"
-    if profile is None:  # the corridor eco-trajectory (stand-in: sim.default_profile), unextended
-        profile, src = eco_trajectory_profile()
+    src = profile_source
     models = models if models is not None else hvac_models_or_stopgap()
     target = e_dahe_mean_mj(profile, ambients, ConstantHeating, seed=seed)
 
@@ -239,12 +236,16 @@ def calibrate_beta(profile=None, *, ambients: Sequence[float] = CALIBRATION_AMBI
     return table
 
 
-def calibrate_all(*, progress: bool = False, save: bool = True) -> dict:
-    """What the lead's CLI runs after ``ecoheat sysid``: identify the coolant model, then
-    calibrate beta for E_DAHE parity (both saved as data when ``save``). Returns a summary."""
+def calibrate_all(profile, *, profile_source: str, progress: bool = False,
+                  save: bool = True) -> dict:
+    """What ``ecoheat sysid --calibrate`` runs after the identification: identify the coolant
+    model, then calibrate beta for E_DAHE parity on ``profile`` (the corridor eco-trajectory,
+    ``experiments.trips.eco_trajectory_profile``, unextended), both saved as data when
+    ``save``. Returns a summary."""
     models = load_hvac_models()
     cm = fit_coolant_model_from_sim(models, progress=progress, save=save)
-    table = calibrate_beta(models=models, progress=progress, save=save)
+    table = calibrate_beta(profile, profile_source=profile_source, models=models,
+                           progress=progress, save=save)
     return {"coolant_model": {"engine_on_threshold_c": cm.engine_on_threshold_c,
                               "engine_off_threshold_c": cm.engine_off_threshold_c, **cm.fit},
             "beta_table": {"v_mph": list(table.v_mph), "beta": list(table.beta),

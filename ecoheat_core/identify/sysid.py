@@ -17,7 +17,7 @@ import numpy as np
 
 from ecoheat_core.heating.models import BlowerMap, HvacModels, TainModel
 from ecoheat_core.profiles import default_profile
-from ecoheat_core.loop import TICK_S as PLANT_DT_S
+from ecoheat_core.rates import TICK_S as PLANT_DT_S
 from ecoheat_core.profiles import ProfileTarget
 from ecoheat_core.types import HvacCommand
 from ecoheat_core.vehicle.driver import DriverModel

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ecoheat_core.loop import TICK_HZ, TICK_S
+from ecoheat_core.rates import TICK_HZ, TICK_S
 from ecoheat_core.loop.contracts import GroundTruth, Sink, Source
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.scenarios import Scenario, load_scenario

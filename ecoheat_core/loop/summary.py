@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 
 from ecoheat_core import energy
-from ecoheat_core.heating.dahp import p_dahp_w
+from ecoheat_core.energy import p_dahp_w
 from ecoheat_core.types import TickInput, TickOutput
 from ecoheat_core.units import mps_to_mph
 

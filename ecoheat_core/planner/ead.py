@@ -35,7 +35,7 @@ from typing import Sequence
 
 from ecoheat_core.params import bounded
 from ecoheat_core.planner.windows import green_windows
-from ecoheat_core.traffic.queue import QueueParams, ShockwaveQueueEstimator
+from ecoheat_core.planner.queue import QueueParams, ShockwaveQueueEstimator
 from ecoheat_core.types import (GreenWindow, IntersectionPlan, QueueEstimate, SignalPlan, Spat,
                                 SpeedPreview, V2IFrame)
 
@@ -466,7 +466,7 @@ class EadPlanner:
         ``glide``: the last plan was slowing down to pass this line in the window ending at
         ``glide[1]``, at ``glide[2]``. The arrival is then no earlier than that: an estimate
         that opens the window sooner does not turn the glide into a speed-up before the line
-        (the drivable benchmark's rule, ``planner.dp``: no speed-up after a slow-down before
+        (the drivable benchmark's rule, ``experiments.dp``: no speed-up after a slow-down before
         a stop line; the queue behind a green that opened sooner by the estimate is still
         there for the car to meet)."""
         p = self.p

@@ -47,31 +47,13 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ecoheat_core.sweep.trips import LOOP_TRIPS, LoopTrips
+
 AXES = ("seed", "ambient_c", "heating", "driving", "penetration", "cold_start", "soak_min",
         "profile", "trip_seed", "extend_stop_s")
 # axes a task's key leaves out while they hold their default (the keys of grids written before
 # them stay valid)
 KEY_OPTIONAL = ("trip_seed", "extend_stop_s")
-TRIPS = ("corridor", "eco-trajectory", "profile", "file")
-DP_DRIVING = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima (drivable, not)
-# a corridor trip's speed trace driven again as a fixed profile by the advice-following person:
-# the paper's test protocol (a recorded trajectory on the tablet), the trip it follows first
-FOLLOWED_DRIVING = {"eco_followed": "eco", "normal_followed": "normal"}
-# the baseline's sensitivity rows: corridor trips of another human brain
-# (``RunParams.human_model``), each with the arm whose brain it drives
-VARIANT_DRIVING = {"normal_wiedemann": ("normal", {"human_model": "wiedemann"}),
-                   "normal_w99": ("normal", {"human_model": "w99"}),
-                   "normal_krauss": ("normal", {"human_model": "krauss"}),
-                   "normal_idm": ("normal", {"human_model": "idm"})}
-# the A/A check: each arm's brain, recorded, driven in the other arm (needs the recorded arm's
-# trip first, as the followed trajectories do): name -> (the recorded arm, the arm driven)
-AA_DRIVING = {"aa_eco_in_normal": ("eco", "normal"), "aa_normal_in_eco": ("normal", "eco")}
-AA_REPLAYED_DRIVING = {k: v[0] for k, v in AA_DRIVING.items()}
-DEPENDENT_DRIVING = {**FOLLOWED_DRIVING, **AA_REPLAYED_DRIVING}
-DERIVED_DRIVING = (*DP_DRIVING, *DEPENDENT_DRIVING, *VARIANT_DRIVING)  # corridor drivings that
-# are not an arm's own trip
-EXPERIMENTS = ("eco-driving", "combined", "eco-heating")  # grids that name one (their modules:
-# commands/experiment.py's table, each with an ``EXPERIMENT`` spec)
 DEFAULTS = {"seed": 0, "ambient_c": -5.0, "heating": "constant", "driving": "eco",
             "penetration": 0.3, "cold_start": False, "soak_min": None, "profile": None,
             "trip_seed": None, "extend_stop_s": None}
@@ -110,6 +92,7 @@ class Grid:
     experiment: str | None = None
     depends_on: dict = field(default_factory=dict)
     beta: dict | None = None  # {"v_mph": [...], "beta": [...], "calibration": {...}}
+    trips: LoopTrips = LOOP_TRIPS  # what its trips are (``sweep.trips``): parsed and run with it
 
     def settings(self) -> list[dict]:
         """Every combination of the axes' values (a ``cases`` value sets several axes)."""
@@ -124,12 +107,9 @@ class Grid:
 
     def tasks(self) -> list[Task]:
         """Every task, dependencies first (a dependency may be added although no axis value
-        asks for it: the eco trip of an ``optimal`` or ``eco-trajectory`` task). The DP optima
-        (``driving = "optimal"``, ``"optimal_unconstrained"``) need the eco trip of the same
-        settings; an eco-trajectory trip the eco corridor trip of its ``trip_seed`` (else its
-        seed; warm, constant heating at -5 C: the trajectory, then driven at the task's
-        settings). With ``depends_on``, every other task needs the one of those settings
-        instead, which brings its own dependency (and passes its payload on)."""
+        asks for it: the trip catalog's ``dependency``, e.g. the eco trip of a DP optimum).
+        With ``depends_on``, every other task needs the one of those settings instead, which
+        brings its own dependency (and passes its payload on)."""
         out: dict[str, Task] = {}
         for s in self.settings():
             t = self._task(s, s.pop("trip", self.trip), out)
@@ -149,24 +129,13 @@ class Grid:
     def _task(self, s: dict, trip: str, out: dict) -> Task:
         dep = None
         if self.depends_on and any(s.get(a, DEFAULTS[a]) != v for a, v in self.depends_on.items()):
-            if s.get("driving") in DERIVED_DRIVING:
+            if self.trips.derived(s.get("driving")):
                 raise GridError(f"{self.name}: a task has one dependency: depends_on cannot be "
                                 "combined with the DP optima or the followed trajectories")
             d = self._task({**s, **self.depends_on}, trip, out)
-        elif trip == "eco-trajectory":
-            ts = s.get("trip_seed")
-            d = make_task({"seed": s.get("seed", DEFAULTS["seed"]) if ts is None else ts,
-                           "penetration": s.get("penetration", DEFAULTS["penetration"]),
-                           "driving": "eco", "heating": "constant",
-                           "ambient_c": DEFAULTS["ambient_c"]}, "corridor",
-                          experiment=self.experiment)
-        elif s.get("driving") in DP_DRIVING:
-            d = make_task({**s, "driving": "eco"}, "corridor", experiment=self.experiment)
-        elif s.get("driving") in DEPENDENT_DRIVING:
-            d = make_task({**s, "driving": DEPENDENT_DRIVING[s["driving"]]}, "corridor",
-                          experiment=self.experiment)
         else:
-            d = None
+            need = self.trips.dependency(s, trip, DEFAULTS)
+            d = None if need is None else make_task(need[0], need[1], experiment=self.experiment)
         if d is not None:
             out.setdefault(d.key, d)
             dep = d.key
@@ -179,7 +148,7 @@ class Grid:
         new = dict(self.axes)
         for name, vals in axes.items():
             if name == "cases":
-                new[name] = _check_cases(list(vals), self.name, self.path)
+                new[name] = _check_cases(list(vals), self.name, self.path, self.trips)
                 for a in {a for c in new[name] for a in c}:
                     new.pop(a, None)  # the cases set it
                 continue
@@ -188,7 +157,7 @@ class Grid:
             vals = list(vals) if isinstance(vals, (list, tuple, range)) else [vals]
             if not vals:
                 raise GridError(f"{self.name}: axis {name!r} is empty")
-            new[name] = [_check_value(name, v, self.name) for v in vals]
+            new[name] = [_check_value(name, v, self.name, self.trips) for v in vals]
         return dataclasses.replace(self, axes=new)
 
     def single(self, axis: str):
@@ -226,9 +195,8 @@ def _line_of(text: str, needle: str) -> int:
     return 0
 
 
-def _check_value(axis: str, v, where: str):
+def _check_value(axis: str, v, where: str, trips: LoopTrips = LOOP_TRIPS):
     from ecoheat_core.heating.registry import HEATING_MODES
-    from ecoheat_core.loop.scenarios import DRIVING_MODES
 
     def bad(msg):
         raise GridError(f"{where}: {axis} = {v!r}: {msg}")
@@ -245,8 +213,8 @@ def _check_value(axis: str, v, where: str):
         if v not in HEATING_MODES:
             bad(f"unknown heating mode (known: {', '.join(HEATING_MODES)})")
     elif axis == "driving":
-        if v not in (*DRIVING_MODES, *DERIVED_DRIVING):
-            bad(f"unknown driving mode (known: {', '.join((*DRIVING_MODES, *DERIVED_DRIVING))})")
+        if v not in trips.drivings:
+            bad(f"unknown driving mode (known: {', '.join(trips.drivings)})")
     elif axis == "penetration":
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= 1.0:
             bad("outside (0, 1]")
@@ -283,7 +251,9 @@ def _profile_problem(v) -> str | None:
             "and no such file")
 
 
-def parse_grid(text: str, *, path: Path | None = None) -> Grid:
+def parse_grid(text: str, *, path: Path | None = None, trips: LoopTrips = LOOP_TRIPS) -> Grid:
+    """The grid of a TOML text, its values checked (``GridError`` naming the line); ``trips``:
+    what its trips may be (the loop's own, or ``experiments.tasks.TRIPS``)."""
     where0 = str(path) if path else "grid"
     try:
         doc = tomllib.loads(text)
@@ -297,7 +267,8 @@ def parse_grid(text: str, *, path: Path | None = None) -> Grid:
     for k in sw:
         if k not in known_sw:
             raise GridError(f"{where0}:{_line_of(text, k)}: unknown key {k!r} in [sweep]")
-    trip = _check_trip(sw.get("trip", "corridor"), f"{where0}:{_line_of(text, 'trip')}", path)
+    trip = _check_trip(sw.get("trip", "corridor"), f"{where0}:{_line_of(text, 'trip')}", path,
+                       trips)
     kind = trip.split(":", 1)[0]
     axes_doc = doc.get("axes")
     if not isinstance(axes_doc, dict) or not axes_doc:
@@ -306,7 +277,7 @@ def parse_grid(text: str, *, path: Path | None = None) -> Grid:
     for name, vals in axes_doc.items():
         where = f"{where0}:{_line_of(text, name)}"
         if name == "cases":
-            axes[name] = _check_cases(vals, where, path)
+            axes[name] = _check_cases(vals, where, path, trips)
             continue
         if name not in AXES:
             raise GridError(f"{where}: unknown axis {name!r} (known: {', '.join(AXES)})")
@@ -316,7 +287,7 @@ def parse_grid(text: str, *, path: Path | None = None) -> Grid:
             vals = [vals]
         if not vals:
             raise GridError(f"{where}: axis {name!r} is empty")
-        checked = [_check_value(name, v, where) for v in vals]
+        checked = [_check_value(name, v, where, trips) for v in vals]
         if len(set(map(repr, checked))) != len(checked):
             raise GridError(f"{where}: axis {name!r} repeats a value")
         axes[name] = checked
@@ -330,31 +301,32 @@ def parse_grid(text: str, *, path: Path | None = None) -> Grid:
     for k, v in baseline.items():
         if k not in AXES:
             raise GridError(f"{where0}:{_line_of(text, 'baseline')}: baseline axis {k!r} unknown")
-        _check_value(k, v, f"{where0}:{_line_of(text, 'baseline')}")
+        _check_value(k, v, f"{where0}:{_line_of(text, 'baseline')}", trips)
     depends_on = sw.get("depends_on") or {}
     for k, v in depends_on.items():
         where = f"{where0}:{_line_of(text, 'depends_on')}"
         if k not in AXES:
             raise GridError(f"{where}: depends_on axis {k!r} unknown")
-        _check_value(k, v, where)
+        _check_value(k, v, where, trips)
     beta = sw.get("beta")
     if beta is not None:
         _check_beta(beta, f"{where0}:{_line_of(text, 'beta')}")
     experiment = sw.get("experiment")
-    if experiment is not None and experiment not in EXPERIMENTS:
+    if experiment is not None and experiment not in trips.experiments:
         raise GridError(f"{where0}:{_line_of(text, 'experiment')}: experiment {experiment!r}: "
-                        f"one of {', '.join(EXPERIMENTS)}")
+                        f"one of {', '.join(trips.experiments) or "none (the loop's own trips)"}")
     metrics = _check_metrics(sw.get("metrics", []), f"{where0}:{_line_of(text, 'metrics')}")
     return Grid(name=str(sw.get("name") or (path.stem if path else "sweep")), trip=trip,
                 axes=axes, baseline=dict(baseline), path=path, metrics=metrics,
-                experiment=experiment, depends_on=dict(depends_on), beta=beta)
+                experiment=experiment, depends_on=dict(depends_on), beta=beta, trips=trips)
 
 
-def _check_trip(trip, where: str, path: Path | None = None) -> str:
+def _check_trip(trip, where: str, path: Path | None = None,
+                trips: LoopTrips = LOOP_TRIPS) -> str:
     kind = trip.split(":", 1)[0] if isinstance(trip, str) else None
-    if kind not in TRIPS or (kind in ("profile", "file") and ":" not in trip):
-        raise GridError(f"{where}: trip {trip!r}: one of corridor, eco-trajectory, profile:NAME, "
-                        "file:PATH.csv")
+    if kind not in trips.kinds or (kind in ("profile", "file") and ":" not in trip):
+        names = [{"profile": "profile:NAME", "file": "file:PATH.csv"}.get(k, k) for k in trips.kinds]
+        raise GridError(f"{where}: trip {trip!r}: one of {', '.join(names)}")
     arg = trip.split(":", 1)[1] if ":" in trip else ""
     if kind == "file":
         p = Path(arg)
@@ -421,7 +393,8 @@ def _check_beta(beta, where: str) -> None:
         raise GridError(f"{where}: beta: {exc}") from None
 
 
-def _check_cases(vals, where: str, path: Path | None = None) -> list[dict]:
+def _check_cases(vals, where: str, path: Path | None = None,
+                 trips: LoopTrips = LOOP_TRIPS) -> list[dict]:
     if not isinstance(vals, list) or not vals or not all(isinstance(c, dict) and c for c in vals):
         raise GridError(f"{where}: cases is a non-empty list of tables, e.g. "
                         '[{ driving = "eco", heating = "eco" }]')
@@ -431,19 +404,20 @@ def _check_cases(vals, where: str, path: Path | None = None) -> list[dict]:
             if k not in AXES and k != "trip":
                 raise GridError(f"{where}: cases: unknown axis {k!r} (known: {', '.join(AXES)}; "
                                 "and trip)")
-        out.append({k: _check_trip(v, where, path) if k == "trip" else _check_value(k, v, where)
-                    for k, v in sorted(c.items())})
+        out.append({k: _check_trip(v, where, path, trips) if k == "trip"
+                    else _check_value(k, v, where, trips) for k, v in sorted(c.items())})
     if len({json.dumps(c, sort_keys=True) for c in out}) != len(out):
         raise GridError(f"{where}: cases repeats a case")
     return out
 
 
-def load_grid(path: str | Path) -> Grid:
+def load_grid(path: str | Path, trips: LoopTrips = LOOP_TRIPS) -> Grid:
+    """A grid file, or a named grid of ``sweep/grids/`` (see ``parse_grid``)."""
     path = Path(path)
     if path.is_file():
-        return parse_grid(path.read_text(), path=path)
+        return parse_grid(path.read_text(), path=path, trips=trips)
     named = Path(__file__).resolve().parent / "grids" / f"{path}.toml"
     if not path.suffix and named.is_file():
-        return parse_grid(named.read_text(), path=named)
+        return parse_grid(named.read_text(), path=named, trips=trips)
     raise GridError(f"{path}: no such grid file (named grids: "
                     f"{', '.join(sorted(p.stem for p in named.parent.glob('*.toml')))})")

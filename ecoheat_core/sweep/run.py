@@ -31,6 +31,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from ecoheat_core.stats import pair_statistics
 from ecoheat_core.sweep.grid import AXES, Grid, Task
 from ecoheat_core.sweep.tasks import load_payload, run_task, save_payload
 
@@ -107,10 +108,11 @@ class _Job:
     out: Path
     keep_logs: bool
     experiment: object = None  # the grid's experiment spec (picklable: a module-level object)
+    trips: object = None  # the grid's trip catalog (``sweep.trips``; likewise)
 
     def __call__(self, task: Task, payload: dict | None) -> dict:
         return run_task(task, payload, out_dir=str(self.out), keep_logs=self.keep_logs,
-                        experiment=self.experiment)
+                        experiment=self.experiment, trips=self.trips)
 
 
 def _run_local(tasks: list[Task], job: _Job, workers: int, on_done) -> None:
@@ -343,7 +345,7 @@ def run_sweep(grid: Grid, out: str | Path, *, executor: str = "local", scheduler
                 bar.update(1)
 
         if todo:
-            job = _Job(out=out, keep_logs=keep_logs, experiment=experiment)
+            job = _Job(out=out, keep_logs=keep_logs, experiment=experiment, trips=grid.trips)
             if client is None:
                 _run_local(todo, job, workers, on_done)
             else:
@@ -363,7 +365,7 @@ def run_sweep(grid: Grid, out: str | Path, *, executor: str = "local", scheduler
                                                  default=str) + "\n")
     (out / "summary.md").write_text(summary_table(summary) + "\n")
     if figures:
-        write_figures(summary, out)
+        grid.trips.write_figures(summary, out)
     result = None
     if experiment is not None:
         keys = {t.key for t in all_tasks}  # the grid's own rows (OUT may hold others' too)
@@ -430,8 +432,6 @@ def summarize(grid: Grid, rows: list[dict]) -> dict:
     and 95 % bootstrap CIs over the seeds, per combination of the other axes. A grid's
     ``metrics`` add ``metric_groups``: each metric's mean and 95 % CI over the seeds per trip and
     combination of the other axes (``_metric_groups``)."""
-    from ecoheat_core.experiments.trips import pair_statistics
-
     ok = [r for r in rows if r["status"] == "ok" and r.get("e_eq_mj") is not None]
     base = grid.baseline or _default_baseline(grid)
     out = {"name": grid.name, "baseline": base, "tasks": len(rows),
@@ -474,8 +474,6 @@ def _metric_groups(metrics: tuple, ok: list[dict]) -> list[dict]:
     """Per trip and combination of the axes but the seed: the rows' count and each metric's
     mean and 95 % bootstrap CI over the seeds (``METRIC_mean``, ``METRIC_ci95``; ``None`` where
     no row has a finite value)."""
-    from ecoheat_core.experiments.trips import pair_statistics
-
     by: dict = {}
     for r in ok:
         by.setdefault(tuple((a, r.get(a)) for a in GROUP_AXES), []).append(r)
@@ -545,17 +543,6 @@ def _savings_table(summary: dict) -> list[str]:
     if summary.get("failed"):
         lines += ["", f"{len(summary['failed'])} task(s) failed (results.parquet: status, error)"]
     return lines
-
-
-def write_figures(summary: dict, out: Path) -> list[Path]:
-    """Saving vs penetration and vs ambient with 95 % CIs, one line per other setting, each as
-    a 300 dpi PNG and an SVG (``experiments.figures``: the experiments' one style)."""
-    from ecoheat_core.experiments import figures
-
-    paths = []
-    for axis, label in (("penetration", "connected penetration"), ("ambient_c", "ambient, C")):
-        paths += figures.sweep_saving_vs(summary, axis, label, out)
-    return paths
 
 
 # ---------------------------------------------------------------- benchmark

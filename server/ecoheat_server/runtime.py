@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from ecoheat_core.loop import TICK_HZ
+from ecoheat_core.rates import TICK_HZ
 from ecoheat_core.loop.params import RunParams, SourceUnavailable, params_from_header  # noqa: F401
 from ecoheat_core.loop.run import (ReplayResult, TickLoop, make_sim_source,  # noqa: F401
                                    make_stack, replay_ticklog)

@@ -128,7 +128,7 @@ def format_summary(s: dict) -> str:
 
 
 def run(args) -> int:
-    from ecoheat_core.loop import TICK_HZ
+    from ecoheat_core.rates import TICK_HZ
     from ecoheat_core.loop.params import SourceUnavailable
     from ecoheat_core.loop.run import TripFailed, run_trip
     from ecoheat_core.params import ParamError

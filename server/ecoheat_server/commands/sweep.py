@@ -55,7 +55,7 @@ def run(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise CliError("--workers must be >= 1")
     try:
-        grid = load_grid(args.grid)
+        grid = load_grid(args.grid, TRIPS)
     except GridError as exc:
         raise CliError(str(exc)) from None
     spec = experiment_spec(grid.experiment) if grid.experiment else None

@@ -48,11 +48,13 @@ def run(args) -> int:
         if bar is not None:
             bar.update(1)
         if args.calibrate:
+            from ecoheat_core.experiments.trips import eco_trajectory_profile
             from ecoheat_core.identify.calibrate import calibrate_all
 
             if bar is not None:
                 bar.set_description("sysid: coolant model, beta (minutes)")
-            cal = calibrate_all(progress=progress, save=True)
+            profile, source = eco_trajectory_profile()
+            cal = calibrate_all(profile, profile_source=source, progress=progress, save=True)
             if bar is not None:
                 bar.update(1)
     t = models.tain

@@ -23,6 +23,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from ecoheat_core.stats import mean_ci
+
 DPI = 300
 FORMATS = ("png", "svg")
 MPS_TO_MPH = 2.23694
@@ -108,22 +110,6 @@ def plural(n: int, singular: str, plural_form: str | None = None) -> str:
 
 
 # ---------------------------------------------------------------------- confidence intervals
-def mean_ci(values, *, n_boot: int = 10_000, seed: int = 0) -> dict:
-    """Mean and 95 % percentile-bootstrap CI of the mean (``n_boot`` resamples, seeded: the
-    method of ``eco_driving.pair_statistics``); non-finite values are dropped. ``n`` = 0 gives
-    NaN."""
-    s = np.asarray([v for v in values if v is not None and math.isfinite(v)], float)
-    if not s.size:
-        return {"mean": math.nan, "ci95": (math.nan, math.nan), "n": 0}
-    if s.size == 1:
-        return {"mean": float(s[0]), "ci95": (float(s[0]), float(s[0])), "n": 1}
-    rng = np.random.default_rng(seed)
-    boot = s[rng.integers(0, s.size, size=(n_boot, s.size))].mean(axis=1)
-    return {"mean": float(s.mean()),
-            "ci95": (float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))),
-            "n": int(s.size)}
-
-
 def has_spread(n: int, lo: float, hi: float) -> bool:
     """An interval worth drawing: more than one sample and a width above rounding."""
     return n > 1 and math.isfinite(lo) and math.isfinite(hi) and hi - lo > 1e-9 * max(1.0, abs(hi))
