@@ -90,10 +90,10 @@ def coolant_forecast_error(vp) -> tuple[float, float]:
     from ecoheat_core.heating.coolant_model import _prepare
     from ecoheat_core.identify.calibrate import vehicle_log
     from ecoheat_core.loop.run import simulate_profile
-    from ecoheat_core.profiles import default_profile_arrays
+    from ecoheat_core.profiles import default_profile_arrays, extend_third_stop
 
     models, _, cm, _ = eh.resolve_models()
-    t, v = eh.extend_third_stop(*default_profile_arrays())
+    t, v = extend_third_stop(*default_profile_arrays())
     errs = []
     for amb in (-8.0, 3.0):
         res = simulate_profile(t, v, ambient_c=amb, heating="constant", seed=3, params=vp)

@@ -24,7 +24,7 @@ import argparse
 import numpy as np
 
 from ecoheat_core.experiments.eco_heating import trip_metrics
-from ecoheat_core.experiments.trips import find_stops
+from ecoheat_core.profiles import find_stops
 from ecoheat_core.heating.comfort import parity
 from ecoheat_core.loop.run import simulate_profile
 from ecoheat_core.profiles import city_family

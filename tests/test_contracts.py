@@ -15,7 +15,6 @@ from ecoheat_core.rates import TICK_S
 from ecoheat_core.loop.contracts import GroundTruth, Sink, Source
 from ecoheat_core.loop.params import RunParams
 from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
-from ecoheat_core.loop.scenarios import load_scenario
 from ecoheat_core.loop.sources import ReplaySource
 from ecoheat_core.loop.ticklog import read_ticklog
 from ecoheat_core.types import TickInput

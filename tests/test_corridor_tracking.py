@@ -6,7 +6,7 @@ and track like a person."""
 import numpy as np
 import pytest
 
-from ecoheat_core.experiments.trips import corridor_params, run_keyed
+from ecoheat_core.sweep.trips import corridor_params, run_keyed
 from ecoheat_core.loop import corridor as cs
 
 pytestmark = pytest.mark.slow  # SUMO runs

@@ -7,6 +7,7 @@ from ecoheat_core.experiments import eco_heating as eh
 from ecoheat_core.identify.calibrate import calibrate_beta, e_dahe_mean_mj, vehicle_log
 from ecoheat_core.heating.coolant_model import _prepare
 from ecoheat_core.heating.mpc import EcoHeatingMPC
+from ecoheat_core import profiles
 from ecoheat_core.loop.run import simulate_profile
 from ecoheat_core.profiles import default_profile_arrays as default_profile
 
@@ -14,21 +15,21 @@ from ecoheat_core.profiles import default_profile_arrays as default_profile
 @pytest.fixture(scope="module")
 def setup():
     models, beta, cm, notes = eh.resolve_models()
-    prof = eh.extend_third_stop(*default_profile())
+    prof = profiles.extend_third_stop(*default_profile())
     return models, beta, cm, prof
 
 
 def test_extend_third_stop():
     t, v = default_profile()
-    t2, v2 = eh.extend_third_stop(t, v, extra_s=60.0)
-    s1, s2 = eh.find_stops(t, v), eh.find_stops(t2, v2)
+    t2, v2 = profiles.extend_third_stop(t, v, extra_s=60.0)
+    s1, s2 = profiles.find_stops(t, v), profiles.find_stops(t2, v2)
     assert len(s1) == len(s2) >= 3
     dur = lambda s: s[1] - s[0]  # noqa: E731
     assert dur(s2[2]) - dur(s1[2]) == 60
     assert [dur(a) for i, a in enumerate(s1) if i != 2] == [dur(a) for i, a in enumerate(s2) if i != 2]
     assert t2[-1] - t[-1] == pytest.approx(60.0)
     with pytest.raises(ValueError):
-        eh.extend_third_stop(np.arange(10.0), np.r_[0, 5, 5, 0, 0, 5, 5, 0, 0, 0])
+        profiles.extend_third_stop(np.arange(10.0), np.r_[0, 5, 5, 0, 0, 5, 5, 0, 0, 0])
 
 
 def test_coolant_forecast_error_vs_plant(setup):

@@ -137,7 +137,7 @@ def test_the_packaged_rate_is_the_plants_own():
 def test_an_unknown_human_model_or_a_malformed_recorded_brain_is_refused_by_name():
     import dataclasses
 
-    from ecoheat_core.experiments.trips import corridor_params
+    from ecoheat_core.sweep.trips import corridor_params
     from ecoheat_core.loop.corridor import decode_brain
     from ecoheat_core.loop.params import SourceUnavailable
     from ecoheat_core.loop.run import make_sim_source

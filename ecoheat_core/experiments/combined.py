@@ -108,6 +108,7 @@ def grid(*, runs: int | None = None, seed: int = 0, ambient_c: float | None = No
     driven instead of the corridor (tests)."""
     import dataclasses
 
+    from ecoheat_core.experiments.tasks import TRIPS
     from ecoheat_core.sweep.grid import load_grid
 
     from ecoheat_core.experiments.trips import check_seed_range

@@ -29,9 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from ecoheat_core.experiments import rde
-from ecoheat_core.experiments.trips import (DP_BIN_S, DP_DS_M, DP_DV_MPS,  # noqa: F401
-                                            corridor_params, dp_optimum, end_state_credit,
-                                            trace_1hz, trip_windows)
+from ecoheat_core.experiments.trips import end_state_credit, trace_1hz
+from ecoheat_core.sweep.trips import corridor_params
 from ecoheat_core.loop.corridor import count_stops, trip_intersections
 from ecoheat_core.experiments.dp import drivability
 from ecoheat_core.stats import pair_statistics
@@ -144,6 +143,7 @@ def grid(*, runs: int | None = None, seed: int = 0, penetration: float | None = 
     """The experiment's grid with the CLI's flags as axis overrides: ``runs`` seeds from
     ``seed`` (default: the grid's count), ``penetration``, the start, and (Python callers)
     the ambient and the heating mode."""
+    from ecoheat_core.experiments.tasks import TRIPS
     from ecoheat_core.sweep.grid import load_grid
 
     g = load_grid(GRID, TRIPS)

@@ -35,9 +35,7 @@ from typing import Sequence
 import numpy as np
 
 # the eco-heating profile (a stop extended) is a trip definition the sweep's tasks share
-from ecoheat_core.experiments.trips import (STOP_SPEED_MPS, THIRD_STOP_EXTRA_S,  # noqa: F401
-                                            eco_heating_profile, extend_stop, extend_third_stop,
-                                            find_stops)
+from ecoheat_core.profiles import THIRD_STOP_EXTRA_S, eco_heating_profile
 from ecoheat_core.heating.beta import BetaTable, load_beta_table
 from ecoheat_core.heating.coolant_model import CoolantModel, load_coolant_model
 from ecoheat_core.heating.registry import HEATING_MODES
@@ -177,7 +175,7 @@ def _tv(p):
 def _trip(spec: TripSpec, ambient_c: float, mode: str, *, beta=None, seed: int = 0,
           out_dir=None):
     """One trip through the loop (its tick log under ``out_dir/ticks``), with the plant trace."""
-    from ecoheat_core.experiments.trips import run_keyed
+    from ecoheat_core.sweep.trips import run_keyed
     from ecoheat_core.loop.run import profile_params
 
     params = profile_params(spec.t_s, spec.v_mps, ambient_c=ambient_c, heating=mode, seed=seed,
@@ -344,6 +342,7 @@ def grid(*, profile=None, ambients: Sequence[float] | None = None, beta=None, se
     ``beta`` (a ``BetaTable``) carried in its trips' parameters."""
     import dataclasses as dc
 
+    from ecoheat_core.experiments.tasks import TRIPS
     from ecoheat_core.sweep.grid import load_grid
 
     if seed < 0:

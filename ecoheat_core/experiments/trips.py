@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 
 from ecoheat_core.loop.params import RunParams
-from ecoheat_core.loop.run import TripRun, profile_params, run_trip  # noqa: F401
+from ecoheat_core.sweep.trips import corridor_params, run_keyed
 
 def trace_1hz(trace: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The plant's trace at 1 s from its start: (t_s, v_mps, x_m), x from the trip start."""

@@ -239,7 +239,7 @@ def _log(log_dir, name: str):
         return None
     from pathlib import Path
 
-    from ecoheat_core.experiments.trips import TICK_LOG_SUFFIX
+    from ecoheat_core.sweep.trips import TICK_LOG_SUFFIX
 
     Path(log_dir).mkdir(parents=True, exist_ok=True)
     return Path(log_dir) / f"{name}{TICK_LOG_SUFFIX}"

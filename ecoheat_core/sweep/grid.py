@@ -314,7 +314,7 @@ def parse_grid(text: str, *, path: Path | None = None, trips: LoopTrips = LOOP_T
     experiment = sw.get("experiment")
     if experiment is not None and experiment not in trips.experiments:
         raise GridError(f"{where0}:{_line_of(text, 'experiment')}: experiment {experiment!r}: "
-                        f"one of {', '.join(trips.experiments) or "none (the loop's own trips)"}")
+                        f"one of {', '.join(trips.experiments) or 'none: the loop trips only'}")
     metrics = _check_metrics(sw.get("metrics", []), f"{where0}:{_line_of(text, 'metrics')}")
     return Grid(name=str(sw.get("name") or (path.stem if path else "sweep")), trip=trip,
                 axes=axes, baseline=dict(baseline), path=path, metrics=metrics,

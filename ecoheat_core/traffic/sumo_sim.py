@@ -15,11 +15,10 @@ import math
 import os
 from dataclasses import dataclass, field
 
-import numpy as np
 
 from ecoheat_core.traffic.corridor import (Corridor, NetworkFiles, build_network, main_edge_eb,
                                            write_routes)
-from ecoheat_core.types import Bsm, DetectorEvent, SignalPlan, Spat, V2IFrame
+from ecoheat_core.types import Bsm, DetectorEvent, Spat, V2IFrame
 
 # Ground-truth queue: the rear of the farthest car slower than 5 km/h in a chain of cars less
 # than 25 m apart from the stop line back (common queue-measurement thresholds).

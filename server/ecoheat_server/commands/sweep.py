@@ -47,6 +47,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from ecoheat_core.experiments.tasks import TRIPS
     from ecoheat_core.sweep.grid import GridError, load_grid
     from ecoheat_core.sweep.run import EXECUTORS, SweepError, run_sweep
 
