@@ -18,6 +18,7 @@ barely depends on the rate; a trip from another start SOC depends on it exactly 
 from __future__ import annotations
 
 import functools
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -123,8 +124,6 @@ def parse_battery_rates(data, source: str) -> dict[str, BatteryRate]:
 
 @functools.lru_cache(maxsize=4)
 def load_battery_rates(path: str | Path = BATTERY_RATE_FILE) -> dict[str, BatteryRate]:
-    import json
-
     path = Path(path)
     try:
         data = json.loads(path.read_text())

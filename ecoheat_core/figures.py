@@ -47,9 +47,11 @@ CI_NOTE = "error bars: 95 % bootstrap CI of the mean (none for one sample or no 
 # ---------------------------------------------------------------------- the style
 def pyplot():
     """matplotlib's pyplot on the non-interactive Agg backend (no display needed)."""
+    # lazy: matplotlib (heavy: only when a figure is drawn)
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: matplotlib (heavy: only when a figure is drawn)
     import matplotlib.pyplot as plt
 
     return plt
@@ -207,6 +209,7 @@ def draw_signal_phases(ax, signals: Iterable[dict], t0: float, t1: float, *,
 
 def phase_handles() -> list:
     """Legend entries for the phase bars."""
+    # lazy: matplotlib (heavy: only when a figure is drawn)
     from matplotlib.lines import Line2D
 
     return [Line2D([], [], color=c, lw=PHASE_LW, label=f"signal phase: {s}")

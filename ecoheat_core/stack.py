@@ -21,9 +21,16 @@ from collections.abc import Callable, Sequence
 from typing import Protocol
 
 from ecoheat_core.heating.constant import baseline_command
-from ecoheat_core.types import HvacCommand, SpeedPreview, TickInput, TickOutput, VehicleState
-
+from ecoheat_core.profiles import ProfileTarget, preview_from_profile
 from ecoheat_core.rates import PLAN_PERIOD_S  # planner and MPC rate: the paper's dt
+from ecoheat_core.types import (
+    HvacCommand,
+    SpeedPreview,
+    TickInput,
+    TickOutput,
+    VehicleState,
+)
+
 PREVIEW_HORIZON_S = 40.0  # > 30 s so that, between two plans, >= 30 s remain ahead of "now"
 # A recorded profile is known to its end: its preview reaches as far as the EAD planner's does
 # (EadParams.horizon_s), so the heating MPC sees how long a stop beyond its own horizon lasts
@@ -72,8 +79,6 @@ class ProfilePreview:
         return float(self.t_s[-1])
 
     def preview(self, inp: TickInput) -> SpeedPreview:
-        from ecoheat_core.profiles import ProfileTarget, preview_from_profile
-
         if self._target is None:
             self._target = ProfileTarget(self.t_s, self.v_mps)
         return preview_from_profile(self.t_s, self.v_mps, inp.t_s, horizon_s=self.horizon_s,

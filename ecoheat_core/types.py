@@ -6,6 +6,7 @@ receives ``valid=False`` falls back to its safe behaviour (baseline heating, con
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
@@ -76,8 +77,6 @@ class SignalPlan:
 
     def cycle_index(self, t_s: float) -> int:
         """Index n of the cycle whose red started most recently at or before ``t_s``."""
-        import math
-
         return math.floor((t_s - self.offset_s + self.red_s) / self.cycle_s)
 
     def cycle_times(self, n: int) -> tuple[float, float, float]:

@@ -13,6 +13,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from ecoheat_core.experiments.tasks import TRIPS
 from ecoheat_core.sweep.grid import GridError, parse_grid
 from ecoheat_core.sweep.run import done_keys, read_rows, run_sweep
 from tests.conftest import ROOT
@@ -82,8 +83,10 @@ def test_good_ranges_trip_sources_and_metrics_parse(tmp_path):
 
 
 def test_dependencies_come_first_and_the_eco_trip_is_added():
-    g = parse_grid('[sweep]\ntrip = "eco-trajectory"\n[axes]\nseed = [0, 1]\n'
-                   'heating = ["constant", "eco"]\n')
+    text = '[sweep]\ntrip = "eco-trajectory"\n[axes]\nseed = [0, 1]\nheating = ["constant", "eco"]\n'
+    with pytest.raises(GridError, match="trip 'eco-trajectory': one of corridor, profile"):
+        parse_grid(text)  # the loop's own trips know no eco-trajectory: the experiments declare it
+    g = parse_grid(text, trips=TRIPS)
     tasks = g.tasks()
     deps = [t for t in tasks if t.depends_on is None]
     assert len(tasks) == 6 and len(deps) == 2  # one eco corridor trip per seed

@@ -4,6 +4,7 @@ whether run by ``ecoheat experiment`` or ``ecoheat sweep``.
 
 Fast tests use short profile trips (the machinery is under test); the corridor ones are slow."""
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -13,7 +14,13 @@ import pytest
 
 from ecoheat_core.experiments import combined, eco_driving as ed
 from ecoheat_core.profiles import city_profile, write_profile
-from ecoheat_core.sweep.grid import GridError, load_grid, parse_grid
+from ecoheat_core.experiments.tasks import TRIPS
+from ecoheat_core.sweep import grid as grid_mod
+from ecoheat_core.sweep.grid import GridError
+
+# the experiments' grids, parsed with the experiments' trip catalog (as they and `ecoheat sweep` do)
+load_grid = functools.partial(grid_mod.load_grid, trips=TRIPS)
+parse_grid = functools.partial(grid_mod.parse_grid, trips=TRIPS)
 from ecoheat_core.sweep.run import SweepError, read_rows, run_experiment, run_sweep
 from ecoheat_core.sweep.tasks import record_of
 

@@ -21,9 +21,20 @@ the result), which ``run()`` and ``ecoheat sweep`` both use.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
+
+from ecoheat_core import figures
+from ecoheat_core.experiments.eco_heating import trip_metrics
+from ecoheat_core.experiments.tasks import TRIPS
+from ecoheat_core.experiments.trips import check_seed_range, end_state_credit
+from ecoheat_core.heating.comfort import parity, warmup_end_s
+from ecoheat_core.stats import pair_statistics
+from ecoheat_core.sweep.grid import load_grid
+from ecoheat_core.sweep.run import run_experiment
+from ecoheat_core.sweep.tasks import record_of
 
 AMBIENT_C = -8.0  # the issue's combined case: all seeds at -8 C
 CASES = {"normal_constant": ("normal", "constant"), "eco_constant": ("eco", "constant"),
@@ -36,10 +47,6 @@ HEATING_OF = {"eco_eco": "", "eco_predictive": "predictive_"}  # case -> key pre
 def _case_figures(run, comfort_from_s: float | None) -> dict:
     """The kept summary figures, comfort after the warm-up (``comfort_from_s``) with the plant's
     interior node as MRT, standstill heat-forced fuel."""
-    from ecoheat_core.experiments.eco_heating import trip_metrics
-
-    from ecoheat_core.experiments.trips import end_state_credit
-
     m = trip_metrics(run, comfort_from_s=comfort_from_s)
     out = {k: float(run.summary[k]) for k in KEPT}
     out.update(end_state_credit(run))  # E_eq with the end's kinetic energy credited
@@ -74,8 +81,6 @@ class _Experiment:
     name = "combined"
 
     def record(self, task, run, info: dict, payload) -> dict:
-        from ecoheat_core.heating.comfort import warmup_end_s
-
         case = _case_of(task)
         if case == "eco_constant":
             t_from = warmup_end_s(not _warm_start(task), run.trace["t_s"], run.trace["cabin_c"])
@@ -106,13 +111,6 @@ def grid(*, runs: int | None = None, seed: int = 0, ambient_c: float | None = No
     """The experiment's grid (``sweep/grids/combined.toml``) with the CLI's flags as axis
     overrides. ``trips``: ``{"normal": PROFILE, "eco": PROFILE}`` (built-in names or CSV files)
     driven instead of the corridor (tests)."""
-    import dataclasses
-
-    from ecoheat_core.experiments.tasks import TRIPS
-    from ecoheat_core.sweep.grid import load_grid
-
-    from ecoheat_core.experiments.trips import check_seed_range
-
     check_seed_range(runs, seed, penetration)
     g = load_grid("combined", TRIPS)
     n = runs if runs is not None else len(g.axes["seed"])
@@ -135,8 +133,6 @@ def run(*, runs: int = 10, seed: int = 0, progress: bool = False, trips: dict | 
     """``runs`` seeds at ``ambient_c``: the experiment's grid with these settings on the sweep's
     local executor; the result (``aggregate``). ``trips``: profiles instead of the corridor
     (``grid``). With ``out_dir`` the sweep's rows and every trip's tick log go there."""
-    from ecoheat_core.sweep.run import run_experiment
-
     g = grid(runs=runs, seed=seed, ambient_c=ambient_c, penetration=penetration,
              cold_start=cold_start, soak_min=soak_min, trips=trips)
     return run_experiment(g, EXPERIMENT, out_dir=out_dir, workers=workers, progress=progress)
@@ -144,8 +140,6 @@ def run(*, runs: int = 10, seed: int = 0, progress: bool = False, trips: dict | 
 
 def _case_row(seed: int, ambient_c: float, e: dict) -> dict:
     """One seed's row from its four cases' figures: the savings and heating parity."""
-    from ecoheat_core.heating.comfort import parity
-
     def pct(a, b, per_km=False):
         ea, eb = e[a]["e_eq_mj"], e[b]["e_eq_mj"]
         if per_km:
@@ -170,9 +164,6 @@ def _case_row(seed: int, ambient_c: float, e: dict) -> dict:
 def aggregate(grid, rows: list[dict], meta: dict) -> dict:
     """The result from the grid's rows: per seed its four cases (a seed with a failed trip is
     listed under ``failed`` with the reason), the savings over the seeds, at parity and not."""
-    from ecoheat_core.stats import pair_statistics
-    from ecoheat_core.sweep.tasks import record_of
-
     ambient = float(grid.single("ambient_c"))
     start = {"cold_start": grid.single("cold_start"), "soak_min": grid.single("soak_min")}
     seeds = sorted({int(s["seed"]) for s in grid.settings()})
@@ -244,6 +235,4 @@ def write_figures(result: dict, out_dir) -> list:
     """The combined saving and its decomposition (eco-driving alone, eco-heating alone), means
     with 95 % CIs over the runs, the paper's target beside (``figures``), as a
     300 dpi PNG and an SVG. Returns the files written."""
-    from ecoheat_core import figures
-
     return figures.combined_savings(result, out_dir)

@@ -35,11 +35,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ecoheat_core.vehicle.quasistatic import fuel_power_w
+
 EnergyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def _default_energy() -> EnergyFn:
-    from ecoheat_core.vehicle.quasistatic import fuel_power_w
     return fuel_power_w
 
 

@@ -28,12 +28,19 @@ from pathlib import Path
 
 import numpy as np
 
+from ecoheat_core import figures
 from ecoheat_core.experiments import rde
-from ecoheat_core.experiments.trips import end_state_credit, trace_1hz
-from ecoheat_core.sweep.trips import corridor_params
-from ecoheat_core.loop.corridor import count_stops, trip_intersections
 from ecoheat_core.experiments.dp import drivability
+from ecoheat_core.experiments.tasks import TRIPS
+from ecoheat_core.experiments.trips import check_seed_range, end_state_credit, trace_1hz
+from ecoheat_core.loop.corridor import count_stops, trip_intersections
+from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
 from ecoheat_core.stats import pair_statistics
+from ecoheat_core.sweep.grid import load_grid
+from ecoheat_core.sweep.run import run_experiment
+from ecoheat_core.sweep.tasks import record_of
+from ecoheat_core.sweep.trips import corridor_params
+from ecoheat_core.traffic.corridor import load_corridor
 
 AMBIENT_C = 20.0   # the driving alone: no heating load (item 5 of issue 11)
 HEATING = "constant"  # no "off" mode exists; at 20 C it never keeps the engine on for heat
@@ -143,11 +150,7 @@ def grid(*, runs: int | None = None, seed: int = 0, penetration: float | None = 
     """The experiment's grid with the CLI's flags as axis overrides: ``runs`` seeds from
     ``seed`` (default: the grid's count), ``penetration``, the start, and (Python callers)
     the ambient and the heating mode."""
-    from ecoheat_core.experiments.tasks import TRIPS
-    from ecoheat_core.sweep.grid import load_grid
-
     g = load_grid(GRID, TRIPS)
-    from ecoheat_core.experiments.trips import check_seed_range
 
     check_seed_range(runs, seed, penetration)
     n = runs if runs is not None else len(g.axes["seed"])
@@ -169,8 +172,6 @@ def run(*, runs: int = 30, seed: int = 0, ambient_c: float = AMBIENT_C, progress
     these settings on the sweep's local executor (``workers`` processes, one per core by
     default); returns the JSON-ready result (``aggregate``). With ``out_dir`` the sweep's rows
     and every trip's tick log go there (a rerun resumes)."""
-    from ecoheat_core.sweep.run import run_experiment
-
     g = grid(runs=runs, seed=seed, penetration=penetration, cold_start=cold_start,
              soak_min=soak_min, ambient_c=ambient_c, heating=heating, drivings=drivings)
     return run_experiment(g, EXPERIMENT, out_dir=out_dir, workers=workers, progress=progress)
@@ -197,8 +198,6 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
     ``optimal_saving_pct`` is the drivable optimum's (``share_of_optimal`` = mean eco saving /
     mean drivable-optimum saving over the same pairs), ``unconstrained_saving_pct`` the
     unconstrained DP's (pulse-and-glide allowed)."""
-    from ecoheat_core.sweep.tasks import record_of
-
     settings = {a: grid.single(a) for a in ("ambient_c", "heating", "penetration", "cold_start",
                                             "soak_min")}
     if not {"normal", "eco"} <= set(grid.axes.get("driving", ())):
@@ -241,7 +240,6 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
     unc_mean, unc_std, share_unc = bound("optimal_unconstrained")
     paper = _paper_protocol(by)
     dist = np.array([b[d]["distance_m"] for b in by for d in b])
-    from ecoheat_core.traffic.corridor import load_corridor
 
     length = float(load_corridor().length_m)
     first = good[0] if good[0]["seed"] == seeds[0] else None
@@ -426,16 +424,12 @@ def write_figures(result: dict, out_dir: Path) -> list[Path]:
     an SVG: the speed profiles over time and over distance with the signal phases at the stop
     lines (``figure_data``), and E_eq per trip and the savings with 95 % CIs (``runs``).
     Returns every file written."""
-    from ecoheat_core import figures
-
     return figures.eco_driving(result, out_dir)
 
 
 def bench(*, runs: int = 2) -> dict:
     """Planner replan latency over the eco trips of a small experiment (the planner's share of
     each replanning tick, timed by the stack's timer), and that experiment's wall time."""
-    from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
-
     ms = []
     t0 = time.perf_counter()
     for s in range(runs):

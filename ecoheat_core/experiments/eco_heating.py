@@ -28,19 +28,47 @@ the result), which ``run()`` and ``ecoheat sweep`` both use.
 from __future__ import annotations
 
 import dataclasses
+import dataclasses as dc
 import math
+import os
+import tempfile
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-# the eco-heating profile (a stop extended) is a trip definition the sweep's tasks share
-from ecoheat_core.profiles import THIRD_STOP_EXTRA_S, eco_heating_profile
+from ecoheat_core import figures
+from ecoheat_core.experiments.tasks import TRIPS
+from ecoheat_core.experiments.trips import eco_trajectory_profile
 from ecoheat_core.heating.beta import BetaTable, load_beta_table
+from ecoheat_core.heating.comfort import (
+    default_params,
+    parity,
+    trip_comfort,
+    warmup_end_s,
+)
+from ecoheat_core.heating.constant import ConstantHeating
 from ecoheat_core.heating.coolant_model import CoolantModel, load_coolant_model
-from ecoheat_core.heating.registry import HEATING_MODES
 from ecoheat_core.heating.models import HvacModels
+from ecoheat_core.heating.mpc import EcoHeatingMPC, reference_solve
+from ecoheat_core.heating.registry import HEATING_MODES
+from ecoheat_core.identify.calibrate import (
+    fit_coolant_model_from_sim,
+    hvac_models_or_stopgap,
+)
+from ecoheat_core.loop.run import profile_params, simulate_profile
 from ecoheat_core.params import ParamError
+
+# the eco-heating profile (a stop extended) is a trip definition the sweep's tasks share
+from ecoheat_core.profiles import (
+    THIRD_STOP_EXTRA_S,
+    eco_heating_profile,
+    profile_by_name_or_path,
+)
+from ecoheat_core.sweep.grid import DEFAULTS, load_grid
+from ecoheat_core.sweep.run import run_experiment
+from ecoheat_core.sweep.tasks import record_of
+from ecoheat_core.sweep.trips import run_keyed
 
 # 11 pairs spanning the paper's -11..+7 C (the paper had 8 pairs / 16 tests): a single profile
 AMBIENTS_C = (-11.0, -9.0, -8.0, -6.0, -4.0, -2.0, 0.0, 2.0, 4.0, 6.0, 7.0)
@@ -72,7 +100,6 @@ def group_of(ambient_c: float) -> str:
 def resolve_models(models=None, beta=None, coolant_model=None, *, progress: bool = False):
     """Identified HVAC models, beta table and coolant model (from their data files; fitted on
     the fly from identification drives only if a file is absent). Returns them plus notes."""
-    from ecoheat_core.identify.calibrate import fit_coolant_model_from_sim, hvac_models_or_stopgap
     notes = {}
     if models is None:
         models = hvac_models_or_stopgap(progress=progress)
@@ -105,8 +132,6 @@ def model_notes(beta: BetaTable | None = None) -> dict:
 
 
 def make_controller(mode: str, models: HvacModels, beta: BetaTable, cm: CoolantModel):
-    from ecoheat_core.heating.constant import ConstantHeating
-    from ecoheat_core.heating.mpc import EcoHeatingMPC
     if mode == "constant":
         return ConstantHeating()
     mpc_mode = {"eco": "paper", "eco-predictive": "predictive"}.get(mode)
@@ -175,9 +200,6 @@ def _tv(p):
 def _trip(spec: TripSpec, ambient_c: float, mode: str, *, beta=None, seed: int = 0,
           out_dir=None):
     """One trip through the loop (its tick log under ``out_dir/ticks``), with the plant trace."""
-    from ecoheat_core.sweep.trips import run_keyed
-    from ecoheat_core.loop.run import profile_params
-
     params = profile_params(spec.t_s, spec.v_mps, ambient_c=ambient_c, heating=mode, seed=seed,
                             label=spec.label, beta=beta, cold_start=spec.cold_start)
     return run_keyed(params, out_dir=out_dir, record_trace=True)
@@ -221,8 +243,6 @@ def trip_metrics(run, *, comfort_from_s: float | None) -> dict:
     """Per-trip figures: the loop's summary (from the car's signals), the plant's ground truth
     (heat-forced time and fuel, at standstill too; the heat balance of the coolant), comfort
     after the warm-up (``heating.comfort.trip_comfort``), the controller's own counters."""
-    from ecoheat_core.heating.comfort import trip_comfort
-
     s = run.summary
     tr = {c: np.asarray(v) for c, v in run.trace.items()}
     truth = s["plant_truth"]
@@ -282,8 +302,6 @@ class _Experiment:
     name = "eco-heating"
 
     def record(self, task, run, info: dict, payload) -> dict:
-        from ecoheat_core.heating.comfort import warmup_end_s
-
         rec = {"note": info.get("profile_note", "")}
         if task.get("heating") == "constant":
             tr = run.trace
@@ -340,11 +358,6 @@ def grid(*, profile=None, ambients: Sequence[float] | None = None, beta=None, se
     ambients; ``profile`` (a name, a file, or ``(t_s, v_mps)`` written under ``folder``): one
     given trip, its third stop extended, at ``ambients`` (default ``AMBIENTS_C``), with
     ``beta`` (a ``BetaTable``) carried in its trips' parameters."""
-    import dataclasses as dc
-
-    from ecoheat_core.experiments.tasks import TRIPS
-    from ecoheat_core.sweep.grid import load_grid
-
     if seed < 0:
         raise ValueError("seed must be >= 0")
     g = load_grid("eco-heating", TRIPS)
@@ -377,11 +390,6 @@ def run(*, progress: bool = False, profile=None, ambients: Sequence[float] | Non
 
     ``profile``: one given trip (its third stop extended) at ``ambients`` (default
     ``AMBIENTS_C``), instead of the suite of ``sets`` at ``SUITE_AMBIENTS_C``."""
-    import os
-    import tempfile
-
-    from ecoheat_core.sweep.run import run_experiment
-
     workers = workers or max(1, min(os.cpu_count() or 1, 2))
     with tempfile.TemporaryDirectory(prefix="ecoheat-eh-") as tmp:
         g = grid(profile=profile, ambients=ambients, beta=beta, seed=seed,
@@ -395,8 +403,6 @@ def run(*, progress: bool = False, profile=None, ambients: Sequence[float] | Non
 def _pair(s: dict, set_: str, label: str, recs: dict) -> dict:
     """One pair: the trip in every heating mode; each eco mode's saving and parity against
     constant heating."""
-    from ecoheat_core.heating.comfort import parity
-
     amb = float(s["ambient_c"])
     pair = {"set": set_, "trip": label, "cold_start": bool(s.get("cold_start", False)),
             "ambient_c": amb, "group": group_of(amb), "seed": int(s.get("seed", 0))}
@@ -426,9 +432,6 @@ PAIR_AXES = ("trip", "trip_seed", "profile", "cold_start", "extend_stop_s", "amb
 def aggregate(grid, rows: list[dict], meta: dict) -> dict:
     """The result from the grid's rows: a pair per trip and ambient (its three heating modes;
     a pair with a failed trip is listed under ``pairs_failed_to_run``), ``summarize``d."""
-    from ecoheat_core.sweep.grid import DEFAULTS
-    from ecoheat_core.sweep.tasks import record_of
-
     if set(grid.axes.get("heating", ())) != set(MODES):
         raise ValueError(f"{grid.name}: the eco-heating experiment needs heating = "
                          f"{list(MODES)}")
@@ -579,16 +582,9 @@ def bench(*, ambient_c: float = -8.0, reference_every: int = 40, seed: int = 0,
     """MPC solve time (OSQP update + solve, closed loop on the eco-heating trip) and agreement
     with a reference nonlinear solve (scipy L-BFGS-B over (m_bl, T_sp)) of the same problems.
     ``profile``: a built-in profile name instead of the corridor eco-trajectory."""
-    from ecoheat_core.heating.mpc import reference_solve
-    from ecoheat_core.loop.run import simulate_profile
-
     if profile is None:
-        from ecoheat_core.experiments.trips import eco_trajectory_profile
-
         base, src = eco_trajectory_profile()
     else:
-        from ecoheat_core.profiles import profile_by_name_or_path
-
         base, src = _tv(profile_by_name_or_path(profile)), profile
     (t, v), _ = eco_heating_profile(*base)
     models, beta, cm, _ = resolve_models()
@@ -642,9 +638,6 @@ def write_figures(result: dict, out_dir) -> list[Path]:
     mode for T_sp, W_bl, coolant and cabin at -8 C, engine speed + coolant at -8 C, SOC +
     engine speed at -11 C, the +6 C case; the savings at parity by group with 95 % CIs.
     Returns every file written."""
-    from ecoheat_core import figures
-    from ecoheat_core.heating.comfort import default_params
-
     cfg = result["config"]
     ft = cfg["figure_trip"]
     spec = TripSpec("figure", ft["label"], np.asarray(ft["t_s"], float),

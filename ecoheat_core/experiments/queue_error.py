@@ -18,10 +18,21 @@ samples where both queues are under one car (7 m) are skipped.
 
 from __future__ import annotations
 
-import numpy as np
+import os
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 
-from ecoheat_core.traffic.corridor import build_network, load_corridor, planner_intersections
+import numpy as np
+from tqdm import tqdm
+
+from ecoheat_core.experiments.trips import check_seed_range
 from ecoheat_core.planner.queue import QueueParams, ShockwaveQueueEstimator
+from ecoheat_core.stats import pair_statistics
+from ecoheat_core.traffic.corridor import (
+    build_network,
+    load_corridor,
+    planner_intersections,
+)
 from ecoheat_core.traffic.sumo_sim import CorridorSim, frame_at_penetration
 
 PENETRATIONS = (0.1, 0.25, 0.5, 1.0)
@@ -39,7 +50,6 @@ def _record(corr, files, *, seed: int, duration_s: float, progress: bool):
                       record_probes=True)
     bar = None
     if progress:
-        from tqdm import tqdm
         bar = tqdm(total=int(duration_s), desc="queue-error SUMO", unit="s")
     frames = []
     sim.start()
@@ -173,13 +183,6 @@ def run_seeds(*, seed: int = 0, runs: int = 1, workers: int | None = None, progr
     error also pooled over every seed's samples (``queue_now_rel_pct_pooled``); the green-start
     forecast's error at the highest penetration over that at the lowest, by seed and of the
     means (issue 11: at most 0.5). ``per_seed``: each seed's ``run`` result."""
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
-    from ecoheat_core.experiments.trips import check_seed_range
-    from ecoheat_core.stats import pair_statistics
-
     check_seed_range(runs, seed)
     build_network(load_corridor())  # once, before the workers read it
     seeds = list(range(seed, seed + runs))
@@ -187,7 +190,6 @@ def run_seeds(*, seed: int = 0, runs: int = 1, workers: int | None = None, progr
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(seeds)))
     bar = None
     if progress:
-        from tqdm import tqdm
         bar = tqdm(total=len(seeds), desc="queue-error seeds", unit="seed")
     results = []
     with ProcessPoolExecutor(n_workers, mp_context=get_context("spawn")) as pool:

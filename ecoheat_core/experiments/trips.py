@@ -8,8 +8,15 @@ import dataclasses
 
 import numpy as np
 
+from ecoheat_core import energy
+from ecoheat_core.experiments.dp import drivable_profile, optimal_profile
+from ecoheat_core.loop.corridor import MAX_TRIP_S, encode_brain, trip_intersections
 from ecoheat_core.loop.params import RunParams
+from ecoheat_core.planner.queue import QueueParams
+from ecoheat_core.planner.windows import green_windows
 from ecoheat_core.sweep.trips import corridor_params, run_keyed
+from ecoheat_core.types import QueueEstimate
+
 
 def trace_1hz(trace: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The plant's trace at 1 s from its start: (t_s, v_mps, x_m), x from the trip start."""
@@ -25,8 +32,6 @@ def truth_queue_of(source, plan, intersection_index: int, queue_params):
     """``q_of(n)`` for ``planner.windows.green_windows``: SUMO's ground-truth queue of the
     corridor source's trip at the green start of cycle n (trip-clock ``plan``), with the
     discharge end the planner's rule gives it (start-up lost time + queue at saturation flow)."""
-    from ecoheat_core.types import QueueEstimate
-
     gt = source.truth()
     truth = gt.queues if gt is not None else None
     if truth is None or not truth.t_s:
@@ -51,8 +56,6 @@ def end_state_credit(run) -> dict:
     identified battery rate (docs/yardstick.md, "The end state"): ``e_eq_mj`` (credited),
     ``e_eq_raw_mj`` (the summary's), ``kinetic_credit_mj``, ``v_end_mps``. The mass is the
     plant's parameter (evaluation side)."""
-    from ecoheat_core import energy
-
     s = run.summary
     plant = getattr(run.source, "plant", None)
     m_kg = float(plant.p.body.mass_kg) if plant is not None else float("nan")
@@ -91,10 +94,6 @@ def trip_windows(run, *, truth: bool = True, queues: bool = True):
     """The queue-aware green windows of a corridor trip (trip clock), per intersection, by the
     planner's window rule from the signal plans and SUMO's ground-truth queue at each green
     start (the DP benchmark's perfect knowledge); ``queues=False``: the plain signal windows."""
-    from ecoheat_core.loop.corridor import MAX_TRIP_S, trip_intersections
-    from ecoheat_core.planner.windows import green_windows
-    from ecoheat_core.planner.queue import QueueParams
-
     src = run.source
     corr = src.traffic.corridor
     qp = QueueParams(lanes=corr.params.main_lanes, free_speed_mps=corr.speed_limit_mps)
@@ -120,7 +119,6 @@ def corridor_trip_payload(run, *, windows: bool = True) -> dict | None:
            "length_m": float(corr.length_m), "v_lim_mps": float(corr.speed_limit_mps)}
     record = getattr(src, "brain_record", None)
     if record:  # the live brain's decisions (the A/A check drives them in the other arm)
-        from ecoheat_core.loop.corridor import encode_brain
 
         out["brain"] = encode_brain(record)
     if windows:
@@ -143,8 +141,6 @@ def dp_optimum(eco: dict, *, drivable: bool = True):
     speed grid): the corridor trips end at speed, and one that brakes to a stop at the end
     has no kinetic energy left over and charges its battery with it, which the SOC term of
     E_eq credits at 1 / eta_sys (a 15 m/s end is ~0.4 MJ in this plant)."""
-    from ecoheat_core.experiments.dp import drivable_profile, optimal_profile
-
     solve = drivable_profile if drivable else optimal_profile
     v_end = float(eco["v_mps"][-1]) if eco.get("v_mps") else 0.0
     v_end_min = min(np.floor(max(v_end, 0.0) / DP_DV_MPS) * DP_DV_MPS, float(eco["v_lim_mps"]))

@@ -50,16 +50,29 @@ import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from ecoheat_core import energy
 from ecoheat_core.heating.constant import ConstantHeating
-from ecoheat_core.rates import TICK_S
 from ecoheat_core.loop.run import profile_params, run_trip
-from ecoheat_core.profiles import (CITY_FAMILY_SIZE, FTP_BAG1_END_S, FTP_SOAK_S, Profile, standstills,
-                                   city_family, profile_by_name_or_path, validate)
+from ecoheat_core.profiles import (
+    CITY_FAMILY_SIZE,
+    FTP_BAG1_END_S,
+    FTP_SOAK_S,
+    Profile,
+    city_family,
+    profile_by_name_or_path,
+    standstills,
+    validate,
+)
+from ecoheat_core.rates import TICK_S
+from ecoheat_core.sweep.trips import TICK_LOG_SUFFIX
 from ecoheat_core.units import MILE_M, mpg
+from ecoheat_core.vehicle import coastdown
+from ecoheat_core.vehicle.params import load_vehicle_params, load_vehicle_variant
+from ecoheat_core.vehicle.plant import parked_soak
 
 # ---------------------------------------------------------------- the EPA's figures and the targets
 # EPA test car list, 2016 Toyota Prius Two (NiMH, 15-inch all-season tires), unadjusted (test) mpg:
@@ -206,8 +219,6 @@ def _e_batt_j(plant) -> float:
 def tested_car(overrides: dict | None = None, variant: str = TESTED_CAR):
     """The plant of the EPA tests: the paper's car on the dynamometer (``TESTED_CAR``; or
     ``variant``, e.g. ``NIMH_CAR``), and ``overrides`` ({section: {key: value}}) over it."""
-    from ecoheat_core.vehicle.params import load_vehicle_variant
-
     return load_vehicle_variant(variant, overrides)
 
 
@@ -237,9 +248,6 @@ def _trip(profile: Profile, ambient_c: float, hvac, *, seed: int, vehicle: str |
 def _log(log_dir, name: str):
     if log_dir is None:
         return None
-    from pathlib import Path
-
-    from ecoheat_core.sweep.trips import TICK_LOG_SUFFIX
 
     Path(log_dir).mkdir(parents=True, exist_ok=True)
     return Path(log_dir) / f"{name}{TICK_LOG_SUFFIX}"
@@ -247,8 +255,6 @@ def _log(log_dir, name: str):
 
 def _plant(vehicle: str | None, vehicle_params):
     """The plant parameters a test runs (for its fuel density and pack capacity)."""
-    from ecoheat_core.vehicle.params import load_vehicle_params, load_vehicle_variant
-
     if vehicle_params is not None:
         return vehicle_params
     return load_vehicle_variant(vehicle) if vehicle else load_vehicle_params()
@@ -302,8 +308,6 @@ def ftp(ambient_c: float, hvac, *, seed: int = FUEL_ECONOMY_SEED, vehicle: str |
     SOC the UDDS left. Returns the weighted mpg (SOC-corrected and uncorrected), the bags, the
     soak, the plant's heat-forced engine time per run; with ``log_dir`` each run's tick log
     (``NAME-bags-1-2``, ``NAME-bag-3``), listed under ``tick_logs``."""
-    from ecoheat_core.vehicle.plant import parked_soak
-
     plant = _plant(vehicle, vehicle_params)
     car = {"vehicle": vehicle, "vehicle_params": vehicle_params}
     udds = profile_by_name_or_path("udds")
@@ -494,8 +498,6 @@ def road_load_check(variant: str = TESTED_CAR) -> dict:
     """The plant's coastdown from 70 mph (on the dynamometer variant, at the warm and the cold
     test's temperatures) against the tested car's EPA road-load curve (``EPA_ROAD_LOAD_LBF``) at
     20, 40 and 60 mph: each speed's relative error, and whether all are within 3 %."""
-    from ecoheat_core.vehicle import coastdown
-
     curve = coastdown.curve_lbf_to_si(*EPA_ROAD_LOAD_LBF)
     runs = {f"{amb:+g}": coastdown.road_load_errors(tested_car(variant=variant), curve, ambient_c=amb,
                                                      speeds_mph=ROAD_LOAD_SPEEDS_MPH)
@@ -528,12 +530,8 @@ def run(*, quick: bool = False, progress: bool = False, vehicle_overrides: dict 
     (calibration sweeps only). The EPA tests run the paper's car on the dynamometer
     (``TESTED_CAR``), the paper's cases the default plant (the paper's car on the road). ``out_dir``: every trip's tick log under
     ``OUT/ticks/`` (each replays: ``ecoheat replay``), its path in the result."""
-    from ecoheat_core.vehicle.params import load_vehicle_params
-
     log_dir = None
     if out_dir is not None:
-        from pathlib import Path
-
         log_dir = Path(out_dir) / "ticks"
     epa = epa_tests(vehicle_overrides=vehicle_overrides, progress=progress, log_dir=log_dir)
     trips, seeds = (QUICK_TRIPS, QUICK_SEEDS) if quick else (tuple(range(CITY_FAMILY_SIZE)), PAPER_SEEDS)

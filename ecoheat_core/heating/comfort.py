@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ecoheat_core.heating.models import load_hvac_models
 from ecoheat_core.params import PARAMS_DIR, ParamError, bounded, from_mapping, load_json
 
 COMFORT_PATH = PARAMS_DIR / "comfort.json"
@@ -119,6 +120,7 @@ def pmv_ppd(air_c, mrt_c, m_bl_kgps, p: ComfortParams | None = None):
     """ISO 7730 PMV and PPD (pythermalcomfort ``pmv_ppd_iso``), arrays broadcast. Outside the
     standard's applicability range (e.g. a cabin below 10 C) the formula is extrapolated, not
     refused: ``iso_range_mask`` says which samples are inside it."""
+    # lazy: pythermalcomfort (about 4 s to import; the server's tick thread must not wait)
     from pythermalcomfort.environment import v_relative
     from pythermalcomfort.models import pmv_ppd_iso
 
@@ -264,8 +266,6 @@ class ComfortMeter:
     def __init__(self, p: ComfortParams | None = None, blower=None, *, background: bool = True):
         self.p = p or default_params()
         if blower is None:
-            from ecoheat_core.heating.models import load_hvac_models
-
             blower = load_hvac_models().blower
         self.blower = blower
         self.mrt = MrtEstimate(self.p.mrt_lag_s)

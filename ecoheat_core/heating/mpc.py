@@ -52,10 +52,17 @@ from dataclasses import dataclass
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from scipy.optimize import minimize
 
-from ecoheat_core.heating.beta import BetaTable, load_beta_table
-from ecoheat_core.heating.constant import BASELINE_TSP_C, BASELINE_W_BL_PCT, baseline_command
 from ecoheat_core.energy import CP_AIR_J_PER_KGK
+from ecoheat_core.heating.beta import BetaTable, load_beta_table
+from ecoheat_core.heating.comfort import default_params
+from ecoheat_core.heating.constant import (
+    BASELINE_TSP_C,
+    BASELINE_W_BL_PCT,
+    baseline_command,
+)
+from ecoheat_core.heating.coolant_model import load_coolant_model
 from ecoheat_core.heating.models import HvacModels, TainModel, load_hvac_models
 from ecoheat_core.types import HvacCommand, SpeedPreview, VehicleState
 
@@ -201,7 +208,6 @@ class EcoHeatingMPC:
         self.s = settings or MpcSettings()
         if mode == "predictive":
             if coolant_model is None:
-                from ecoheat_core.heating.coolant_model import load_coolant_model
                 coolant_model = load_coolant_model()
         self.coolant_model = coolant_model
         s = self.s
@@ -609,7 +615,6 @@ class EcoHeatingMPC:
     def cabin_floor_c(self) -> float:
         if self.s.cabin_floor_c is not None:
             return float(self.s.cabin_floor_c)
-        from ecoheat_core.heating.comfort import default_params
 
         return default_params().floor_c
 
@@ -729,8 +734,6 @@ def reference_solve(mpc: EcoHeatingMPC, snapshot: tuple[dict, np.ndarray] | None
     """Solve the last paper-mode problem (or a ``(problem, x)`` snapshot of one) as the nonlinear
     program it is (scipy L-BFGS-B over (m_bl, T_sp) boxes, analytic gradient, several starts);
     compare with the QP's solution."""
-    from scipy.optimize import minimize
-
     if mpc.mode != "paper" or (snapshot is None and mpc._last_x is None):
         raise ValueError("reference_solve: needs a paper-mode MPC after a successful command")
     n, s = mpc.n, mpc.s

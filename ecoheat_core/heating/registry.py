@@ -21,6 +21,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ecoheat_core.heating.constant import ConstantHeating
+from ecoheat_core.heating.mpc import EcoHeatingMPC
+
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class HeatingStrategy:
@@ -36,15 +39,11 @@ class HeatingStrategy:
 
 
 def _constant(beta=None):
-    from ecoheat_core.heating.constant import ConstantHeating
-
     return ConstantHeating()
 
 
 def _mpc(mode: str) -> Callable[..., object]:
     def factory(beta=None):
-        from ecoheat_core.heating.mpc import EcoHeatingMPC
-
         return EcoHeatingMPC(mode=mode, beta=beta)
 
     return factory

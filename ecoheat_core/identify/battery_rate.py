@@ -20,6 +20,9 @@ import math
 import numpy as np
 
 from ecoheat_core import energy
+from ecoheat_core.loop.run import profile_params, run_trip
+from ecoheat_core.profiles import BUILTIN_PROFILES
+from ecoheat_core.vehicle.params import load_vehicle_params, load_vehicle_variant
 
 SOC_STARTS = (0.50, 0.55, 0.60, 0.65, 0.70)
 AMBIENTS_C = (-11.0, -8.0, 7.0, 20.0, 24.0)  # the paper's cases, the eco-driving runs, the EPA
@@ -29,10 +32,6 @@ VARIANTS = (None, "prius2017_dyno", "prius2016_two_nimh")  # the paper's car (de
 
 def city_trips(vehicle: str | None, ambient_c: float, soc_starts=SOC_STARTS) -> list[dict]:
     """The built-in city trip from each start SOC: fuel (J), NEC (J), start and end SOC."""
-    from ecoheat_core.loop.run import profile_params, run_trip
-    from ecoheat_core.profiles import BUILTIN_PROFILES
-    from ecoheat_core.vehicle.params import load_vehicle_params, load_vehicle_variant
-
     vp = load_vehicle_variant(vehicle) if vehicle else load_vehicle_params()
     e_batt_j = battery_capacity_j(vp)
     prof = BUILTIN_PROFILES["city"][0]()
@@ -76,8 +75,6 @@ def identify(variants=VARIANTS, ambients_c=AMBIENTS_C, progress=None) -> dict:
                      "the start SOC of zero net change (ecoheat_core.identify.battery_rate)",
            "variants": {}}
     for v in variants:
-        from ecoheat_core.vehicle.params import load_vehicle_params, load_vehicle_variant
-
         vp = load_vehicle_variant(v) if v else load_vehicle_params()
         pts = []
         for a in ambients_c:

@@ -18,10 +18,23 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ecoheat_core.heating.beta import BETA_STOP_DEFAULT, BetaTable
-from ecoheat_core.heating.coolant_model import CoolantModel, fit_coolant_model
-from ecoheat_core.heating.models import BlowerMap, HvacModels, TainModel, load_hvac_models
+from ecoheat_core.heating.beta import BETA_STOP_DEFAULT, BetaTable, save_beta_table
+from ecoheat_core.heating.constant import ConstantHeating
+from ecoheat_core.heating.coolant_model import (
+    CoolantModel,
+    fit_coolant_model,
+    save_coolant_model,
+)
+from ecoheat_core.heating.models import (
+    BlowerMap,
+    HvacModels,
+    TainModel,
+    load_hvac_models,
+)
+from ecoheat_core.heating.mpc import EcoHeatingMPC
+from ecoheat_core.loop.run import simulate_profile
 from ecoheat_core.params import ParamError
+from ecoheat_core.profiles import city_family, city_profile
 from ecoheat_core.types import HvacCommand
 
 # corridor ambients used for the parity (the paper's test range, -11..+7 C)
@@ -68,10 +81,6 @@ def vehicle_log(res, ambient_c: float) -> dict:
 
 def identification_logs(*, seed: int = 0, progress: bool = False) -> tuple[list[dict], list]:
     """Run the identification drives; returns (1 Hz logs, raw SimResults)."""
-    from ecoheat_core.profiles import city_profile
-    from ecoheat_core.loop.run import simulate_profile
-    from ecoheat_core.heating.constant import ConstantHeating
-
     logs, raw = [], []
     k = 0
     for legs in IDENT_LEGS:
@@ -126,8 +135,6 @@ def hvac_models_or_stopgap(*, progress: bool = False) -> HvacModels:
 def fit_coolant_model_from_sim(models: HvacModels | None = None, *, seed: int = 0,
                                progress: bool = False, save: bool = False) -> CoolantModel:
     """Identify the predictive model from identification-drive logs (1 Hz signals only)."""
-    from ecoheat_core.heating.coolant_model import save_coolant_model
-
     logs, raw = identification_logs(seed=seed, progress=progress)
     if models is None:
         try:
@@ -145,8 +152,6 @@ def e_dahe_mean_mj(profile, ambients: Sequence[float], make_heating: Callable[[]
                    seed: int = 0) -> float:
     """Mean E_DAHE over the trips (one per ambient and profile; ``profile``: one ``(t, v)``
     or a list of them)."""
-    from ecoheat_core.loop.run import simulate_profile
-
     profiles = profile if isinstance(profile, list) else [profile]
     return float(np.mean([simulate_profile(t, v, ambient_c=a, heating=make_heating(),
                                            seed=seed).summary["e_dahe_mj"]
@@ -156,8 +161,6 @@ def e_dahe_mean_mj(profile, ambients: Sequence[float], make_heating: Callable[[]
 def city_family_profiles(n: int = 3) -> list:
     """The first ``n`` trips of the city family, for the beta calibration (E_DAHE parity over
     the family's mean, the trips the paper's comparison targets)."""
-    from ecoheat_core.profiles import city_family
-
     return [(p.t_s, p.v_mps) for p in (city_family(i) for i in range(n))]
 
 
@@ -175,9 +178,6 @@ def calibrate_beta(profile, *, profile_source: str = "given", ambients: Sequence
     ``beta_high`` is a design choice (how hard to pre-heat at speed), bounded by what the
     actuators can deliver (24 C / 70 % is about 1.6-1.7 x the baseline power). Raises ValueError
     if parity is not reachable with a stop value below 1 (the paper's shape then fails)."""
-    from ecoheat_core.heating.constant import ConstantHeating
-    from ecoheat_core.heating.mpc import EcoHeatingMPC
-
     src = profile_source
     models = models if models is not None else hvac_models_or_stopgap()
     target = e_dahe_mean_mj(profile, ambients, ConstantHeating, seed=seed)
@@ -231,7 +231,6 @@ def calibrate_beta(profile, *, profile_source: str = "given", ambients: Sequence
         "e_dahe_constant_mj": target, "parity_gap_pct": g_mid, "hvac_models": models.source})
     table.check_paper_shape()
     if save:
-        from ecoheat_core.heating.beta import save_beta_table
         save_beta_table(table)
     return table
 

@@ -27,6 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ecoheat_core.loop.run import simulate_profile
+from ecoheat_core.planner.ead import EadParams
+
 SPEEDS_MPS = (2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 13.0, 14.0, 15.0, 16.0, 17.9)
 HOLD_M = (600.0, 1800.0)  # the two holds' lengths
 STOPS_S = (20.0, 120.0)  # the two stops' lengths
@@ -47,8 +50,6 @@ def _hold_profile(v_mps: float, hold_m: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _e_eq_j(t, v, seed: int) -> tuple[float, float]:
-    from ecoheat_core.loop.run import simulate_profile
-
     s = simulate_profile(t, v, ambient_c=AMBIENT_C, seed=seed).summary
     return s["e_eq_mj"] * 1e6, s["distance_m"]
 
@@ -76,8 +77,6 @@ STOP_SPEEDS_MPS = (10.0, 15.0)
 
 def stop_cost_ratio(v_mps: float, seed: int = 0, length_m: float = 2000.0) -> float:
     """The E_eq a stop adds to a cruise at ``v_mps``, over the kinetic energy braked away."""
-    from ecoheat_core.planner.ead import EadParams
-
     p = EadParams()
     up, down, v = p.accel_comf_mps2, p.decel_comf_mps2, v_mps
     out = []
@@ -115,7 +114,6 @@ def identify(seeds: int = 3, speeds_mps=SPEEDS_MPS) -> PlannerEnergyFit:
     p_t = float(np.mean([standing_power_w(s) for s in range(seeds)]))
     A = np.stack([np.ones_like(v), v ** 2], axis=1)
     (c0, c2), *_ = np.linalg.lstsq(A, e - p_t / v, rcond=None)
-    from ecoheat_core.planner.ead import EadParams
 
     k = float(np.mean([stop_cost_ratio(x, s) for x in STOP_SPEEDS_MPS for s in range(seeds)]))
     return PlannerEnergyFit(tuple(float(x) for x in v), tuple(float(x) for x in e),

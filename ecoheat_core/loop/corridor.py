@@ -67,8 +67,12 @@ import numpy as np
 from ecoheat_core.loop.contracts import GroundTruth
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.sources import SimSource
+from ecoheat_core.planner.ead import EadPlanner
 from ecoheat_core.stack import PREVIEW_HORIZON_S
+from ecoheat_core.traffic.corridor import HUMAN_MODELS, planner_intersections
+from ecoheat_core.traffic.sumo_sim import EGO_ID, CorridorSim
 from ecoheat_core.types import SignalPlan, SpeedPreview, TickInput, TickOutput, V2IFrame
+from ecoheat_core.vehicle.driver import ADVICE, DriverModel
 
 SUMO_STEP_S = 0.5  # the step the corridor's traffic was calibrated at
 DEFAULT_PENETRATION = RunParams.penetration  # connected share of background traffic
@@ -190,16 +194,12 @@ def shift_plan(plan: SignalPlan, t0_s: float) -> SignalPlan:
 
 def trip_intersections(traffic: CorridorTraffic) -> tuple:
     """The MAP data of the corridor (stop lines, published plans) on the trip clock."""
-    from ecoheat_core.traffic.corridor import planner_intersections
-
     return tuple(dataclasses.replace(i, plan=shift_plan(i.plan, traffic.depart_s))
                  for i in planner_intersections(traffic.corridor, traffic.files))
 
 
 def make_planner(traffic: CorridorTraffic):
     """The queue-aware EAD planner of the corridor, on the trip clock."""
-    from ecoheat_core.planner.ead import EadPlanner
-
     return EadPlanner.for_corridor(traffic.corridor, trip_intersections(traffic))
 
 
@@ -241,11 +241,10 @@ class CorridorSource(SimSource):
         if params.driving not in ("eco", "normal"):
             raise SourceUnavailable(f"corridor: unknown driving {params.driving!r}")
         try:
+            # lazy: libsumo (SUMO's native library: loaded only for a corridor run)
             import libsumo  # noqa: F401
         except ImportError as exc:
             raise SourceUnavailable(f"scenario 'corridor' needs libsumo: {exc}") from None
-        from ecoheat_core.traffic.corridor import HUMAN_MODELS
-        from ecoheat_core.vehicle.driver import ADVICE, DriverModel
 
         if params.human_model not in HUMAN_MODELS:
             raise SourceUnavailable(f"corridor: unknown human model {params.human_model!r} "
@@ -286,8 +285,6 @@ class CorridorSource(SimSource):
 
     # -- SUMO lifecycle -------------------------------------------------------------------------
     def _start(self) -> None:
-        from ecoheat_core.traffic.sumo_sim import CorridorSim
-
         if not _SUMO_LOCK.acquire(blocking=False):
             raise CorridorSimError("another SUMO simulation is running in this process "
                                    "(libsumo runs one at a time): stop it first")
@@ -300,9 +297,9 @@ class CorridorSource(SimSource):
         self.sim.start()
         self._queues = self.sim.truth  # SUMO's ground-truth queues (evaluation only), kept after close
         if tr.depart_speed != "max":  # CorridorSim adds the ego rolling: re-add it as asked
+            # lazy: libsumo (SUMO's native library: loaded only for a corridor run)
             import libsumo
 
-            from ecoheat_core.traffic.sumo_sim import EGO_ID
             vt = libsumo.vehicle.getTypeID(EGO_ID)
             libsumo.vehicle.remove(EGO_ID)
             libsumo.vehicle.add(EGO_ID, "ego_route", typeID=vt, depart=f"{self.t0_s:.1f}",
@@ -342,9 +339,9 @@ class CorridorSource(SimSource):
             self._ego.append((t, st[0], st[1]))
             del self._ego[:-3]
         if st is not None and not self._shadow_set:
+            # lazy: libsumo (SUMO's native library: loaded only for a corridor run)
             import libsumo
 
-            from ecoheat_core.traffic.sumo_sim import EGO_ID
             self.brain_speed_factor = sim.ego_speed_factor()  # the human's, drawn by SUMO
             # the shadow may follow a plant driving a little over the limit, and may accelerate
             # and brake as the plant does: safe speed, right of way and the red kept

@@ -19,29 +19,37 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ecoheat_core.rates import TICK_HZ, TICK_S
+import numpy as np
+
+from ecoheat_core.heating.beta import BetaTable
+from ecoheat_core.heating.constant import (
+    BASELINE_TSP_C,
+    BASELINE_W_BL_PCT,
+    ConstantHeating,
+)
+from ecoheat_core.heating.registry import HEATING_MODES, make_heating
 from ecoheat_core.loop.contracts import GroundTruth, Sink, Source
-from ecoheat_core.loop.params import RunParams, SourceUnavailable
+from ecoheat_core.loop.corridor import CorridorSource
+from ecoheat_core.loop.params import RunParams, SourceUnavailable, params_from_header
 from ecoheat_core.loop.scenarios import Scenario, load_scenario
 from ecoheat_core.loop.sources import ReplaySource, SimSource
 from ecoheat_core.loop.summary import TripMeter, plant_truth
 from ecoheat_core.loop.ticklog import TickLogWriter, max_abs_diff, to_jsonable
+from ecoheat_core.params import ParamError
+from ecoheat_core.rates import TICK_HZ, TICK_S
 from ecoheat_core.stack import AdvisoryStack, PlannerPreview, ProfilePreview
 from ecoheat_core.types import TickOutput
+from ecoheat_core.vehicle.params import load_vehicle_variant
 
 
 # ---------------------------------------------------------------- building a run
 def make_heating_for(params: RunParams):
     """The heating controller a run's parameters name (with its beta table, if carried)."""
-    from ecoheat_core.heating.registry import HEATING_MODES, make_heating
-
     if params.heating not in HEATING_MODES:
         raise SourceUnavailable(f"unknown heating {params.heating!r} "
                                 f"(known: {', '.join(HEATING_MODES)})")
     beta = None
     if params.heating_beta is not None:
-        from ecoheat_core.heating.beta import BetaTable
-
         try:
             beta = BetaTable(v_mph=tuple(params.heating_beta_v_mph or ()),
                              beta=tuple(params.heating_beta))
@@ -60,10 +68,6 @@ CONSTANT_W_BL_RANGE_PCT = (0.0, 100.0)
 def _constant_at(params: RunParams):
     """Constant heating at the settings the run names (``constant_tsp_c``, ``constant_w_bl_pct``;
     the baseline's for the one not named)."""
-    import math
-
-    from ecoheat_core.heating.constant import BASELINE_TSP_C, BASELINE_W_BL_PCT, ConstantHeating
-
     if params.heating != "constant":
         raise SourceUnavailable(f"constant_tsp_c / constant_w_bl_pct apply to heating 'constant', "
                                 f"not {params.heating!r}")
@@ -95,16 +99,11 @@ def make_sim_source(params: RunParams, scenario: Scenario, *, vehicle_params=Non
     the driver model on the scenario's advice. The plant: ``vehicle_params``, else the variant
     ``params.vehicle`` names, else the default."""
     if vehicle_params is None and params.vehicle is not None:
-        from ecoheat_core.params import ParamError
-        from ecoheat_core.vehicle.params import load_vehicle_variant
-
         try:
             vehicle_params = load_vehicle_variant(params.vehicle)
         except ParamError as exc:
             raise SourceUnavailable(f"vehicle: {exc}") from None
     if scenario.traffic is not None:
-        from ecoheat_core.loop.corridor import CorridorSource
-
         return CorridorSource(params, scenario.traffic, dt_s=TICK_S,
                               vehicle_params=vehicle_params, record_trace=record_trace,
                               max_trip_s=end_s or scenario.end_s)
@@ -308,8 +307,6 @@ def replay_ticklog(log, *, out_path: str | Path | None = None, sinks: tuple = ()
     possible, and compare every output with the recorded one: exact (floats round-trip through
     JSON), except wall-time measurements (``IGNORED_IN_REPLAY``). The trip summary is the loop's
     own, from the recorded signals and the replayed outputs."""
-    from ecoheat_core.loop.params import params_from_header
-
     params = params_from_header(log.header)
     stack, _ = make_stack(params)
     rt = TickLoop(params=dataclasses.replace(params, mode="replay"), stack=stack,
@@ -382,8 +379,6 @@ def simulate_profile(t_s, v_mps, *, ambient_c: float, heating="constant", seed: 
 
     ``heating``: a mode name (``heating.registry``) or a controller object. ``params``: plant
     parameters other than the calibrated file (thermal calibration only)."""
-    import numpy as np
-
     name = heating if isinstance(heating, str) else "constant"
     rp = profile_params(t_s, v_mps, ambient_c=ambient_c, heating=name, seed=seed, label=label,
                         coolant0_c=coolant0_c, cabin0_c=cabin0_c, soc0=soc0, beta=beta)

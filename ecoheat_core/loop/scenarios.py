@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.route import Signal, spat_frame  # noqa: F401 - part of this module's API
+from ecoheat_core.profiles import BUILTIN_PROFILES, ProfileError, validate
 
 DRIVING_MODES = {
     "eco": "the EAD planner advises (corridor); the profile is the advice (profile scenarios)",
@@ -39,15 +40,11 @@ class Scenario:
 
 
 def _builtin_city(params: RunParams) -> Scenario:
-    from ecoheat_core.profiles import BUILTIN_PROFILES
-
     prof = BUILTIN_PROFILES["city"][0]()
     return Scenario(name="default", profile=(prof.t_s, prof.v_mps), end_s=float(prof.t_s[-1]))
 
 
 def _carried_profile(params: RunParams) -> Scenario:
-    from ecoheat_core.profiles import ProfileError, validate
-
     if params.profile_t_s is None or params.profile_v_mps is None:
         raise SourceUnavailable("scenario 'profile' needs the profile (profile_t_s, profile_v_mps)")
     try:

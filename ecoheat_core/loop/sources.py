@@ -15,6 +15,9 @@ from ecoheat_core.loop.contracts import GroundTruth, Source
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.route import Signal, spat_frame
 from ecoheat_core.types import TickInput, TickOutput, VehicleState
+from ecoheat_core.vehicle.driver import DRIVER_PRESETS
+from ecoheat_core.vehicle.params import load_vehicle_params
+from ecoheat_core.vehicle.plant import parked_soak
 
 # the plant's per-step row kept by ``record_trace`` (ground truth for evaluation and figures)
 TRACE_COLUMNS = ("t_s", "v_mps", "v_target_mps", "accel_mps2", "position_m", "engine_on",
@@ -33,9 +36,6 @@ def initial_temperatures(params: RunParams, vehicle_params=None) -> tuple[float 
     if params.cold_start:
         return params.ambient_c, params.ambient_c
     if params.soak_min is not None:
-        from ecoheat_core.vehicle.params import load_vehicle_params
-        from ecoheat_core.vehicle.plant import parked_soak
-
         vp = vehicle_params or load_vehicle_params()
         warm_coolant = vp.initial.coolant_c if params.coolant0_c is None else params.coolant0_c
         warm_cabin = vp.initial.cabin_c if params.cabin0_c is None else params.cabin0_c
@@ -72,7 +72,6 @@ class SimSource(Source):
         except ValueError as exc:
             raise SourceUnavailable(f"sim: {exc}") from None
         self._initial = self.plant.sensors()
-        from ecoheat_core.vehicle.driver import DRIVER_PRESETS
 
         preset = DRIVER_PRESETS.get(params.driver or "advice")
         if preset is None:

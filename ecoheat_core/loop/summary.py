@@ -17,6 +17,7 @@ import math
 
 from ecoheat_core import energy
 from ecoheat_core.energy import p_dahp_w
+from ecoheat_core.heating.models import load_hvac_models
 from ecoheat_core.types import TickInput, TickOutput
 from ecoheat_core.units import mps_to_mph
 
@@ -48,8 +49,6 @@ class TripMeter:
         paper's car); ``eta``: that rate given (identification drives), else looked up at the
         first valid sample's ambient (``energy.eta_batt``)."""
         if blower is None:
-            from ecoheat_core.heating.models import load_hvac_models
-
             blower = load_hvac_models().blower
         self.dt_s = dt_s
         self.blower = blower

@@ -26,22 +26,33 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing as mp
 import os
+import tempfile
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
 from ecoheat_core.stats import pair_statistics
-from ecoheat_core.sweep.grid import AXES, Grid, Task
-from ecoheat_core.sweep.tasks import load_payload, run_task, save_payload
+from ecoheat_core.sweep.grid import AXES, Grid, Task, parse_grid
+from ecoheat_core.sweep.tasks import (
+    code_fingerprint,
+    load_payload,
+    run_task,
+    save_payload,
+)
 
 EXECUTORS = ("local", "dask")
 
 
 def column_types() -> dict:
     """The Parquet columns' fixed types (docs/scaling.md, "Results"), whatever the values."""
-    import pyarrow as pa
-
     s, f, i, b = pa.string(), pa.float64(), pa.int64(), pa.bool_()
     return {"key": s, "trip": s, "depends_on": s, "status": s, "error": s, "traceback": s,
             "tick_log": s, "record": s, "code": s, "wall_s": f, "seed": i, "ambient_c": f, "heating": s,
@@ -59,9 +70,6 @@ def _row_path(out: Path, key: str) -> Path:
 
 
 def write_row(out: Path, row: dict) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     d = out / "rows"
     d.mkdir(parents=True, exist_ok=True)
     clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
@@ -75,10 +83,6 @@ def done_keys(out: Path, code: str | None = None) -> set[str]:
     """The keys of the tasks done: a row with ``status = "ok"`` made by this code (its ``code``
     fingerprint, ``tasks.code_fingerprint``; ``code`` to compare with another). A failed task's
     row, or one the code has changed since, is replaced when a rerun runs the task again."""
-    import pyarrow.parquet as pq
-
-    from ecoheat_core.sweep.tasks import code_fingerprint
-
     want = code or code_fingerprint()
     d = out / "rows"
     if not d.is_dir():
@@ -94,8 +98,6 @@ def done_keys(out: Path, code: str | None = None) -> set[str]:
 
 
 def read_rows(out: Path) -> list[dict]:
-    import pyarrow.parquet as pq
-
     rows = []
     for p in sorted((out / "rows").glob("*.parquet")):
         rows.extend(pq.read_table(p).to_pylist())
@@ -120,10 +122,6 @@ def _run_local(tasks: list[Task], job: _Job, workers: int, on_done) -> None:
     dies the pool is replaced, and every task it held is retried once on its own in a pool of
     one (so that a death is the task's): a task whose worker dies there too is recorded as
     failed."""
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
-
     def new_pool(n: int):
         return ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"))
 
@@ -197,6 +195,7 @@ def _dask_client(scheduler: str | None, workers: int) -> tuple:
     of a new LocalCluster of ``workers`` processes, one thread each; ``SweepError`` when neither
     can be had."""
     try:
+        # lazy: dask (heavy: only for --executor dask)
         import dask
         from distributed import Client, LocalCluster
     except ImportError as exc:  # pragma: no cover - a dependency of the project
@@ -220,6 +219,7 @@ def _dask_client(scheduler: str | None, workers: int) -> tuple:
 
 
 def _run_dask(tasks: list[Task], job: _Job, client, on_done) -> None:
+    # lazy: dask.distributed (heavy: only for --executor dask)
     from distributed import KilledWorker, as_completed
 
     futures, by_key = {}, {}
@@ -257,8 +257,6 @@ def _run_dependent(job: _Job, task: Task, dep_result: dict) -> dict:
 
 
 def _failed_row(t: Task, why: str) -> dict:
-    from ecoheat_core.sweep.tasks import code_fingerprint
-
     return {"key": t.key, "trip": t.trip, "depends_on": t.depends_on, **t.as_dict(),
             "status": "failed", "error": why, "wall_s": 0.0, "tick_log": None, "record": None,
             "code": code_fingerprint()}
@@ -331,8 +329,6 @@ def run_sweep(grid: Grid, out: str | Path, *, executor: str = "local", scheduler
         (out / "grid.json").write_text(json.dumps(_grid_doc(grid), indent=2) + "\n")
         bar = None
         if progress:
-            from tqdm import tqdm
-
             bar = tqdm(total=len(todo), desc=f"sweep {grid.name}", unit="trip")
         counts = {"ran": 0}
 
@@ -394,8 +390,6 @@ def run_experiment(grid: Grid, experiment, *, out_dir: str | Path | None = None,
     """An experiment's grid on the local executor, its result (what ``ecoheat sweep`` on that
     grid writes as ``result.json``). ``out_dir``: the sweep's folder there (rows, Parquet,
     every trip's tick log; a rerun resumes); else a temporary one, no tick logs."""
-    import tempfile
-
     if out_dir is not None:
         return run_sweep(grid, out_dir, workers=workers, keep_logs=True, progress=progress,
                          figures=figures, experiment=experiment).result
@@ -405,9 +399,6 @@ def run_experiment(grid: Grid, experiment, *, out_dir: str | Path | None = None,
 
 
 def _write_results(out: Path, rows: list[dict]) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     if not rows:
         return
     cols = sorted({k for r in rows for k in r})
@@ -554,10 +545,6 @@ def bench(n_trips: int = 24, workers: int = 2) -> dict:
     executor that cost nothing would reach on this machine, ``workers`` x the serial trips' own
     mean wall / the parallel trips' own mean wall (a trip runs slower when every core is busy:
     shared caches, memory bandwidth, a VM's vCPUs)."""
-    import tempfile
-
-    from ecoheat_core.sweep.grid import parse_grid
-
     seeds = max(1, n_trips // 2)
     g = parse_grid(f'[sweep]\nname = "bench"\ntrip = "corridor"\n[axes]\n'
                    f'seed = {{ start = 100, stop = {100 + seeds} }}\ndriving = ["normal", "eco"]\n')

@@ -217,6 +217,7 @@ def _atomic_write(path: Path, text: str) -> None:
 
 
 def _write_additional(corr: Corridor, net_path: Path, d: Path):
+    # lazy: sumolib (SUMO's tools: only for building the network)
     import sumolib  # imported here: only the build needs it
 
     p = corr.params
@@ -284,6 +285,7 @@ def _cache_root() -> Path:
 def build_network(corr: Corridor, cache_dir: Path | None = None) -> NetworkFiles:
     """Build (or reuse) the SUMO network for ``corr``. Keyed by a hash of the data file and of
     this generator, so stale nets are never reused."""
+    # lazy: sumolib (SUMO's tools: only for building the network)
     from sumolib import checkBinary
 
     h = hashlib.sha256()

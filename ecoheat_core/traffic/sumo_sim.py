@@ -15,9 +15,14 @@ import math
 import os
 from dataclasses import dataclass, field
 
-
-from ecoheat_core.traffic.corridor import (Corridor, NetworkFiles, build_network, main_edge_eb,
-                                           write_routes)
+from ecoheat_core.traffic.corridor import (
+    HUMAN_MODELS,
+    Corridor,
+    NetworkFiles,
+    build_network,
+    main_edge_eb,
+    write_routes,
+)
 from ecoheat_core.types import Bsm, DetectorEvent, Spat, V2IFrame
 
 # Ground-truth queue: the rear of the farthest car slower than 5 km/h in a chain of cars less
@@ -90,7 +95,6 @@ class CorridorSim:
                  files: NetworkFiles | None = None, record_probes: bool = False):
         if not 0.0 <= penetration <= 1.0 or not math.isfinite(penetration):
             raise ValueError(f"penetration must be in [0, 1], got {penetration!r}")
-        from ecoheat_core.traffic.corridor import HUMAN_MODELS
 
         if ego is not None and ego != "shadow" and ego not in HUMAN_MODELS:
             raise ValueError(f"ego must be None, 'shadow' or a human model "
@@ -118,6 +122,7 @@ class CorridorSim:
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> None:
+        # lazy: libsumo (SUMO's native library: loaded only for a corridor run)
         import libsumo as traci
         from sumolib import checkBinary
 

@@ -30,14 +30,20 @@ from fastapi.staticfiles import StaticFiles
 from starlette.websockets import WebSocket
 
 from ecoheat_core import __version__
-from ecoheat_server.api import health, schema, session as session_api, status, ws
-from ecoheat_server.broadcast import (WS_CONNECT_BURST, WS_CONNECTS_PER_S, Broadcaster,
-                                      ConnectLimiter)
+from ecoheat_core.loop.ticklog import TickLog, TickLogError, recover_ticklog, sidecar
+from ecoheat_server.api import health, schema, status, ws
+from ecoheat_server.api import session as session_api
+from ecoheat_server.broadcast import (
+    WS_CONNECT_BURST,
+    WS_CONNECTS_PER_S,
+    Broadcaster,
+    ConnectLimiter,
+)
+from ecoheat_server.can.canlog import CanLogError, recover_can_log
 from ecoheat_server.deps import allowed_host, allowed_hosts, same_origin
 from ecoheat_server.session import Session
 from ecoheat_server.settings import Settings
 from ecoheat_server.sources import RunParams
-from ecoheat_core.loop.ticklog import TickLog
 
 
 class BodyLimit:
@@ -210,7 +216,10 @@ def idle_ws_protocol(refused: collections.Counter):
     client that never reads, or is gone). ``None`` when that protocol is not available (uvicorn
     then picks its own; the timeout still applies, uncounted)."""
     try:
-        from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
+        # lazy: uvicorn (only when serving)
+        from uvicorn.protocols.websockets.websockets_sansio_impl import (
+            WebSocketsSansIOProtocol,
+        )
     except ImportError:
         return None
     if not callable(getattr(WebSocketsSansIOProtocol, "keepalive_timeout", None)):
@@ -237,6 +246,8 @@ def header_timeout_http_protocol(refused: collections.Counter, timeout_s: float 
     ``None`` when the h11 implementation is not available (uvicorn then picks its own)."""
     try:
         import h11
+
+        # lazy: uvicorn (only when serving)
         from uvicorn.protocols.http.h11_impl import H11Protocol
     except ImportError:
         return None
@@ -368,9 +379,6 @@ def recover_runs(runs_dir: str | Path, *, newest: int = RECOVER_NEWEST,
     record (``recover_ticklog``) and its CAN log beside it (``recover_can_log``). Logs written to
     in the last ``quiet_s`` are left alone (a run in progress). Returns one report per run
     looked at that needed or got repair; never raises (a failure is in the report)."""
-    from ecoheat_core.loop.ticklog import TickLogError, recover_ticklog, sidecar
-    from ecoheat_server.can.canlog import CanLogError, recover_can_log
-
     d = Path(runs_dir)
     if not d.is_dir():
         return []

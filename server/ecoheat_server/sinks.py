@@ -9,6 +9,7 @@ from pathlib import Path
 
 from ecoheat_core.loop.contracts import Sink
 from ecoheat_core.types import TickInput, TickOutput
+from ecoheat_server.rerun_log import RerunError, RerunRecorder, vehicle_state_row
 
 
 class SinkUnavailable(RuntimeError):
@@ -21,8 +22,6 @@ class RerunSink(Sink):
 
     def __init__(self, save_path: str | Path | None = None, connect_addr: str | None = None,
                  app_id: str = "ecoheat") -> None:
-        from ecoheat_server.rerun_log import RerunError, RerunRecorder
-
         try:
             self.recorder = RerunRecorder(save_path, connect_addr, app_id)
         except (RerunError, ValueError) as exc:
@@ -31,8 +30,6 @@ class RerunSink(Sink):
         self.error: str | None = None
 
     def tick(self, k: int, inp: TickInput, out: TickOutput, extra: dict) -> None:
-        from ecoheat_server.rerun_log import vehicle_state_row
-
         try:
             row = vehicle_state_row(inp.vehicle)
             row["v_target_mps"] = out.preview.speed_at(inp.t_s)

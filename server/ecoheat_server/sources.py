@@ -7,6 +7,8 @@ from __future__ import annotations
 from ecoheat_core.loop.contracts import Source
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.types import TickInput, TickOutput
+from ecoheat_server.can import CanLogWriter
+from ecoheat_server.v2i_feed import UdpV2IFeed, V2IFeedError
 
 __all__ = ["LiveSource", "RunParams", "SourceUnavailable"]
 
@@ -38,8 +40,6 @@ class LiveSource(Source):
         self.commands_sent = 0
         self.send_failures = 0
         if v2i_feed is None and params.v2i_feed:
-            from ecoheat_server.v2i_feed import UdpV2IFeed, V2IFeedError
-
             try:
                 v2i_feed = UdpV2IFeed(params.v2i_feed, allow=v2i_allow, key=v2i_key)
             except V2IFeedError as exc:
@@ -50,8 +50,6 @@ class LiveSource(Source):
     def attach_can_log(self, path) -> bool:
         """Log the drive's bus traffic the stack sees and sends (ASC/BLF by suffix)."""
         if self.link.log is None:
-            from ecoheat_server.can import CanLogWriter
-
             self.link.log = CanLogWriter(path)
         return True
 

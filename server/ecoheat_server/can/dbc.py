@@ -14,6 +14,8 @@ from pathlib import Path
 
 import cantools
 
+from ecoheat_core.heating.registry import STRATEGIES
+
 DBC_RESOURCE = "ecoheat.dbc"
 CHECKSUM_BYTE = 7  # byte index of the CRC; bytes 0..6 are covered
 COUNTER_START_BIT = 52  # 4-bit rolling counter = high nibble of byte 6
@@ -38,8 +40,6 @@ class DbcMismatchError(ValueError):
 def value_tables() -> dict[tuple[str, str], dict[int, str]]:
     """Enumerated signals and the value table (code -> name) their DBC ``VAL_`` line must state:
     the vocabulary's registry is the source, the DBC has to agree with it."""
-    from ecoheat_core.heating.registry import STRATEGIES
-
     return {("EH_HvacCommand", "HeatingMode"): {s.can_code: s.name for s in STRATEGIES.values()}}
 
 
