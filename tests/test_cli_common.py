@@ -45,8 +45,8 @@ def test_profile_choices_are_the_same_on_every_command():
     from ecoheat_server.commands import experiment, serve, simulate
 
     for mod in (simulate, experiment, serve):
-        (p,) = [p for p in common.params(mod.command) if p.name == "profile"]
-        assert p.names == ("--profile",) and p.metavar == "FILE.csv|" + "|".join(BUILTIN_PROFILES)
+        (p,) = [p for p in common.command_params(mod.command) if p.name == "profile"]
+        assert p.opts == ["--profile"] and p.metavar == "FILE.csv|" + "|".join(BUILTIN_PROFILES)
     for name in BUILTIN_PROFILES:
         assert len(common.load_profile(name).t_s) > 2
 
@@ -71,15 +71,14 @@ def test_profile_errors_are_the_same_one_liners(tmp_path, capsys, spec, needle):
 def test_serve_drives_a_profile_as_simulate_does(tmp_path):
     """`serve --profile udds` runs the profile scenario on the built-in UDDS (the same samples
     simulate drives); with --scenario or outside sim mode it is refused."""
-    import argparse
-
     from ecoheat_server.commands import serve
     from ecoheat_server.errors import CliError
 
-    p = argparse.ArgumentParser()
-    serve.add_arguments(p)
-    app, _ = serve.build(p.parse_args(["--profile", "udds", "--no-rerun", "--no-start",
-                                       "--runs-dir", str(tmp_path)]))
+    def args(argv):
+        return common.parse_args(serve.command, argv)
+
+    app, _ = serve.build(args(["--profile", "udds", "--no-rerun", "--no-start",
+                               "--runs-dir", str(tmp_path)]))
     params = app.state.session.params
     udds = common.load_profile("udds")
     assert params.scenario == "profile" and params.profile == "udds"
@@ -88,7 +87,7 @@ def test_serve_drives_a_profile_as_simulate_does(tmp_path):
     for argv, needle in ((["--profile", "udds", "--scenario", "corridor"], "--scenario"),
                          (["--profile", "udds", "--mode", "live"], "--mode sim")):
         with pytest.raises(CliError, match=needle):
-            serve.build(p.parse_args(argv + ["--no-rerun", "--runs-dir", str(tmp_path)]))
+            serve.build(args(argv + ["--no-rerun", "--runs-dir", str(tmp_path)]))
 
 
 def test_progress_only_on_a_terminal_and_not_quiet(monkeypatch):

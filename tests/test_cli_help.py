@@ -8,6 +8,7 @@ import sys
 import typing
 
 import pytest
+import typer
 
 from ecoheat_server import cli
 from ecoheat_server.commands import common
@@ -30,9 +31,10 @@ COMMANDS = list(_walk(cli.app))
 def _choice_paths():
     """A command whose argument is a choice (``experiment NAME``): one path per choice."""
     for path, cb in COMMANDS:
-        for p in common.params(cb) if cb else ():
-            if p.kind == "argument" and typing.get_origin(p.type) is typing.Literal:
-                for choice in typing.get_args(p.type):
+        for p in common.command_params(cb) if cb else ():
+            t = p.type_descriptor.annotation
+            if isinstance(p, typer.core.TyperArgument) and typing.get_origin(t) is typing.Literal:
+                for choice in typing.get_args(t):
                     yield (*path, choice), cb
 
 
@@ -55,11 +57,11 @@ def test_help_exits_0_and_lists_every_option(path, callback, capsys):
     assert out.startswith("Usage: ecoheat" + "".join(f" {w}" for w in path[:1])), out[:200]
     assert "-h, --help" in out
     assert "%%" not in out and "Traceback" not in cap.err and cap.err == ""
-    for p in common.params(callback) if callback else ():
-        if p.kind == "argument":
+    for p in common.command_params(callback) if callback else ():
+        if isinstance(p, typer.core.TyperArgument):
             assert (p.metavar or p.name.upper()) in out
             continue
-        for name in p.names + p.off_names:
+        for name in p.opts + p.secondary_opts:
             assert name in out, f"{' '.join(path)} --help lacks {name}"
     if not path:  # the top command lists its commands
         for name in cli.COMMANDS:

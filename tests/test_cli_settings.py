@@ -4,13 +4,14 @@ logging following ``--log-level``."""
 
 from __future__ import annotations
 
-import argparse
 import logging
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
 from ecoheat_server.cli import main
+from ecoheat_server.commands import common
 from ecoheat_server.errors import CliError
 from ecoheat_server.settings import MIN_TOKEN_CHARS, Settings, SettingsError
 
@@ -118,13 +119,15 @@ def test_serve_options_override_the_environment(monkeypatch):
     from ecoheat_server.commands import serve
 
     monkeypatch.setenv("ECOHEAT_PORT", "70000")
-    p = argparse.ArgumentParser()
-    serve.add_arguments(p)
+
+    def args(argv):  # a speedup typer would refuse, so that build's own check comes next
+        return SimpleNamespace(**{**vars(common.parse_args(serve.command, argv)), "speedup": 0.0})
+
     # the CLI's --port wins over ECOHEAT_PORT: the port check passes, the next one fails
     with pytest.raises(CliError, match="--speedup"):
-        serve.build(p.parse_args(["--port", "8123", "--speedup", "0"]))
+        serve.build(args(["--port", "8123"]))
     with pytest.raises(CliError, match="--port 70000"):
-        serve.build(p.parse_args(["--speedup", "0"]))
+        serve.build(args([]))
 
 
 def test_uvicorn_logs_at_the_cli_level():

@@ -38,7 +38,7 @@ CHILD = textwrap.dedent("""
     from ecoheat_server.sources import RunParams
 
     out, speedup, log_name, can_name = Path(sys.argv[1]), float(sys.argv[2]), sys.argv[3], sys.argv[4]
-    params = RunParams(scenario="default", speedup=speedup, can_sim=True, heating="constant")
+    params = RunParams(scenario="default", can_sim=True, heating="constant")
     stack, scenario = make_stack(params)
     source = make_source(params, scenario=scenario)
     source.attach_can_log(out / can_name)

@@ -5,9 +5,9 @@ them; a heating mode the DBC does not know is refused loudly."""
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import re
+import typing
 from pathlib import Path
 from typing import get_args, get_type_hints
 
@@ -18,6 +18,7 @@ from ecoheat_core.heating.registry import ALL_HEATING_MODES, HEATING_MODES, STRA
 from ecoheat_core.loop.scenarios import DRIVING_MODES, NAMED_SCENARIOS, SCENARIOS
 from ecoheat_core.profiles import BUILTIN_PROFILES
 from ecoheat_core.types import HeatingMode, HvacCommand
+from ecoheat_server.commands import common
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -176,16 +177,17 @@ def test_a_received_code_without_a_name_is_dropped_as_range():
 
 
 # ---------------------------------------------------------------- CLI choices and API enums
-def _choices(add) -> dict[str, tuple]:
-    p = argparse.ArgumentParser()
-    add(p)
-    return {a.dest: tuple(a.choices) for a in p._actions if a.choices is not None}
+def _choices(command) -> dict[str, tuple]:
+    """The choices of a command's options, as typer builds them."""
+    return {p.name: typing.get_args(p.type_descriptor.annotation)
+            for p in common.command_params(command)
+            if typing.get_origin(p.type_descriptor.annotation) is typing.Literal}
 
 
 def test_serve_choices_are_the_registries():
     from ecoheat_server.commands import serve
 
-    ch = _choices(serve.add_arguments)
+    ch = _choices(serve.command)
     assert ch["heating"] == HEATING_MODES
     assert ch["driving"] == tuple(DRIVING_MODES)
     assert ch["scenario"] == NAMED_SCENARIOS
@@ -195,15 +197,12 @@ def test_serve_choices_are_the_registries():
 def test_simulate_and_experiment_choices_are_the_registries():
     from ecoheat_server.commands import experiment, simulate
 
-    p = argparse.ArgumentParser()
-    sub = p.add_subparsers()
-    simulate.register(sub)
-    experiment.register(sub)
-    acts = {name: {a.dest: a for a in sp._actions} for name, sp in sub.choices.items()}
-    assert tuple(acts["simulate"]["heating"].choices) == HEATING_MODES
-    assert tuple(acts["simulate"]["driving"].choices) == tuple(DRIVING_MODES)
-    for cmd in ("simulate", "experiment"):
-        assert acts[cmd]["profile"].metavar == "FILE.csv|" + "|".join(BUILTIN_PROFILES)
+    ch = _choices(simulate.command)
+    assert ch["heating"] == HEATING_MODES
+    assert ch["driving"] == tuple(DRIVING_MODES)
+    for mod in (simulate, experiment):
+        (p,) = [p for p in common.command_params(mod.command) if p.name == "profile"]
+        assert p.metavar == "FILE.csv|" + "|".join(BUILTIN_PROFILES)
 
 
 def test_api_enums_are_the_registries():

@@ -128,6 +128,8 @@ def test_start_stop_reset_cycle(client):
     assert r.json()["params"]["ambient_c"] == 2.0 and r.json()["params"]["seed"] == 4
     r = client.post("/api/session", json={"action": "reset", "speedup": 2.0}, headers=AUTH)
     assert r.status_code == 200 and r.json()["run"]["state"] == "running"
+    # the pacing is the session's live settings, not the trip's key
+    assert r.json()["live"]["speedup"] == 2.0 and "speedup" not in r.json()["params"]
     with client.websocket_connect(WS_URL) as ws:
         assert ws.receive_json()["ambient_c"] == 2.0
     # a start condition replaces the other one

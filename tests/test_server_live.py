@@ -16,7 +16,7 @@ from ecoheat_core.types import HvacCommand
 from ecoheat_core.vehicle.plant import Prius
 from ecoheat_server.can import CanVehicleLink
 from ecoheat_server.runtime import make_stack
-from ecoheat_server.sources import LiveSource, RunParams, SourceUnavailable
+from ecoheat_server.sources import LiveSettings, LiveSource, RunParams, SourceUnavailable
 
 
 class TwoDegreesWarmer(ConstantHeating):
@@ -31,10 +31,11 @@ def drive(n_ticks: int, *, stack_alive=lambda k: True, heating=None, publish=Non
     replaces the car's ``car.publish(state)`` (fault injection: silence, a stale counter, a bad
     CRC). Returns ``[(input, output)]``, the car's overrides, the plant."""
     channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
-    params = RunParams(mode="live", can_interface="virtual", can_channel=channel)
+    params = RunParams(mode="live")
+    live = LiveSettings(can_interface="virtual", can_channel=channel)
     car = CanVehicleLink.open("virtual", channel)
     plant = Prius(ambient_c=-5.0)
-    src = LiveSource(params)
+    src = LiveSource(params, live)
     stack, _ = make_stack(params)
     if heating is not None:
         stack.heating = heating
@@ -75,9 +76,10 @@ def test_live_source_reads_the_car_and_its_commands_reach_the_car():
 
 def test_without_car_frames_the_stack_falls_back_and_releases_the_override():
     channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
-    params = RunParams(mode="live", can_interface="virtual", can_channel=channel)
+    params = RunParams(mode="live")
+    live = LiveSettings(can_interface="virtual", can_channel=channel)
     car = CanVehicleLink.open("virtual", channel)  # listens, never publishes
-    src = LiveSource(params)
+    src = LiveSource(params, live)
     stack, _ = make_stack(params)
     try:
         for k in range(3):
@@ -102,8 +104,8 @@ def test_a_stalled_stack_lets_the_car_watchdog_release_the_override():
 
 def test_live_without_a_can_bus_is_a_clear_error():
     with pytest.raises(SourceUnavailable, match="cannot open CAN bus"):
-        LiveSource(RunParams(mode="live", can_interface="socketcan",
-                             can_channel=f"nocan{uuid.uuid4().hex[:6]}"))
+        LiveSource(RunParams(mode="live"), LiveSettings(can_interface="socketcan",
+                                                        can_channel=f"nocan{uuid.uuid4().hex[:6]}"))
 
 
 def test_runtime_in_live_mode_sends_after_each_step_and_releases_at_the_end(tmp_path):
@@ -111,11 +113,12 @@ def test_runtime_in_live_mode_sends_after_each_step_and_releases_at_the_end(tmp_
     from ecoheat_core.loop.ticklog import read_ticklog
 
     channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
-    params = RunParams(mode="live", can_interface="virtual", can_channel=channel)
+    params = RunParams(mode="live")
+    live = LiveSettings(can_interface="virtual", can_channel=channel)
     car = CanVehicleLink.open("virtual", channel)
     try:
         stack, _ = make_stack(params)
-        src = LiveSource(params)
+        src = LiveSource(params, live)
         car.publish(Prius(ambient_c=-5.0).sensors())  # one set of frames at t = 0, then silence
         rt = Runtime(params=params, stack=stack, source=src, clock=FreeClock(),
                      log_path=tmp_path / "live.jsonl", max_ticks=20)
@@ -190,8 +193,9 @@ def test_live_source_hands_the_feed_to_the_stack():
     from ecoheat_core.loop.ticklog import to_jsonable
 
     channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
-    params = RunParams(mode="live", can_interface="virtual", can_channel=channel, v2i_feed="127.0.0.1:0")
-    src = LiveSource(params)
+    params = RunParams(mode="live")
+    live = LiveSettings(can_interface="virtual", can_channel=channel, v2i_feed="127.0.0.1:0")
+    src = LiveSource(params, live)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         plan = SignalPlan(cycle_s=90.0, green_s=40.0, yellow_s=4.0, offset_s=0.0)
@@ -211,9 +215,10 @@ def test_live_drive_is_logged_to_blf(tmp_path):
     from ecoheat_server.can import read_can_log
 
     channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
-    params = RunParams(mode="live", can_interface="virtual", can_channel=channel)
+    params = RunParams(mode="live")
+    live = LiveSettings(can_interface="virtual", can_channel=channel)
     car = CanVehicleLink.open("virtual", channel)
-    src = LiveSource(params)
+    src = LiveSource(params, live)
     src.attach_can_log(tmp_path / "live.blf")
     plant = Prius(ambient_c=-5.0)
     stack, _ = make_stack(params)
@@ -307,19 +312,15 @@ def test_can_faults_give_a_flagged_fallback_and_the_car_its_own_hvac(fault):
 def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path):
     """``serve --v2i-allow CIDR`` (repeatable) and ``--v2i-key-file`` reach the live feed in the
     loop's process; the key is in no status."""
-    import argparse
+    from ecoheat_server.commands import common, serve
 
-    from ecoheat_server.commands import serve
-
-    parser = argparse.ArgumentParser()
-    serve.add_arguments(parser)
     key = tmp_path / "v2i.key"
     key.write_text("a-shared-key-for-the-feed\n")
-    args = parser.parse_args(["--mode", "live", "--can-interface", "virtual", "--can-channel",
-                              f"ecoheat-test-{uuid.uuid4().hex[:8]}", "--v2i-feed",
-                              "127.0.0.1:0", "--no-rerun", "--runs-dir", str(tmp_path),
-                              "--no-start", "--v2i-key-file", str(key)])
-    args.v2i_allow = ["10.1.0.0/16", "192.0.2.7"]  # typer's repeatable option gives a list
+    args = common.parse_args(serve.command, [
+        "--mode", "live", "--can-interface", "virtual", "--can-channel",
+        f"ecoheat-test-{uuid.uuid4().hex[:8]}", "--v2i-feed", "127.0.0.1:0", "--no-rerun",
+        "--runs-dir", str(tmp_path), "--no-start", "--v2i-key-file", str(key),
+        "--v2i-allow", "10.1.0.0/16", "--v2i-allow", "192.0.2.7"])
     app, settings = serve.build(args)
     sess = app.state.session
     assert settings.v2i_allow == ["10.1.0.0/16", "192.0.2.7"]
@@ -334,15 +335,11 @@ def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path):
 
 
 def test_serve_refuses_a_bad_v2i_cidr_and_a_missing_key_file(tmp_path):
-    import argparse
-
-    from ecoheat_server.commands import serve
+    from ecoheat_server.commands import common, serve
     from ecoheat_server.errors import CliError
 
-    parser = argparse.ArgumentParser()
-    serve.add_arguments(parser)
-    args = parser.parse_args(["--no-rerun", "--runs-dir", str(tmp_path), "--no-start"])
-    args.v2i_allow = ["10.1.0.0/33"]
+    args = common.parse_args(serve.command, ["--no-rerun", "--runs-dir", str(tmp_path),
+                                             "--no-start", "--v2i-allow", "10.1.0.0/33"])
     with pytest.raises(CliError, match="v2i_allow"):
         serve.build(args)
     args.v2i_allow, args.v2i_key_file = None, str(tmp_path / "nope.key")

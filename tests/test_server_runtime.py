@@ -3,7 +3,6 @@ exactly, faults in logs and unavailable modes give clear errors."""
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -11,13 +10,18 @@ import math
 import pytest
 
 from ecoheat_server.errors import CliError
-from ecoheat_server.commands import replay as replay_cmd, serve as serve_cmd
+from ecoheat_server.commands import common, replay as replay_cmd, serve as serve_cmd
 from ecoheat_server.runtime import (FreeClock, PacedClock, Runtime, build_frame, make_source,
                                     make_stack, replay_ticklog)
-from ecoheat_server.sources import RunParams, SourceUnavailable
+from ecoheat_server.sources import LiveSettings, RunParams, SourceUnavailable
 from ecoheat_core.loop.ticklog import read_ticklog, sidecar
 
 N_TICKS = 400  # 40 s of the default trip: launch, cruise
+
+
+def replay_args(*argv):
+    """``ecoheat replay``'s namespace, as typer parses ``argv`` (a tolerance of 1e-9)."""
+    return common.parse_args(replay_cmd.command, [*argv, "--tolerance", "1e-9"])
 
 
 def sim_run(path, ticks=N_TICKS, **kw):
@@ -79,7 +83,7 @@ def test_replay_detects_a_changed_output(recorded, tmp_path):
     bad.write_text("\n".join(lines) + "\n")
     result = replay_ticklog(read_ticklog(bad))
     assert result.max_diff == pytest.approx(1.5) and "hvac.tsp_c" in result.where
-    args = argparse.Namespace(log=str(bad), out=None, tolerance=1e-9, json=True)
+    args = replay_args(str(bad), "--json")
     assert replay_cmd.run(args) == 1
 
 
@@ -88,7 +92,7 @@ def test_truncated_log_replays_the_prefix_then_reports(recorded, tmp_path, capsy
     text = path.read_text()
     cut = tmp_path / "cut.jsonl"
     cut.write_text(text[: len(text) // 2])
-    args = argparse.Namespace(log=str(cut), out=None, tolerance=1e-9, json=False)
+    args = replay_args(str(cut))
     with pytest.raises(CliError, match=r"truncated.*ticks before the fault were replayed"):
         replay_cmd.run(args)
     assert "outputs vs recorded: identical" in capsys.readouterr().out
@@ -99,7 +103,7 @@ def test_missing_and_corrupt_logs_are_cli_errors(tmp_path):
         p = tmp_path / "x.jsonl"
         if content is not None:
             p.write_text(content)
-        args = argparse.Namespace(log=str(p), out=None, tolerance=1e-9, json=False)
+        args = replay_args(str(p))
         with pytest.raises(CliError, match=word):
             replay_cmd.run(args)
 
@@ -120,10 +124,10 @@ def test_bad_inputs_in_a_log_give_invalid_frames_not_a_crash(recorded):
 
 
 def test_paced_run_in_its_thread_stops_on_request(tmp_path):
-    params = RunParams(speedup=20.0)
+    params = RunParams()
     stack, scen = make_stack(params)
     rt = Runtime(params=params, stack=stack, source=make_source(params, scenario=scen),
-                 clock=PacedClock(params.speedup), log_path=tmp_path / "p.jsonl")
+                 clock=PacedClock(20.0), log_path=tmp_path / "p.jsonl")
     rt.start()
     import time
     while rt.ticks < 5:
@@ -136,7 +140,7 @@ def test_paced_run_in_its_thread_stops_on_request(tmp_path):
 
 def test_unavailable_modes_say_what_they_need():
     with pytest.raises(SourceUnavailable, match="live mode: cannot open CAN bus"):
-        make_source(RunParams(mode="live", can_channel="nocan-ecoheat-test"))
+        make_source(RunParams(mode="live"), live=LiveSettings(can_channel="nocan-ecoheat-test"))
     with pytest.raises(SourceUnavailable, match="unknown driving"):
         make_stack(RunParams(driving="autopilot"))
     with pytest.raises(SourceUnavailable, match="unknown scenario"):
@@ -144,9 +148,7 @@ def test_unavailable_modes_say_what_they_need():
 
 
 def serve_args(*argv):
-    p = argparse.ArgumentParser()
-    serve_cmd.add_arguments(p)
-    return p.parse_args(list(argv))
+    return common.parse_args(serve_cmd.command, list(argv))
 
 
 @pytest.mark.parametrize("argv, word", [
@@ -154,7 +156,6 @@ def serve_args(*argv):
     (("--mode", "live", "--speedup", "2"), "real time"),
     (("--mode", "replay"), "needs --replay"),
     (("--replay", "/nonexistent.jsonl"), "not found"),
-    (("--speedup", "0"), "speedup"),
     (("--port", "70000"), "port"),
 ])
 def test_serve_refuses_bad_options_with_a_clear_error(argv, word):
@@ -190,11 +191,10 @@ def test_unwritable_log_fails_the_run_with_a_reason(tmp_path):
 def test_replay_can_write_a_rerun_recording(recorded, tmp_path):
     path, _, _ = recorded
     rrd = tmp_path / "replay.rrd"
-    args = argparse.Namespace(log=str(path), out=None, tolerance=1e-9, json=False, rerun=str(rrd))
+    args = replay_args(str(path), "--rerun", str(rrd))
     assert replay_cmd.run(args) == 0
     assert rrd.stat().st_size > 1000
-    bad = argparse.Namespace(log=str(path), out=None, tolerance=1e-9, json=False,
-                             rerun=str(tmp_path / "nodir" / "x.rrd"))
+    bad = replay_args(str(path), "--rerun", str(tmp_path / "nodir" / "x.rrd"))
     with pytest.raises(CliError, match="--rerun"):
         replay_cmd.run(bad)
 
@@ -206,8 +206,8 @@ def test_session_writes_rerun_and_can_logs_next_to_the_tick_log(tmp_path):
     from ecoheat_server.can import replay_can_log
     from ecoheat_server.session import Session
 
-    sess = Session(params=RunParams(speedup=50.0, can_sim=True), broadcaster=Broadcaster(), runs_dir=tmp_path,
-                   rerun=True)
+    sess = Session(params=RunParams(can_sim=True), live=LiveSettings(speedup=50.0),
+                   broadcaster=Broadcaster(), runs_dir=tmp_path, rerun=True)
     sess.start()
     while sess.runtime.ticks < 20:
         time.sleep(0.01)

@@ -11,7 +11,7 @@ import pytest
 
 from ecoheat_core.loop import corridor as cs
 from ecoheat_server.runtime import FreeClock, Runtime, make_source, make_stack
-from ecoheat_server.sources import RunParams
+from ecoheat_server.sources import LiveSettings, RunParams
 
 pytestmark = pytest.mark.slow  # SUMO / browser runs: `make test-fast` skips them
 
@@ -181,8 +181,8 @@ def test_session_stop_start_reset_runs_sumo_afresh_each_time(tmp_path):
     from ecoheat_server.broadcast import Broadcaster
     from ecoheat_server.session import Session
 
-    sess = Session(params=RunParams(scenario="corridor", driving="eco", seed=0, speedup=20.0),
-                   broadcaster=Broadcaster(), runs_dir=tmp_path)
+    sess = Session(params=RunParams(scenario="corridor", driving="eco", seed=0),
+                   live=LiveSettings(speedup=20.0), broadcaster=Broadcaster(), runs_dir=tmp_path)
     for action in ("start", "stop", "start", "reset", "stop"):
         if action == "stop":
             st = sess.stop()["run"]

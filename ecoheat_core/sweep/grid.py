@@ -18,8 +18,9 @@ Axes: ``seed``, ``ambient_c``, ``heating``, ``driving``, ``penetration``, ``cold
 ``soak_min``, ``profile`` (built-in names or a profile file for ``trip = "profile:"`` grids),
 ``trip_seed`` (the eco-trajectory's corridor seed where it is not the driver's ``seed``),
 ``extend_stop_s`` (the eco-heating profile: the third stop made this much longer; eco-trajectory
-trips default to 60 s). Values are checked against their registries and ranges; errors name the
-TOML line, as do a range whose start, stop or step is not an integer or whose step is 0, a
+trips default to 60 s). Values are checked against their registries and ranges (the axes that are
+run parameters against ``loop.params.RunParams``'s fields: their types, ranges and defaults are
+declared there, once; ``trip_seed`` is a seed as ``seed`` is); errors name the TOML line, as do a range whose start, stop or step is not an integer or whose step is 0, a
 ``file:`` trip whose file does not exist, a ``profile:NAME`` that names no built-in nor a file,
 and a metric that is no row column (``known_metrics``). ``driving = "optimal"`` is the eco trip's
 drivable DP optimum, ``"optimal_unconstrained"`` the unconstrained one
@@ -42,16 +43,28 @@ import dataclasses
 import hashlib
 import itertools
 import json
-import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-AXES = ("seed", "ambient_c", "heating", "driving", "penetration", "cold_start", "soak_min",
-        "profile", "trip_seed", "extend_stop_s")
+from ecoheat_core.heating.beta import BetaTable
+from ecoheat_core.heating.registry import HEATING_MODES
+from ecoheat_core.loop.params import RunParams, check_field, default
+from ecoheat_core.loop.scenarios import DRIVING_MODES
+from ecoheat_core.loop.summary import SUMMARY_ORDER, plant_truth
+from ecoheat_core.params import ParamError
+from ecoheat_core.profiles import BUILTIN_PROFILES, is_profile_name
+
+# the axes that are run parameters (``RunParams``' fields: type, range and default from there)
+PARAM_AXES = ("seed", "ambient_c", "heating", "driving", "penetration", "cold_start", "soak_min",
+              "profile")
+# the grid's own axes: the eco-trajectory's corridor seed, the eco-heating profile's longer stop
+GRID_AXES = {"trip_seed": None, "extend_stop_s": None}
+AXES = (*PARAM_AXES, *GRID_AXES)
 # axes a task's key leaves out while they hold their default (the keys of grids written before
-# them stay valid)
-KEY_OPTIONAL = ("trip_seed", "extend_stop_s")
+# them stay valid): the grid's own
+KEY_OPTIONAL = tuple(GRID_AXES)
+EXTEND_STOP_MAX_S = 3600.0
 TRIPS = ("corridor", "eco-trajectory", "profile", "file")
 DP_DRIVING = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima (drivable, not)
 # a corridor trip's speed trace driven again as a fixed profile by the advice-following person:
@@ -72,9 +85,7 @@ DERIVED_DRIVING = (*DP_DRIVING, *DEPENDENT_DRIVING, *VARIANT_DRIVING)  # corrido
 # are not an arm's own trip
 EXPERIMENTS = ("eco-driving", "combined", "eco-heating")  # grids that name one (their modules:
 # commands/experiment.py's table, each with an ``EXPERIMENT`` spec)
-DEFAULTS = {"seed": 0, "ambient_c": -5.0, "heating": "constant", "driving": "eco",
-            "penetration": 0.3, "cold_start": False, "soak_min": None, "profile": None,
-            "trip_seed": None, "extend_stop_s": None}
+DEFAULTS = {**{a: default(RunParams, a) for a in PARAM_AXES}, **GRID_AXES}
 
 
 class GridError(ValueError):
@@ -227,43 +238,26 @@ def _line_of(text: str, needle: str) -> int:
 
 
 def _check_value(axis: str, v, where: str):
-    from ecoheat_core.heating.registry import HEATING_MODES
-    from ecoheat_core.loop.scenarios import DRIVING_MODES
-
     def bad(msg):
         raise GridError(f"{where}: {axis} = {v!r}: {msg}")
 
-    if axis == "seed":
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            bad("a seed is an integer >= 0")
-    elif axis == "ambient_c":
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                or not -40.0 <= v <= 45.0:
-            bad("outside -40..45 C")
-        v = float(v)
+    if axis in ("seed", "ambient_c", "penetration", "cold_start", "soak_min", "trip_seed"):
+        if axis == "soak_min" and v is None:
+            bad("a number of minutes")  # TOML has no null: only a with_axes caller gives None
+        try:  # a trip_seed is a seed
+            v = check_field(RunParams, "seed" if axis == "trip_seed" else axis, v)
+        except ValueError as exc:
+            bad(str(exc))
     elif axis == "heating":
         if v not in HEATING_MODES:
             bad(f"unknown heating mode (known: {', '.join(HEATING_MODES)})")
     elif axis == "driving":
         if v not in (*DRIVING_MODES, *DERIVED_DRIVING):
             bad(f"unknown driving mode (known: {', '.join((*DRIVING_MODES, *DERIVED_DRIVING))})")
-    elif axis == "penetration":
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= 1.0:
-            bad("outside (0, 1]")
-        v = float(v)
-    elif axis == "cold_start":
-        if not isinstance(v, bool):
-            bad("true or false")
-    elif axis == "trip_seed":
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            bad("a seed is an integer >= 0")
     elif axis == "extend_stop_s":
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 3600.0:
-            bad("seconds within 0..3600")
-        v = float(v)
-    elif axis == "soak_min":
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 10080.0:
-            bad("minutes within 0..10080")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) \
+                or not 0.0 <= v <= EXTEND_STOP_MAX_S:
+            bad(f"seconds within 0..{EXTEND_STOP_MAX_S:.0f}")
         v = float(v)
     elif axis == "profile":
         why = _profile_problem(v)
@@ -275,8 +269,6 @@ def _check_value(axis: str, v, where: str):
 def _profile_problem(v) -> str | None:
     """Why ``v`` names no profile (``profiles.profile_by_name_or_path``: a built-in, a
     ``city-family-N``, a CSV file), else ``None``."""
-    from ecoheat_core.profiles import BUILTIN_PROFILES, is_profile_name
-
     if is_profile_name(v) or (isinstance(v, str) and Path(v).is_file()):
         return None
     return (f"unknown built-in profile (known: {', '.join(BUILTIN_PROFILES)}, city-family-N) "
@@ -389,8 +381,6 @@ def known_metrics() -> tuple[str, ...]:
     """The row columns a grid's ``metrics`` may name: the trip summary's keys
     (``loop.summary``), the plant's ground truth (``plant_truth_*``), the HVAC commands the
     plant rejected, and the task's own wall time."""
-    from ecoheat_core.loop.summary import SUMMARY_ORDER, plant_truth
-
     truth = plant_truth({"engine_on": [], "heat_forced": [], "fuel_rate_gps": [],
                          "heat_request": []}, 1.0)
     return (*SUMMARY_ORDER, "invalid_samples", "hvac_rejected_commands",
@@ -410,9 +400,6 @@ def _check_metrics(metrics, where: str) -> tuple[str, ...]:
 
 
 def _check_beta(beta, where: str) -> None:
-    from ecoheat_core.heating.beta import BetaTable
-    from ecoheat_core.params import ParamError
-
     if not isinstance(beta, dict) or set(beta) - {"v_mph", "beta", "calibration"}:
         raise GridError(f"{where}: beta is {{ v_mph = [...], beta = [...] }}")
     try:

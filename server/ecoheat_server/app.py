@@ -36,7 +36,7 @@ from ecoheat_server.broadcast import (WS_CONNECT_BURST, WS_CONNECTS_PER_S, Broad
 from ecoheat_server.deps import allowed_host, allowed_hosts, same_origin
 from ecoheat_server.session import Session
 from ecoheat_server.settings import Settings
-from ecoheat_server.sources import RunParams
+from ecoheat_server.sources import LiveSettings, RunParams
 from ecoheat_core.loop.ticklog import TickLog
 
 
@@ -402,17 +402,19 @@ def recover_runs(runs_dir: str | Path, *, newest: int = RECOVER_NEWEST,
 
 
 def create_app(settings: Settings | None = None, *, params: RunParams | None = None,
-               replay_log: TickLog | None = None, autostart: bool = True,
-               log_path=None, rerun: bool = False, rerun_connect: str | None = None,
-               rerun_save=None, recover: bool = True, isolate: bool | None = None) -> FastAPI:
+               live: LiveSettings | None = None, replay_log: TickLog | None = None,
+               autostart: bool = True, log_path=None, rerun: bool = False,
+               rerun_connect: str | None = None, rerun_save=None, recover: bool = True,
+               isolate: bool | None = None) -> FastAPI:
     """Build the app. ``autostart``: start the run when the server starts (``ecoheat serve``);
     ``recover``: first repair what a crash cut in the newest runs (``recover_runs``);
+    ``live``: the session's pacing and live bus (``LiveSettings``);
     ``isolate``: the tick loop in a process of its own (default: ``settings.loop_process``)."""
     settings = settings or Settings.from_env()
     params = params or RunParams()
     broadcaster = Broadcaster(send_timeout_s=settings.send_timeout_s)
     key = getattr(settings, "v2i_key", None)
-    sess = Session(params=params, broadcaster=broadcaster, runs_dir=settings.runs_dir,
+    sess = Session(params=params, live=live, broadcaster=broadcaster, runs_dir=settings.runs_dir,
                    replay_log=replay_log, log_path=log_path, rerun=rerun,
                    rerun_connect=rerun_connect, rerun_save=rerun_save,
                    v2i_allow=getattr(settings, "v2i_allow", None),

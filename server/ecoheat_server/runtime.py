@@ -18,7 +18,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ecoheat_core.loop import TICK_HZ
-from ecoheat_core.loop.params import RunParams, SourceUnavailable, params_from_header  # noqa: F401
+from ecoheat_core.loop.params import (LiveSettings, RunParams, SourceUnavailable,  # noqa: F401
+                                      params_from_header)
 from ecoheat_core.loop.run import (ReplayResult, TickLoop, make_sim_source,  # noqa: F401
                                    replay_ticklog)
 from ecoheat_core.loop.run import make_stack as _make_stack
@@ -91,11 +92,13 @@ def make_stack(params: RunParams) -> tuple[AdvisoryStack, Scenario]:
     return _make_stack(params, timer=time.perf_counter)
 
 
-def make_source(params: RunParams, *, scenario: Scenario | None = None,
-                replay_log: TickLog | None = None, v2i_allow=None, v2i_key: str | None = None):
+def make_source(params: RunParams, *, live: LiveSettings | None = None,
+                scenario: Scenario | None = None, replay_log: TickLog | None = None,
+                v2i_allow=None, v2i_key: str | None = None):
     """The input source of ``params.mode``: the loop's simulated car (through the CAN codec on a
-    virtual bus with ``can_sim``), a recorded log, or the car over CAN (with the V2I feed's
-    sender allow-list ``v2i_allow`` and HMAC key ``v2i_key``; ``None``: the feed's defaults)."""
+    virtual bus with ``can_sim``), a recorded log, or the car over CAN (``live``'s bus and V2I
+    feed, with the feed's sender allow-list ``v2i_allow`` and HMAC key ``v2i_key``; ``None``:
+    the feed's defaults)."""
     if params.mode == "sim":
         scenario = scenario or load_scenario(params)
         bridge = None
@@ -117,7 +120,7 @@ def make_source(params: RunParams, *, scenario: Scenario | None = None,
             raise SourceUnavailable("replay mode needs a tick log (--replay LOG)")
         return ReplaySource(replay_log)
     if params.mode == "live":
-        return LiveSource(params, v2i_allow=v2i_allow, v2i_key=v2i_key)
+        return LiveSource(params, live, v2i_allow=v2i_allow, v2i_key=v2i_key)
     raise SourceUnavailable(f"unknown mode {params.mode!r} (known: sim, replay, live)")
 
 

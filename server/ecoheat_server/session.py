@@ -24,7 +24,7 @@ from ecoheat_server.broadcast import Broadcaster
 from ecoheat_server.runtime import (TICK_HZ, PacedClock, Runtime, make_source, make_stack,
                                     params_from_header)
 from ecoheat_server.sinks import RerunSink, SinkUnavailable
-from ecoheat_server.sources import RunParams, SourceUnavailable
+from ecoheat_server.sources import LiveSettings, RunParams, SourceUnavailable
 from ecoheat_core.loop.ticklog import TickLog, sidecar
 
 
@@ -45,7 +45,7 @@ def default_log_path(runs_dir: Path, mode: str) -> Path:
 
 class Session:
     def __init__(self, *, params: RunParams, broadcaster: Broadcaster, runs_dir: Path,
-                 replay_log: TickLog | None = None, log_path: Path | None = None,
+                 live: LiveSettings | None = None, replay_log: TickLog | None = None, log_path: Path | None = None,
                  rerun: bool = False, rerun_connect: str | None = None,
                  rerun_save: Path | None = None, v2i_allow=None, v2i_key: str | None = None,
                  isolate: bool = False) -> None:
@@ -53,8 +53,10 @@ class Session:
         ``rerun_save`` when given); ``rerun_connect``: stream to a Viewer at ``host:port``.
         ``v2i_allow`` / ``v2i_key``: the live V2I feed's sender allow-list (CIDRs) and HMAC key
         (``None``: the feed's own defaults, ``ECOHEAT_V2I_ALLOW`` / ``ECOHEAT_V2I_KEY``).
+        ``live``: the pacing and live mode's bus and feed (default ``LiveSettings()``).
         ``isolate``: run the loop in a process of its own (module doc)."""
         self.params = params
+        self.live = live if live is not None else LiveSettings()
         self.broadcaster = broadcaster
         self.runs_dir = Path(runs_dir)
         self.replay_log = replay_log
@@ -70,7 +72,7 @@ class Session:
         self._lock = threading.Lock()
 
     def _worker_kwargs(self) -> dict:
-        return dict(params=self.params, runs_dir=self.runs_dir, replay_log=self.replay_log,
+        return dict(params=self.params, live=self.live, runs_dir=self.runs_dir, replay_log=self.replay_log,
                     log_path=self._first_log_path, rerun=self.rerun,
                     rerun_connect=self.rerun_connect, rerun_save=self._first_rrd_path,
                     v2i_allow=self.v2i_allow, v2i_key=self.v2i_key)
@@ -84,17 +86,25 @@ class Session:
             self._first_log_path = self._first_rrd_path = None  # the worker's session has them
         return w
 
-    def _build(self, params: RunParams) -> Runtime:
+    def _changed(self, changes: dict | None) -> tuple[RunParams, LiveSettings]:
+        """The run parameters and live settings with ``changes`` (names of either) applied."""
+        changes = changes or {}
+        live = {k: v for k, v in changes.items() if k in LiveSettings.__pydantic_fields__}
+        run = {k: v for k, v in changes.items() if k not in live}
+        return (dataclasses.replace(self.params, **run) if run else self.params,
+                dataclasses.replace(self.live, **live) if live else self.live)
+
+    def _build(self, params: RunParams, live: LiveSettings) -> Runtime:
         if params.mode == "replay":
             if self.replay_log is None:
                 raise SourceUnavailable("replay mode needs a tick log (--replay LOG)")
-            recorded = params_from_header(self.replay_log.header, speedup=params.speedup)
+            recorded = params_from_header(self.replay_log.header)
             stack, _ = make_stack(recorded)
-            run_params = dataclasses.replace(recorded, mode="replay")
+            run_params = recorded
         else:
             stack, scenario = make_stack(params)
             run_params = params
-        source = make_source(run_params, replay_log=self.replay_log,
+        source = make_source(run_params, live=live, replay_log=self.replay_log,
                              scenario=scenario if params.mode == "sim" else None,
                              v2i_allow=self.v2i_allow, v2i_key=self.v2i_key)
         log_path = Path(self._first_log_path or default_log_path(self.runs_dir, params.mode))
@@ -118,7 +128,7 @@ class Session:
         self._first_log_path = None
         self._first_rrd_path = None
         return Runtime(params=run_params, stack=stack, source=source,
-                       clock=PacedClock(params.speedup), log_path=log_path,
+                       clock=PacedClock(live.speedup), log_path=log_path,
                        on_frame=self.broadcaster.publish, tick_hz=TICK_HZ, sinks=tuple(sinks))
 
     def start(self, **changes) -> dict:
@@ -127,9 +137,9 @@ class Session:
         with self._lock:
             if self.runtime is not None and self.runtime.alive:
                 raise SessionError("a run is in progress: stop or reset it first")
-            params = dataclasses.replace(self.params, **changes) if changes else self.params
-            runtime = self._build(params)  # raises SourceUnavailable before anything changes
-            self.params, self.runtime = params, runtime
+            params, live = self._changed(changes)
+            runtime = self._build(params, live)  # raises SourceUnavailable before anything changes
+            self.params, self.live, self.runtime = params, live, runtime
             runtime.start()
             return self.status()
 
@@ -160,8 +170,7 @@ class Session:
             except LoopWorkerError as exc:
                 raise SessionError(str(exc)) from None
             if op == "start":
-                self.params = dataclasses.replace(self.params, **changes) if changes \
-                    else self.params
+                self.params, self.live = self._changed(changes)
                 self.runtime = RemoteRun(w)
             return _public(st)
 
@@ -170,11 +179,13 @@ class Session:
             w = self._worker
             if w is not None:
                 return _public(w.status())
-            return {"params": dataclasses.asdict(self.params), "tick_hz": TICK_HZ,
+            return {"params": dataclasses.asdict(self.params),
+                    "live": dataclasses.asdict(self.live), "tick_hz": TICK_HZ,
                     "run": {"state": "idle"}}
         rt = self.runtime
         return {
             "params": dataclasses.asdict(self.params),
+            "live": dataclasses.asdict(self.live),
             "tick_hz": TICK_HZ,
             "run": rt.stats() if rt is not None else {"state": "idle"},
         }
@@ -183,7 +194,7 @@ class Session:
 # ---------------------------------------------------------------- the loop in its own process
 def _public(st: dict) -> dict:
     """A session status as ``Session.status`` gives it (the worker's extras left out)."""
-    return {k: st[k] for k in ("params", "tick_hz", "run") if k in st}
+    return {k: st[k] for k in ("params", "live", "tick_hz", "run") if k in st}
 
 
 class LoopWorkerError(RuntimeError):
@@ -295,7 +306,7 @@ class LoopWorker:
     def _died(self) -> dict:
         self.proc.join(1.0)
         code = self.proc.exitcode
-        last = dict(self.last_status or {"params": {}, "tick_hz": TICK_HZ, "run": {}})
+        last = dict(self.last_status or {"params": {}, "live": {}, "tick_hz": TICK_HZ, "run": {}})
         run = dict(last.get("run") or {})
         if run.get("state") in (None, "idle", "running"):
             run["state"] = "failed"
@@ -350,7 +361,8 @@ class LoopWorker:
                 pass
         if not self.alive:
             return self._died()
-        return self.last_status or {"params": {}, "tick_hz": TICK_HZ, "run": {"state": "idle"}}
+        return self.last_status or {"params": {}, "live": {}, "tick_hz": TICK_HZ,
+                                    "run": {"state": "idle"}}
 
     def close(self, timeout_s: float = 10.0) -> None:
         if self.alive:

@@ -4,10 +4,10 @@ there."""
 
 from __future__ import annotations
 
-from ecoheat_core.loop.params import RunParams, SourceUnavailable
+from ecoheat_core.loop.params import LiveSettings, RunParams, SourceUnavailable
 from ecoheat_core.types import TickInput, TickOutput
 
-__all__ = ["LiveSource", "RunParams", "SourceUnavailable"]
+__all__ = ["LiveSettings", "LiveSource", "RunParams", "SourceUnavailable"]
 
 
 class LiveSource:
@@ -20,8 +20,9 @@ class LiveSource:
     feed; ``None``: its defaults (``ECOHEAT_V2I_ALLOW`` / ``ECOHEAT_V2I_KEY``, else loopback, no
     authentication)."""
 
-    def __init__(self, params: RunParams, *, link=None, v2i_feed=None, v2i_allow=None,
-                 v2i_key: str | bytes | None = None) -> None:
+    def __init__(self, params: RunParams, live: LiveSettings | None = None, *, link=None,
+                 v2i_feed=None, v2i_allow=None, v2i_key: str | bytes | None = None) -> None:
+        live = live if live is not None else LiveSettings()
         try:
             from ecoheat_server.can import CanBusError, CanStackLink
         except ImportError:
@@ -30,17 +31,17 @@ class LiveSource:
                 "not installed in this build; use --mode sim or --replay LOG") from None
         if link is None:
             try:
-                link = CanStackLink.open(params.can_interface, params.can_channel)
+                link = CanStackLink.open(live.can_interface, live.can_channel)
             except CanBusError as exc:
                 raise SourceUnavailable(f"live mode: {exc}") from None
         self.link = link
         self.commands_sent = 0
         self.send_failures = 0
-        if v2i_feed is None and params.v2i_feed:
+        if v2i_feed is None and live.v2i_feed:
             from ecoheat_server.v2i_feed import UdpV2IFeed, V2IFeedError
 
             try:
-                v2i_feed = UdpV2IFeed(params.v2i_feed, allow=v2i_allow, key=v2i_key)
+                v2i_feed = UdpV2IFeed(live.v2i_feed, allow=v2i_allow, key=v2i_key)
             except V2IFeedError as exc:
                 link.close()
                 raise SourceUnavailable(str(exc)) from None

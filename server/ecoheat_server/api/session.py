@@ -1,15 +1,17 @@
+"""``POST /api/session``: start, stop or reset the run. The request's run fields are the run
+configuration's (``loop.params.RunParams``, ``LiveSettings``): their types, ranges and docs are
+read from there (``from_config``), so the schema's bounds are the CLI's and the grid's."""
+
 from __future__ import annotations
 
-import math
-from typing import Literal
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, HTTPException, status
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ecoheat_core.heating.registry import HEATING_MODES, STRATEGIES
-from ecoheat_core.loop.params import RunParams
+from ecoheat_core.loop.params import LiveSettings, RunParams, describe
 from ecoheat_core.loop.scenarios import DRIVING_MODES, NAMED_SCENARIOS, SCENARIOS
-from ecoheat_core.vehicle.plant import SOAK_MAX_MIN
 from ecoheat_server.api.status import RunStats
 from ecoheat_server.deps import SessionDep, TokenDep
 from ecoheat_server.session import SessionError
@@ -27,6 +29,17 @@ def _listing(names, describe) -> str:
     return "; ".join(f"`{n}`: {describe(n)}" for n in names)
 
 
+def from_config(model: type, name: str, *, type_=None, description: str | None = None,
+                note: str = ""):
+    """``model``'s field ``name`` as an optional request field (``None``: unchanged): its type
+    (or ``type_``, a narrower one: a registry's names), range and doc (or ``description``), with
+    ``note`` after the doc."""
+    f = model.__pydantic_fields__[name]
+    doc = description if description is not None else describe(model, name)
+    return Annotated[(type_ or f.annotation) | None, *f.metadata,
+                     Field(description=doc + (f"; {note}" if note else ""))]
+
+
 class SessionRequest(BaseModel):
     """Change the session. ``start``/``reset`` take optional new run parameters; ``stop`` none."""
 
@@ -34,23 +47,17 @@ class SessionRequest(BaseModel):
     action: Literal["start", "stop", "reset"] = Field(
         description="start: a new run (if none is running); stop: end the run; reset: stop and "
                     "start again with the new parameters")
-    scenario: ScenarioName | None = Field(
-        default=None, description=_listing(NAMED_SCENARIOS, lambda n: SCENARIOS[n][1]))
-    ambient_c: float | None = Field(default=None, ge=-40.0, le=40.0,
-                                    description="ambient temperature, C")
-    heating: HeatingName | None = Field(
-        default=None, description=_listing(HEATING_MODES, lambda n: STRATEGIES[n].description))
-    driving: DrivingName | None = Field(default=None, description=_listing(DRIVING_MODES, DRIVING_MODES.get))
-    seed: int | None = Field(default=None, ge=0, le=2**31 - 1,
-                             description="driver and traffic seed (the trip's key with the rest)")
-    speedup: float | None = Field(default=None, gt=0.0, le=100.0,
-                                  description="sim: wall-clock pacing, 1 = real time")
-    cold_start: bool | None = Field(
-        default=None, description="sim: start cold (coolant, engine and cabin at ambient); "
-                                  "clears soak_min")
-    soak_min: float | None = Field(
-        default=None, ge=0.0, le=SOAK_MAX_MIN,
-        description="sim: start after this many minutes parked from warm; clears cold_start")
+    scenario: from_config(RunParams, "scenario", type_=ScenarioName, description=_listing(
+        NAMED_SCENARIOS, lambda n: SCENARIOS[n][1])) = None
+    ambient_c: from_config(RunParams, "ambient_c") = None
+    heating: from_config(RunParams, "heating", type_=HeatingName, description=_listing(
+        HEATING_MODES, lambda n: STRATEGIES[n].description)) = None
+    driving: from_config(RunParams, "driving", type_=DrivingName, description=_listing(
+        DRIVING_MODES, DRIVING_MODES.get)) = None
+    seed: from_config(RunParams, "seed", note="the trip's key with the rest") = None
+    speedup: from_config(LiveSettings, "speedup") = None
+    cold_start: from_config(RunParams, "cold_start", note="sim; clears soak_min") = None
+    soak_min: from_config(RunParams, "soak_min", note="sim; clears cold_start") = None
 
     @model_validator(mode="after")
     def _one_start(self):
@@ -59,7 +66,8 @@ class SessionRequest(BaseModel):
         return self
 
     def run_changes(self) -> dict:
-        """The run parameters this request changes (a start condition replaces the other)."""
+        """The run parameters and live settings this request changes (a start condition
+        replaces the other)."""
         changes = self.model_dump(exclude={"action"}, exclude_none=True)
         if "soak_min" in changes:
             changes["cold_start"] = False
@@ -67,19 +75,13 @@ class SessionRequest(BaseModel):
             changes["soak_min"] = None
         return changes
 
-    @field_validator("ambient_c", "speedup", "soak_min")
-    @classmethod
-    def _finite(cls, v: float | None) -> float | None:
-        if v is not None and not math.isfinite(v):
-            raise ValueError("must be finite")
-        return v
-
 
 class SessionResponse(BaseModel):
     """The session after the change."""
 
     model_config = ConfigDict(extra="forbid")
     params: RunParams = Field(description="the run's parameters (the trip's key)")
+    live: LiveSettings = Field(description="how the session runs it (pacing, live bus and feed)")
     tick_hz: float = Field(description="the loop's tick rate, Hz")
     run: RunStats = Field(description="the run after the change")
 

@@ -3,16 +3,28 @@
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import json
 import resource
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 
+from ecoheat_core.heating.constant import ConstantHeating
+from ecoheat_core.loop.params import RunParams
+from ecoheat_core.loop.run import TickLoop, replay_ticklog, run_trip, simulate_profile
+from ecoheat_core.loop.ticklog import read_ticklog
+from ecoheat_core.profiles import ProfileTarget, preview_from_profile
+from ecoheat_core.vehicle.driver import DriverModel
+from ecoheat_core.vehicle.plant import Prius
 from ecoheat_server.commands import common
+from ecoheat_server.errors import CliError
+from ecoheat_server.runtime import make_source, make_stack
 
 # (section, module, function): each returns a dict of figures. Later components add a line here.
 SECTIONS = (
@@ -44,15 +56,8 @@ def command(
     return common.invoke(run, dict(locals()))
 
 
-def register(sub) -> None:
-    """``bench`` as an argparse sub-command (for callers of the former argparse CLI)."""
-    common.argparse_register(sub, NAME, command, SHORT_HELP, run)
-
-
 def _profile_600s():
     """The benchmarks' 600 s profile: 13 +- 4 m/s, a 120 s period, from standstill."""
-    import numpy as np
-
     t = np.arange(0.0, 601.0, 1.0)
     v = 13.0 + 4.0 * np.sin(2 * np.pi * t / 120.0)
     v[:5] = np.linspace(0, v[5], 5)
@@ -62,11 +67,6 @@ def _profile_600s():
 def _bare_trip(t, v, inputs: list | None = None) -> None:
     """Driver + plant + heating controller on a profile, nothing else (the loop ``simulate``
     ran before the shared loop); ``inputs`` collects the plant's (pedal, HVAC command) per step."""
-    from ecoheat_core.heating.constant import ConstantHeating
-    from ecoheat_core.profiles import ProfileTarget, preview_from_profile
-    from ecoheat_core.vehicle.driver import DriverModel
-    from ecoheat_core.vehicle.plant import Prius
-
     car, drv, ctl, f = Prius(ambient_c=-8.0), DriverModel(seed=0), ConstantHeating(), ProfileTarget(t, v)
     cmd = None
     for k in range(6000):
@@ -87,9 +87,6 @@ def bench_plant(repeats: int = 5) -> dict:
     before the shared loop, on which issue 10's 0.15 s target was set);
     ``shared_loop_600s_wall_s``, the product's loop (``simulate_profile``: sources, stack, trip
     meter, plant trace)."""
-    from ecoheat_core.loop.run import simulate_profile
-    from ecoheat_core.vehicle.plant import Prius
-
     t, v = _profile_600s()
     inputs: list = []
     _bare_trip(t, v, inputs)
@@ -121,8 +118,6 @@ def bench_plant(repeats: int = 5) -> dict:
 
 def _script(name: str):
     """A benchmark script of the repository's scripts/ folder, as a module."""
-    import importlib.util
-
     path = SCRIPTS_DIR / f"{name}.py"
     if not path.exists():
         raise FileNotFoundError(f"{path} (benchmarks run from a source checkout)")
@@ -140,8 +135,6 @@ def bench_can() -> dict:
 
 
 def bench_rerun() -> dict:
-    import tempfile
-
     with tempfile.TemporaryDirectory() as d:
         r = _script("bench_rerun").bench_recorder(6000, None, Path(d) / "b.rrd")
     tick = bench_tick_ms()
@@ -176,13 +169,8 @@ def _corridor_trip(*, heating: str = "eco", can: bool = False, max_ticks: int | 
     ``can``. SUMO's start and warm-up (the first tick) timed apart from the trip's ticks, and
     SUMO's own simulation steps timed within them (libsumo's ``simulationStep``): the part of a
     tick no change to the product can remove."""
-    import tempfile
+    import libsumo  # lazy: SUMO's libsumo, an optional dependency, for this section only
 
-    import libsumo
-
-    from ecoheat_core.loop.params import RunParams
-    from ecoheat_core.loop.run import TickLoop
-    from ecoheat_server.runtime import make_source, make_stack
 
     params = RunParams(mode="sim", scenario="corridor", driving="eco", heating=heating,
                        can_sim=can, seed=seed)
@@ -233,12 +221,6 @@ def bench_loop() -> dict:
 
 def bench_replay() -> dict:
     """Record a 600 s sim drive (headless), then replay its tick log through the stack."""
-    import tempfile
-
-    from ecoheat_core.loop.params import RunParams
-    from ecoheat_core.loop.run import replay_ticklog, run_trip
-    from ecoheat_core.loop.ticklog import read_ticklog
-
     params = RunParams(mode="sim", scenario="default", heating="constant")
     with tempfile.TemporaryDirectory() as d:
         log = Path(d) / "drive.jsonl.gz"
@@ -254,8 +236,6 @@ def bench_replay() -> dict:
 
 
 def run(args) -> int:
-    from ecoheat_server.errors import CliError
-
     wanted = {w.strip() for w in args.only.split(",") if w.strip()} if args.only else None
     unknown = sorted((wanted or set()) - set(SECTION_NAMES))
     if unknown:

@@ -1,6 +1,7 @@
 """What the ``ecoheat`` sub-commands share: the typer app's conventions and one-line errors,
-logging (``--log-level``, uvicorn's too), the ``--profile`` option, progress bars; and an argparse
-view of a command for older callers.
+logging (``--log-level``, uvicorn's too), the ``--profile`` option, the options of the run
+configuration (``config_option``: a ``RunParams`` / ``LiveSettings`` field's type, range and doc),
+progress bars.
 
 Errors: a ``CliError`` (a user error) or a usage error (unknown option, bad choice, missing
 argument) prints one line ``ecoheat: error: ...`` on stderr, no traceback, exit 2. Typer's own
@@ -8,8 +9,8 @@ API only (typer >= 0.26 vendors click: nothing here imports ``click``)."""
 
 from __future__ import annotations
 
-import argparse
 import contextlib
+import functools
 import logging
 import os
 import sys
@@ -17,8 +18,11 @@ import types
 import typing
 
 import typer
+from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
-from ecoheat_core.profiles import BUILTIN_PROFILES
+from ecoheat_core.loop.params import RunParams, bounds, check_field, describe, field_type
+from ecoheat_core.profiles import BUILTIN_PROFILES, ProfileError, profile_by_name_or_path
 from ecoheat_server.errors import CliError
 
 PROG = "ecoheat"
@@ -65,7 +69,7 @@ def run_app(app: typer.Typer, argv: list[str] | None, prog_name: str = PROG) -> 
 def invoke(run, params: dict) -> int:
     """Call a command's ``run(args)`` with the typer callback's parameters as its namespace."""
     try:
-        return int(run(argparse.Namespace(**params)) or 0)
+        return int(run(types.SimpleNamespace(**params)) or 0)
     except BrokenPipeError:  # output piped into `head` and closed
         with contextlib.suppress(OSError):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -141,8 +145,6 @@ PROFILE_HELP = "a t_s,v_mps CSV file or the name of a built-in trip"
 def load_profile(spec: str):
     """The ``--profile`` of any command: a built-in trip by name or a ``t_s,v_mps`` CSV file.
     ``CliError`` with one line naming the file and line."""
-    from ecoheat_core.profiles import ProfileError, profile_by_name_or_path
-
     try:
         return profile_by_name_or_path(spec)
     except ProfileError as exc:  # names the file and line, or the unknown name and the choices
@@ -151,29 +153,76 @@ def load_profile(spec: str):
         raise CliError(f"--profile {spec}: {exc}") from None
 
 
+# ---------------------------------------------------------------- the run configuration's options
+def config_option(model: type, name: str, *decls: str, help: str | None = None,
+                  note: str = "", optional: bool = False, **kw):
+    """The type of an option that sets ``model``'s field ``name`` (``RunParams``,
+    ``LiveSettings``): the field's validated type (typer checks its range, finiteness and type
+    with it, and names the option on an error) annotated with ``typer.Option(*decls, ...)``
+    (default ``--name-with-dashes``); the help is the field's doc (or ``help``), then ``note``;
+    ``optional``: the option may be left out (``None``) where the field may not."""
+    text = (help if help is not None else describe(model, name)) + (f"; {note}" if note else "")
+    b = bounds(model, name)
+    return typing.Annotated[field_type(model, name, optional=optional), typer.Option(
+        *(decls or ("--" + name.replace("_", "-"),)),
+        help=text + (f" (within {b.text()})" if b is not None else ""), **kw)]
+
+
+def check_option(model: type, name: str, value, flag: str):
+    """``value`` of the option ``flag`` checked as ``model``'s field ``name`` (for a ``run(args)``
+    called without the typer command); ``None`` stays ``None``. ``CliError`` naming the flag."""
+    if value is None:
+        return None
+    try:
+        return check_field(model, name, value)
+    except ValueError as exc:
+        raise CliError(f"{flag} {value}: {exc}") from None
+
+
+def command_params(command) -> list:
+    """The parameters typer builds from a command's signature (``TyperOption`` /
+    ``TyperArgument``: ``name``, ``opts``, ``secondary_opts``, ``metavar``, ``type_descriptor``
+    whose ``validation_annotation`` carries a range), as ``ecoheat`` parses them."""
+    app = new_app()
+    app.command()(command)
+    return list(typer.main.get_command(app).params)
+
+
+def parse_args(command, argv: list[str]) -> types.SimpleNamespace:
+    """The namespace a command's ``run(args)`` gets from the command line ``argv``, parsed by typer
+    as ``ecoheat`` parses it (for callers that build a command without running it: tests)."""
+    got: dict = {}
+
+    @functools.wraps(command)
+    def capture(**kw) -> None:
+        got.update(kw)
+
+    app = new_app()
+    app.command()(capture)
+    app(args=list(argv), prog_name=PROG, standalone_mode=False)
+    return types.SimpleNamespace(**got)
+
+
 # ---------------------------------------------------------------- --cold-start / --soak-min
 COLD_START_HELP = ("start cold: coolant, engine and cabin at ambient (a car parked overnight); "
                    "default: warm (the plant's calibrated warm state)")
 SOAK_MIN_HELP = ("start after M minutes parked from the warm state (Newton cooling of the coolant "
                  "through the block loss, docs/calibration.md); 0 = warm")
 ColdStart = typing.Annotated[bool, typer.Option("--cold-start", help=COLD_START_HELP)]
-SoakMin = typing.Annotated[float | None, typer.Option(
-    "--soak-min", metavar="M", show_default=False, help=SOAK_MIN_HELP)]
+
+
+SoakMin = config_option(RunParams, "soak_min", "--soak-min", metavar="M", show_default=False,
+                        help=SOAK_MIN_HELP)
 
 
 def start_conditions(cold_start: bool = False, soak_min: float | None = None) -> dict:
     """The run parameters of ``--cold-start`` / ``--soak-min`` (``RunParams.cold_start``,
     ``RunParams.soak_min``); ``CliError`` naming the flag on a bad value."""
-    from ecoheat_core.vehicle.plant import SOAK_MAX_MIN
-
-    if soak_min is not None:
-        if cold_start:
-            raise CliError("--cold-start and --soak-min exclude each other (a cold start is a "
-                           "full soak)")
-        if not (soak_min >= 0.0 and soak_min <= SOAK_MAX_MIN):  # NaN fails both
-            raise CliError(f"--soak-min {soak_min:g} outside 0..{SOAK_MAX_MIN:.0f} minutes "
-                           "(a week parked is a cold start)")
-    return {"cold_start": bool(cold_start), "soak_min": None if soak_min is None else float(soak_min)}
+    if soak_min is not None and cold_start:
+        raise CliError("--cold-start and --soak-min exclude each other (a cold start is a "
+                       "full soak)")
+    return {"cold_start": bool(cold_start),
+            "soak_min": check_option(RunParams, "soak_min", soak_min, "--soak-min")}
 
 
 # ---------------------------------------------------------------- progress
@@ -195,9 +244,6 @@ def progress_bar(enabled: bool, **kw):
     if not enabled:
         yield None
         return
-    from tqdm import tqdm
-    from tqdm.contrib.logging import logging_redirect_tqdm
-
     kw.setdefault("dynamic_ncols", True)
     kw.setdefault("leave", False)
     with logging_redirect_tqdm(), tqdm(file=sys.stderr, **kw) as bar:
@@ -211,8 +257,6 @@ class _AboveTheBar:
         self._buf = ""
 
     def write(self, s: str) -> int:
-        from tqdm import tqdm
-
         self._buf += s
         *lines, self._buf = self._buf.split("\n")
         for line in lines:
@@ -256,74 +300,3 @@ class ProgressSink:
 
     def close(self, reason) -> None:
         self.bar.refresh()
-
-
-# ---------------------------------------------------------------- a command's parameters
-class Param(typing.NamedTuple):
-    name: str            # the callback's parameter (the namespace attribute ``run`` reads)
-    kind: str            # "option" | "argument"
-    type: object         # int, float, str, bool, Path, a Literal of the choices
-    names: tuple         # option names: ("--rerun",) ...; () for an argument
-    off_names: tuple     # a boolean's "off" names: ("--no-rerun",)
-    default: object
-    metavar: str | None
-    help: str
-
-
-def params(fn) -> list[Param]:
-    """The parameters of a typer callback, read from its signature
-    (``name: Annotated[type, typer.Option("--name", ...)] = default``), as typer reads them."""
-    import inspect
-
-    hints = typing.get_type_hints(fn, include_extras=True)
-    out = []
-    for name, par in inspect.signature(fn).parameters.items():
-        base, *meta = typing.get_args(hints[name])
-        info = next(m for m in meta
-                    if isinstance(m, (typer.models.OptionInfo, typer.models.ArgumentInfo)))
-        args = [a for a in typing.get_args(base) if a is not type(None)]
-        if typing.get_origin(base) in (typing.Union, types.UnionType) and len(args) == 1:
-            base = args[0]  # X | None -> X
-        default = None if par.default is inspect.Parameter.empty else par.default
-        if isinstance(info, typer.models.ArgumentInfo):
-            out.append(Param(name, "argument", base, (), (), default, info.metavar,
-                             info.help or ""))
-            continue
-        # in ``Annotated``, ``typer.Option("--name", "-n")`` keeps the first name as ``default``
-        first = () if info.default is ... else (info.default,)
-        decls = [str(d) for d in (*first, *(info.param_decls or ()))]
-        on = tuple(n for d in decls for n in d.split("/")[:1] if n)
-        off = tuple(d.split("/", 1)[1] for d in decls if "/" in d)
-        out.append(Param(name, "option", base, on, off, default, info.metavar, info.help or ""))
-    return out
-
-
-def add_argparse_arguments(parser: argparse.ArgumentParser, fn) -> argparse.ArgumentParser:
-    """Add the parameters of the typer callback ``fn`` to an argparse ``parser``: the same names,
-    destinations, choices, defaults and metavars. For callers written against the former
-    argparse CLI (``serve.add_arguments``, ``register``); ``ecoheat`` itself parses with typer."""
-    for p in params(fn):
-        choices = tuple(typing.get_args(p.type)) if typing.get_origin(p.type) is typing.Literal \
-            else None
-        conv = p.type if p.type in (int, float) else None
-        helptext = p.help.replace("%", "%%")
-        if p.kind == "argument":
-            parser.add_argument(p.name, choices=choices, type=conv, help=helptext)
-        elif p.type is bool:
-            parser.add_argument(*p.names, dest=p.name, action="store_true", default=p.default,
-                                help=helptext)
-            if p.off_names:
-                parser.add_argument(*p.off_names, dest=p.name, action="store_false",
-                                    help=argparse.SUPPRESS)
-        else:
-            parser.add_argument(*p.names, dest=p.name, default=p.default, type=conv,
-                                choices=choices, metavar=p.metavar, help=helptext)
-    return parser
-
-
-def argparse_register(subparsers, name: str, fn, help: str, run) -> argparse.ArgumentParser:
-    """``name`` as an argparse sub-command (see ``add_argparse_arguments``)."""
-    p = subparsers.add_parser(name, help=help.replace("%", "%%"))
-    add_argparse_arguments(p, fn)
-    p.set_defaults(func=run)
-    return p

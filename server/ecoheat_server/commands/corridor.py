@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from ecoheat_core.traffic.corridor import build_network, load_corridor
 from ecoheat_server.commands import common
 from ecoheat_server.errors import CliError
 
@@ -24,14 +25,8 @@ def command(
     return common.invoke(run, dict(locals()))
 
 
-def register(subparsers) -> None:
-    common.argparse_register(subparsers, NAME, command, SHORT_HELP, run)
-
-
 def run(args) -> int:
     try:
-        from ecoheat_core.traffic.corridor import build_network, load_corridor
-
         files = build_network(load_corridor())
     except (ImportError, RuntimeError, ValueError, OSError) as exc:
         raise CliError(f"cannot build the corridor: {exc}") from None

@@ -9,7 +9,9 @@ from typing import Annotated, Literal
 
 import typer
 
-from ecoheat_core.sweep.run import jsonable
+from ecoheat_core.loop.params import RunParams
+from ecoheat_core.identify.calibrate import calibrate_beta
+from ecoheat_core.sweep.run import jsonable, result_json  # result_json: the one writer (as sweep's)
 from ecoheat_server.commands import common
 from ecoheat_server.errors import CliError
 
@@ -40,17 +42,15 @@ def command(
     runs: Annotated[int | None, typer.Option(
         "--runs", show_default=False,
         help="number of seeded trips (pairs) where the experiment takes it")] = None,
-    seed: Annotated[int, typer.Option("--seed", help="first seed")] = 0,
-    penetration: Annotated[float | None, typer.Option(
-        "--penetration", show_default=False,
-        help="eco-driving, combined: connected share of the corridor's traffic, (0, 1] "
-             "[default: 0.3]")] = None,
+    seed: common.config_option(RunParams, "seed", help="first seed") = 0,
+    penetration: common.config_option(
+        RunParams, "penetration", optional=True, show_default=False,
+        help="eco-driving, combined: connected share of the corridor's traffic") = None,
     cold_start: Annotated[bool, typer.Option(
         "--cold-start", help=common.COLD_START_HELP + "; eco-heating: its cold-start trip set "
                              "(or the --profile trip) only")] = False,
-    soak_min: Annotated[float | None, typer.Option(
-        "--soak-min", metavar="M", show_default=False,
-        help=common.SOAK_MIN_HELP + " (eco-driving, combined)")] = None,
+    soak_min: common.config_option(RunParams, "soak_min", metavar="M", show_default=False,
+                                   help=common.SOAK_MIN_HELP, note="eco-driving, combined") = None,
     json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
     out: Annotated[Path | None, typer.Option(
         "--out", metavar="DIR", show_default=False,
@@ -69,11 +69,6 @@ def command(
     return common.invoke(run, dict(locals()))
 
 
-def register(sub) -> None:
-    """``experiment`` as an argparse sub-command (for callers of the former argparse CLI)."""
-    common.argparse_register(sub, NAME, command, SHORT_HELP, run)
-
-
 def _progress(args) -> bool:
     return common.progress_on(getattr(args, "quiet", False) or getattr(args, "no_progress", False))
 
@@ -81,16 +76,13 @@ def _progress(args) -> bool:
 def _call(name: str, args) -> dict:
     mod = importlib.import_module(EXPERIMENTS[name][0])
     progress = _progress(args)
-    if args.seed < 0:
-        raise CliError(f"--seed {args.seed} must be >= 0")
-    penetration = getattr(args, "penetration", None)
+    common.check_option(RunParams, "seed", args.seed, "--seed")
+    penetration = common.check_option(RunParams, "penetration", args.penetration,
+                                      "--penetration")
     if penetration is not None:
-        if not (0.0 < penetration <= 1.0):  # NaN fails too
-            raise CliError(f"--penetration {penetration:g} outside (0, 1]")
         if name not in ("eco-driving", "combined"):
             raise CliError(f"--penetration applies to eco-driving and combined, not {name}")
-    start = common.start_conditions(getattr(args, "cold_start", False),
-                                    getattr(args, "soak_min", None))
+    start = common.start_conditions(args.cold_start, args.soak_min)
     if name == "queue-error":
         if start["cold_start"] or start["soak_min"] is not None:
             raise CliError("--cold-start/--soak-min do not apply to queue-error (no plant)")
@@ -116,8 +108,6 @@ def _call(name: str, args) -> dict:
             prof = common.load_profile(args.profile)  # the same choices and errors as simulate's
             kw["profile"] = args.profile  # the grid's trip: the name, or the file
             # the paper's rule on any trip: beta calibrated to E_DAHE parity on that trip
-            from ecoheat_core.identify.calibrate import calibrate_beta
-
             kw["beta"] = calibrate_beta(profile=(prof.t_s, prof.v_mps), progress=progress,
                                         save=False)
             # (the grid carries this beta, its trips in their parameters: their logs replay)
@@ -207,8 +197,6 @@ def run(args) -> int:
         raise CliError(f"experiment {args.name}: {exc}") from None
     printable = {k: v for k, v in result.items() if k not in BULKY_KEYS}
     if args.out is not None:
-        from ecoheat_core.sweep.run import result_json  # the one writer (as `ecoheat sweep`'s)
-
         try:
             args.out.mkdir(parents=True, exist_ok=True)
             (args.out / "result.json").write_text(result_json(result))

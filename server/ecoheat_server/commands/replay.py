@@ -8,8 +8,12 @@ from typing import Annotated
 
 import typer
 
+from ecoheat_core.loop.params import SourceUnavailable, params_from_header
+from ecoheat_core.loop.run import replay_ticklog
+from ecoheat_core.loop.ticklog import TickLogError, read_ticklog
 from ecoheat_server.commands import common
 from ecoheat_server.errors import CliError
+from ecoheat_server.sinks import RerunSink, SinkUnavailable
 
 NAME = "replay"
 SHORT_HELP = "replay a tick log through the stack (headless)"
@@ -36,16 +40,9 @@ def command(
     return common.invoke(run, dict(locals()))
 
 
-def register(subparsers) -> None:
-    """``replay`` as an argparse sub-command (for callers of the former argparse CLI)."""
-    common.argparse_register(subparsers, NAME, command, SHORT_HELP, run)
-
-
 def check_header(path, header: dict):
     """The recorded run parameters, or ``CliError`` naming the header field of the wrong type
     (``params.*`` strictly, ``tick_hz`` a positive number)."""
-    from ecoheat_core.loop.params import SourceUnavailable, params_from_header
-
     hz = header.get("tick_hz")
     if isinstance(hz, bool) or not isinstance(hz, (int, float)) or not math.isfinite(hz) \
             or hz <= 0:
@@ -58,10 +55,6 @@ def check_header(path, header: dict):
 
 
 def run(args) -> int:
-    from ecoheat_core.loop.params import SourceUnavailable
-    from ecoheat_core.loop.run import replay_ticklog
-    from ecoheat_core.loop.ticklog import TickLogError, read_ticklog
-
     try:
         log = read_ticklog(args.log)
     except TickLogError as exc:
@@ -69,8 +62,6 @@ def run(args) -> int:
     check_header(args.log, log.header)  # a header of wrong types is a user error (2), not "differs"
     sinks = ()
     if getattr(args, "rerun", None):
-        from ecoheat_server.sinks import RerunSink, SinkUnavailable
-
         try:
             sinks = (RerunSink(args.rerun),)
         except SinkUnavailable as exc:

@@ -12,9 +12,14 @@ from typing import Annotated, Literal
 import typer
 
 from ecoheat_core.heating.registry import HEATING_MODES, STRATEGIES
+from ecoheat_core.loop.params import LiveSettings, RunParams, SourceUnavailable, params_from_header
+from ecoheat_core.loop.run import profile_params
 from ecoheat_core.loop.scenarios import DRIVING_MODES, NAMED_SCENARIOS, SCENARIOS
+from ecoheat_core.loop.ticklog import TickLogError, read_ticklog, sidecar
 from ecoheat_server.commands import common
 from ecoheat_server.errors import CliError
+from ecoheat_server.runtime import make_source, make_stack
+from ecoheat_server.settings import Settings
 
 log = logging.getLogger("ecoheat_server.commands.serve")  # the same name under python -m
 
@@ -45,14 +50,14 @@ def command(
     mode: Annotated[Mode | None, typer.Option(
         "--mode", show_default=False,
         help="sim (default), replay (needs --replay LOG), live (the car over CAN)")] = None,
-    speedup: Annotated[float, typer.Option("--speedup", help="sim/replay time per wall time")] = 1.0,
-    ambient_c: Annotated[float, typer.Option("--ambient-c", help="ambient temperature, C")] = -5.0,
+    speedup: common.config_option(LiveSettings, "speedup") = 1.0,
+    ambient_c: common.config_option(RunParams, "ambient_c") = -5.0,
     heating: Annotated[Heating, typer.Option(
         "--heating", help="cabin heating: " + _listing(
             HEATING_MODES, lambda n: STRATEGIES[n].description))] = "eco",
     driving: Annotated[Driving, typer.Option(
         "--driving", help="driving: " + _listing(DRIVING_MODES, DRIVING_MODES.get))] = "eco",
-    seed: Annotated[int, typer.Option("--seed", help="driver model (and corridor traffic) seed")] = 0,
+    seed: common.config_option(RunParams, "seed") = 0,
     cold_start: common.ColdStart = False,
     soak_min: common.SoakMin = None,
     scenario: Annotated[Scenario | None, typer.Option(
@@ -69,13 +74,12 @@ def command(
         help="sim: the car's signals reach the stack through the CAN codec on a virtual bus "
              "(logged to a .blf next to the tick log); --no-can-sim hands them over "
              "directly")] = True,
-    can_interface: Annotated[str, typer.Option(
-        "--can-interface", help="live mode: python-can interface")] = "socketcan",
-    can_channel: Annotated[str, typer.Option("--can-channel", help="live mode: CAN channel")] = "can0",
-    v2i_feed: Annotated[str | None, typer.Option(
-        "--v2i-feed", metavar="HOST:PORT",
+    can_interface: common.config_option(LiveSettings, "can_interface") = "socketcan",
+    can_channel: common.config_option(LiveSettings, "can_channel") = "can0",
+    v2i_feed: common.config_option(
+        LiveSettings, "v2i_feed", metavar="HOST:PORT",
         help="live mode: receive V2I (SPaT, BSMs, loop events) as JSON datagrams on this UDP "
-             "address")] = None,
+             "address") = None,
     v2i_allow: Annotated[list[str] | None, typer.Option(
         "--v2i-allow", metavar="CIDR", show_default=False,
         help="live mode: read V2I datagrams only from this sender network (repeatable) "
@@ -102,16 +106,6 @@ def command(
         "--no-start", help="do not start the run at launch (start it with POST /api/session)")] = False,
 ) -> int:
     return common.invoke(run, dict(locals()))
-
-
-def add_arguments(p) -> None:
-    """The options on an argparse parser (for callers of the former argparse CLI)."""
-    common.add_argparse_arguments(p, command)
-
-
-def register(subparsers) -> None:
-    """``serve`` as an argparse sub-command (for callers of the former argparse CLI)."""
-    common.argparse_register(subparsers, NAME, command, SHORT_HELP, run)
 
 
 # Kernel send buffer of every accepted connection (inherited from the listening socket on Linux).
@@ -161,17 +155,10 @@ def read_key_file(path: str) -> str:
 def build(args):
     """Validate the options and build the app (raises ``CliError`` on user errors). Returns
     ``(app, settings)``; the settings hold the address to listen on."""
-    from ecoheat_server.app import create_app
-    from ecoheat_server.runtime import make_source, make_stack, params_from_header
-    from ecoheat_server.settings import Settings
-    from ecoheat_server.sources import RunParams, SourceUnavailable
-    from ecoheat_core.loop.ticklog import TickLogError, read_ticklog, sidecar
+    from ecoheat_server.app import create_app  # lazy: fastapi loads for serve, not every command
 
-    v2i_allow = getattr(args, "v2i_allow", None) or None
-    if isinstance(v2i_allow, str):  # the argparse form of the option: one value
-        v2i_allow = [v2i_allow]
-    v2i_allow = list(v2i_allow) if v2i_allow else None
-    key_file = getattr(args, "v2i_key_file", None)
+    v2i_allow = list(args.v2i_allow) if args.v2i_allow else None
+    key_file = args.v2i_key_file
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port),
                                    ("runs_dir", Path(args.runs_dir) if args.runs_dir else None),
                                    ("v2i_allow", v2i_allow),
@@ -188,22 +175,17 @@ def build(args):
         raise CliError(f"--replay LOG cannot be used with --mode {mode}")
     if not (0 < settings.port < 65536):
         raise CliError(f"--port {settings.port} out of range (1..65535)")
-    if not (args.speedup > 0 and args.speedup <= 100):
-        raise CliError("--speedup must be in (0, 100]")
-    if not (-40 <= args.ambient_c <= 40):
-        raise CliError("--ambient-c must be within -40..40 C")
-    if args.seed < 0:
-        raise CliError(f"--seed {args.seed} must be >= 0")
-    start = common.start_conditions(getattr(args, "cold_start", False),
-                                    getattr(args, "soak_min", None))
+    common.check_option(LiveSettings, "speedup", args.speedup, "--speedup")
+    common.check_option(RunParams, "ambient_c", args.ambient_c, "--ambient-c")
+    common.check_option(RunParams, "seed", args.seed, "--seed")
+    start = common.start_conditions(args.cold_start, args.soak_min)
     if mode != "sim" and (start["cold_start"] or start["soak_min"] is not None):
         raise CliError("--cold-start/--soak-min apply to --mode sim (a replay starts where its "
                        "log did; a live car where it is)")
     replay_log = None
     if mode == "live" and args.speedup != 1.0:
         raise CliError("--speedup applies to sim and replay only (live runs in real time)")
-    named = getattr(args, "scenario", None)
-    spec = getattr(args, "profile", None)
+    named, spec = args.scenario, args.profile
     trip: dict = {"scenario": named or "corridor"}
     if spec is not None:
         if mode != "sim":
@@ -211,16 +193,14 @@ def build(args):
         if named is not None:
             raise CliError("--profile and --scenario cannot be used together (a profile is "
                            "its own scenario)")
-        from ecoheat_core.loop.run import profile_params
-
         prof = common.load_profile(spec)
         trip = {k: getattr(profile_params(prof.t_s, prof.v_mps, ambient_c=args.ambient_c,
                                           label=str(spec)), k)
                 for k in ("scenario", "profile", "profile_t_s", "profile_v_mps")}
     params = RunParams(mode=mode, ambient_c=args.ambient_c, heating=args.heating,
-                       driving=args.driving, seed=args.seed, speedup=args.speedup,
-                       can_interface=args.can_interface, can_channel=args.can_channel,
-                       can_sim=args.can_sim, v2i_feed=args.v2i_feed, **trip, **start)
+                       driving=args.driving, seed=args.seed, can_sim=args.can_sim, **trip, **start)
+    live = LiveSettings(speedup=args.speedup, can_interface=args.can_interface,
+                        can_channel=args.can_channel, v2i_feed=args.v2i_feed)
     try:
         if args.replay:
             replay_log = read_ticklog(args.replay)
@@ -233,7 +213,7 @@ def build(args):
         else:
             _, scenario = make_stack(params)
             key = settings.v2i_key.get_secret_value() if settings.v2i_key is not None else None
-            probe = make_source(params, scenario=scenario, v2i_allow=settings.v2i_allow,
+            probe = make_source(params, live=live, scenario=scenario, v2i_allow=settings.v2i_allow,
                                 v2i_key=key)  # live mode says what it needs here
             close = getattr(probe, "close", None)
             if close is not None:  # live: the bus opens; release it until the run starts
@@ -242,7 +222,7 @@ def build(args):
         raise CliError(str(exc)) from None
     runs_dir = Path(settings.runs_dir)
     if args.rerun:
-        from ecoheat_server.rerun_log import RerunError, check_rrd_path
+        from ecoheat_server.rerun_log import RerunError, check_rrd_path  # lazy: rerun-sdk
 
         try:  # the first run's .rrd goes next to its tick log: refuse an unusable place now
             runs_dir.mkdir(parents=True, exist_ok=True)
@@ -251,7 +231,7 @@ def build(args):
                            else runs_dir / "check.rrd")
         except (RerunError, OSError) as exc:
             raise CliError(f"--rerun: {exc}") from None
-    app = create_app(settings, params=params, replay_log=replay_log,
+    app = create_app(settings, params=params, live=live, replay_log=replay_log,
                      autostart=not args.no_start, log_path=args.log, rerun=args.rerun,
                      rerun_connect=args.rerun_connect,
                      rerun_save=Path(args.rerun_save) if args.rerun_save else None)
@@ -263,9 +243,9 @@ def uvicorn_config(app, settings, *, level: str | None = None):
     the websocket idle timeout (a keepalive ping every ``ws_idle_timeout_s / 2``; no pong within
     as long again closes the connection, counted ``refused["ws_idle"]``), and a deadline on a
     connection's first request (``app.HEADER_TIMEOUT_S``, counted ``refused["http_slow"]``)."""
-    import uvicorn
+    import uvicorn  # lazy: the web server loads for serve, not every command
 
-    from ecoheat_server.app import header_timeout_http_protocol, idle_ws_protocol
+    from ecoheat_server.app import header_timeout_http_protocol, idle_ws_protocol  # lazy: as above
 
     level = level or common.current_level()
     idle = float(getattr(settings, "ws_idle_timeout_s", 20.0))
@@ -281,7 +261,7 @@ def uvicorn_config(app, settings, *, level: str | None = None):
 
 
 def run(args) -> int:
-    import uvicorn
+    import uvicorn  # lazy: the web server loads for serve, not every command
 
     app, settings = build(args)
     host, port = settings.host, settings.port

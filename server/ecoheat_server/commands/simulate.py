@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import time
 from pathlib import Path
 from typing import Annotated, Literal
@@ -19,10 +18,17 @@ from typing import Annotated, Literal
 import typer
 
 from ecoheat_core.heating.registry import HEATING_MODES, STRATEGIES
+from ecoheat_core.loop import TICK_HZ
+from ecoheat_core.loop.params import RunParams, SourceUnavailable
+from ecoheat_core.loop.run import TripFailed, profile_params, run_trip
 from ecoheat_core.loop.scenarios import DRIVING_MODES
+from ecoheat_core.loop.sources import TRACE_COLUMNS
 from ecoheat_core.loop.summary import SUMMARY_ORDER  # noqa: F401 - replay prints the same keys
+from ecoheat_core.params import ParamError
+from ecoheat_core.profiles import write_profile
 from ecoheat_server.commands import common
 from ecoheat_server.errors import CliError
+from ecoheat_server.sinks import RerunSink, SinkUnavailable
 
 TICK_LOG_NAME = "ticks.jsonl.gz"
 NAME = "simulate"
@@ -46,8 +52,8 @@ def command(
     heating: Annotated[Heating, typer.Option(
         "--heating", help="cabin heating: " + "; ".join(
             f"{n}: {STRATEGIES[n].description}" for n in HEATING_MODES))] = "constant",
-    ambient_c: Annotated[float, typer.Option("--ambient-c", help="ambient temperature, C")] = -8.0,
-    seed: Annotated[int, typer.Option("--seed", help="driver (and traffic) seed")] = 0,
+    ambient_c: common.config_option(RunParams, "ambient_c") = -8.0,
+    seed: common.config_option(RunParams, "seed") = 0,
     cold_start: common.ColdStart = False,
     soak_min: common.SoakMin = None,
     json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
@@ -64,26 +70,15 @@ def command(
     return common.invoke(run, dict(locals()))
 
 
-def register(sub) -> None:
-    """``simulate`` as an argparse sub-command (for callers of the former argparse CLI)."""
-    common.argparse_register(sub, NAME, command, SHORT_HELP, run)
-
-
 def _profile_params(args, prof, label, start):
-    from ecoheat_core.loop.run import profile_params
-
     return profile_params(prof.t_s, prof.v_mps, ambient_c=args.ambient_c, heating=args.heating,
                           seed=args.seed, label=label, can_sim=args.can, **start)
 
 
 def build_params(args):
     """The run's parameters (its key) from the options; ``CliError`` on bad input."""
-    from ecoheat_core.loop.params import RunParams
-
-    if not math.isfinite(args.ambient_c) or not -40 <= args.ambient_c <= 45:
-        raise CliError(f"--ambient-c {args.ambient_c} outside -40..45 C")
-    if args.seed < 0:
-        raise CliError(f"--seed {args.seed} must be >= 0")
+    common.check_option(RunParams, "ambient_c", args.ambient_c, "--ambient-c")
+    common.check_option(RunParams, "seed", args.seed, "--seed")
     start = common.start_conditions(getattr(args, "cold_start", False),
                                     getattr(args, "soak_min", None))
     if args.driving is not None and args.profile is not None:
@@ -98,8 +93,6 @@ def build_params(args):
 
 
 def write_trace_csv(path: Path, trace: dict) -> None:
-    from ecoheat_core.loop.sources import TRACE_COLUMNS
-
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(TRACE_COLUMNS)
@@ -128,12 +121,6 @@ def format_summary(s: dict) -> str:
 
 
 def run(args) -> int:
-    from ecoheat_core.loop import TICK_HZ
-    from ecoheat_core.loop.params import SourceUnavailable
-    from ecoheat_core.loop.run import TripFailed, run_trip
-    from ecoheat_core.params import ParamError
-    from ecoheat_core.profiles import write_profile
-
     params, prof = build_params(args)
     if args.out is not None:
         out = args.out
@@ -148,12 +135,10 @@ def run(args) -> int:
         raise CliError(f"cannot write to {log_path.parent}: {exc}") from None
     bridge, sinks = None, []
     if args.can:
-        from ecoheat_server.can import CanSimBridge
+        from ecoheat_server.can import CanSimBridge  # lazy: python-can and cantools, --can only
 
         bridge = CanSimBridge(log=(out or log_path.parent) / "drive.blf")
     if args.rerun:
-        from ecoheat_server.sinks import RerunSink, SinkUnavailable
-
         try:
             sinks.append(RerunSink((out or log_path.parent) / "trace.rrd"))
         except SinkUnavailable as exc:

@@ -3,12 +3,16 @@ through the product's loop, on a process pool or dask.distributed; results as Pa
 
 from __future__ import annotations
 
+import importlib
 import json
 from typing import Annotated
 
 import typer
 
+from ecoheat_core.sweep.grid import GridError, load_grid
+from ecoheat_core.sweep.run import EXECUTORS, SweepError, run_sweep, summary_table
 from ecoheat_server.commands import common
+from ecoheat_server.commands.experiment import EXPERIMENTS
 from ecoheat_server.errors import CliError
 
 NAME = "sweep"
@@ -42,14 +46,7 @@ def command(
     return common.invoke(run, dict(locals()))
 
 
-def register(subparsers) -> None:
-    common.argparse_register(subparsers, NAME, command, SHORT_HELP, run)
-
-
 def run(args) -> int:
-    from ecoheat_core.sweep.grid import GridError, load_grid
-    from ecoheat_core.sweep.run import EXECUTORS, SweepError, run_sweep
-
     if args.executor not in EXECUTORS:
         raise CliError(f"--executor {args.executor!r}: one of {', '.join(EXECUTORS)}")
     if args.workers is not None and args.workers < 1:
@@ -71,8 +68,6 @@ def run(args) -> int:
         print(json.dumps({**res.summary, "ran": res.ran, "skipped": res.skipped,
                           "wall_s": res.wall_s, **res.timing}, default=str))
     else:
-        from ecoheat_core.sweep.run import summary_table
-
         print(summary_table(res.summary))
         print(f"\n{res.ran} trip(s) run, {res.skipped} already done, {res.failed} failed, "
               f"{res.wall_s:.1f} s; {args.out}/results.parquet")
@@ -83,8 +78,4 @@ def run(args) -> int:
 
 def experiment_spec(name: str):
     """The spec (``EXPERIMENT``) of the experiment a grid names, from ``experiment``'s table."""
-    import importlib
-
-    from ecoheat_server.commands.experiment import EXPERIMENTS
-
     return importlib.import_module(EXPERIMENTS[name][0]).EXPERIMENT

@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from ecoheat_core.heating.models import TAIN_MODEL_PATH, save_hvac_models
+from ecoheat_core.identify.sysid import identify
 from ecoheat_server.commands import common
 
 NAME = "sysid"
@@ -30,14 +31,7 @@ def command(
     return common.invoke(run, dict(locals()))
 
 
-def register(sub) -> None:
-    """``sysid`` as an argparse sub-command (for callers of the former argparse CLI)."""
-    common.argparse_register(sub, NAME, command, SHORT_HELP, run)
-
-
 def run(args) -> int:
-    from ecoheat_core.identify.sysid import identify
-
     progress = common.progress_on(getattr(args, "quiet", False))
     stages = 2 if args.calibrate else 1
     cal = None

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from ecoheat_core.experiments import validate as v
 from ecoheat_server.commands import common
 
 NAME = "validate"
@@ -31,13 +32,7 @@ def command(
     return common.invoke(run, dict(locals()))
 
 
-def register(subparsers) -> None:
-    common.argparse_register(subparsers, NAME, command, SHORT_HELP, run)
-
-
 def run(args) -> int:
-    from ecoheat_core.experiments import validate as v
-
     progress = common.progress_on(args.quiet)
     with common.chatter_to_stderr(progress):
         result = v.run(quick=args.quick, progress=progress, out_dir=args.out)
