@@ -4,6 +4,7 @@ the working directory, in that order of precedence; then the field's default."""
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import math
 from pathlib import Path
@@ -94,8 +95,6 @@ class Settings(BaseSettings):
         if isinstance(v, str):
             v = [a for a in v.replace(" ", ",").split(",") if a]
         if v is not None:
-            import ipaddress
-
             for a in v:
                 try:
                     ipaddress.ip_network(str(a), strict=False)

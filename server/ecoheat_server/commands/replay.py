@@ -10,6 +10,7 @@ import typer
 
 from ecoheat_core.loop.params import SourceUnavailable, params_from_header
 from ecoheat_core.loop.run import replay_ticklog
+from ecoheat_core.loop.summary import SUMMARY_ORDER
 from ecoheat_core.loop.ticklog import TickLogError, read_ticklog
 from ecoheat_server.commands import common
 from ecoheat_server.errors import CliError
@@ -80,8 +81,6 @@ def run(args) -> int:
         print(json.dumps({**summary, "replay": d}, allow_nan=True))
     else:
         if summary:
-            from ecoheat_core.loop.summary import SUMMARY_ORDER
-
             print("trip (from the recorded signals): " + ", ".join(
                 f"{k}={summary[k]:.4g}" if isinstance(summary[k], float) else f"{k}={summary[k]}"
                 for k in SUMMARY_ORDER if k in summary))

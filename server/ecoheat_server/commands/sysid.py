@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from ecoheat_core.heating.models import TAIN_MODEL_PATH, save_hvac_models
+from ecoheat_core.identify.calibrate import calibrate_all
 from ecoheat_core.identify.sysid import identify
 from ecoheat_server.commands import common
 
@@ -42,8 +43,6 @@ def run(args) -> int:
         if bar is not None:
             bar.update(1)
         if args.calibrate:
-            from ecoheat_core.identify.calibrate import calibrate_all
-
             if bar is not None:
                 bar.set_description("sysid: coolant model, beta (minutes)")
             cal = calibrate_all(progress=progress, save=True)
