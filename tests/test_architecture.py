@@ -82,7 +82,7 @@ def test_the_contract_types_catch_what_they_should(tmp_path):
 
 def _inner_imports(path: Path):
     """(line, module, commented) of each import inside a function of ``path``; commented:
-    a ``# lazy:`` comment on the line or within the three lines above."""
+    a ``# lazy:`` comment in the statement or within the three lines above."""
     src = path.read_text()
     lines = src.splitlines()
     tree = ast.parse(src)
@@ -93,7 +93,7 @@ def _inner_imports(path: Path):
         for n in ast.walk(fn):
             if isinstance(n, (ast.Import, ast.ImportFrom)):
                 mod = n.module if isinstance(n, ast.ImportFrom) else n.names[0].name
-                near = lines[max(n.lineno - 4, 0):n.lineno]
+                near = lines[max(n.lineno - 4, 0):n.end_lineno]
                 out.append((n.lineno, mod, any("lazy:" in x for x in near)))
     return out
 

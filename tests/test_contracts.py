@@ -13,7 +13,7 @@ import pytest
 
 from ecoheat_core.rates import TICK_S
 from ecoheat_core.loop.contracts import GroundTruth, Sink, Source
-from ecoheat_core.loop.params import RunParams
+from ecoheat_core.loop.params import LiveSettings, RunParams
 from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
 from ecoheat_core.loop.sources import ReplaySource
 from ecoheat_core.loop.ticklog import read_ticklog
@@ -48,10 +48,10 @@ def _replay(tmp_path):
 def _live():
     from ecoheat_server.sources import LiveSource
 
-    params = RunParams(mode="live", can_interface="virtual",
-                       can_channel=f"contract-{uuid.uuid4().hex[:8]}")
+    params = RunParams(mode="live")
+    live = LiveSettings(can_interface="virtual", can_channel=f"contract-{uuid.uuid4().hex[:8]}")
     stack, _ = make_stack(params)
-    return params, stack, LiveSource(params)
+    return params, stack, LiveSource(params, live)
 
 
 def _corridor():

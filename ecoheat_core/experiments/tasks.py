@@ -19,9 +19,13 @@ from __future__ import annotations
 
 import dataclasses
 
-from ecoheat_core.experiments.trips import (DpInfeasible, corridor_trip_payload, dp_optimum)
-from ecoheat_core.loop.run import TripRun, profile_params
+from ecoheat_core.experiments.trips import (
+    DpInfeasible,
+    corridor_trip_payload,
+    dp_optimum,
+)
 from ecoheat_core.loop.params import RunParams
+from ecoheat_core.loop.run import TripRun, profile_params
 from ecoheat_core.profiles import THIRD_STOP_EXTRA_S, eco_heating_profile
 from ecoheat_core.sweep.trips import LoopTrips, corridor_params
 

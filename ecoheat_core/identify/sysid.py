@@ -16,9 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ecoheat_core.heating.models import BlowerMap, HvacModels, TainModel
-from ecoheat_core.profiles import default_profile
+from ecoheat_core.profiles import ProfileTarget, default_profile
 from ecoheat_core.rates import TICK_S as PLANT_DT_S
-from ecoheat_core.profiles import ProfileTarget
 from ecoheat_core.types import HvacCommand
 from ecoheat_core.vehicle.driver import DriverModel
 from ecoheat_core.vehicle.params import VehicleParams, load_vehicle_params

@@ -15,9 +15,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ecoheat_core.loop import corridor as cs
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.route import Signal, spat_frame  # noqa: F401 - part of this module's API
 from ecoheat_core.profiles import BUILTIN_PROFILES, ProfileError, validate
+from ecoheat_core.traffic.corridor import build_network, load_corridor
 
 DRIVING_MODES = {
     "eco": "the EAD planner advises (corridor); the profile is the advice (profile scenarios)",
@@ -55,11 +57,6 @@ def _carried_profile(params: RunParams) -> Scenario:
 
 
 def _corridor(params: RunParams) -> Scenario:
-    try:
-        from ecoheat_core.loop import corridor as cs
-        from ecoheat_core.traffic.corridor import build_network, load_corridor
-    except ImportError as exc:
-        raise SourceUnavailable(f"scenario 'corridor' needs the SUMO corridor: {exc}") from None
     corr = load_corridor()
     files = build_network(corr)
     traffic = cs.CorridorTraffic(corridor=corr, files=files, seed=params.seed,

@@ -15,9 +15,9 @@ from ecoheat_core.loop.contracts import GroundTruth, Source
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.route import Signal, spat_frame
 from ecoheat_core.types import TickInput, TickOutput, VehicleState
-from ecoheat_core.vehicle.driver import DRIVER_PRESETS
+from ecoheat_core.vehicle.driver import DRIVER_PRESETS, DriverModel
 from ecoheat_core.vehicle.params import load_vehicle_params
-from ecoheat_core.vehicle.plant import parked_soak
+from ecoheat_core.vehicle.plant import Prius, parked_soak
 
 # the plant's per-step row kept by ``record_trace`` (ground truth for evaluation and figures)
 TRACE_COLUMNS = ("t_s", "v_mps", "v_target_mps", "accel_mps2", "position_m", "engine_on",
@@ -55,11 +55,6 @@ class SimSource(Source):
     def __init__(self, params: RunParams, *, dt_s: float, end_s: float | None = None,
                  end_position_m: float | None = None, signals: tuple[Signal, ...] = (),
                  vehicle_params=None, record_trace: bool = False) -> None:
-        try:
-            from ecoheat_core.vehicle.driver import DriverModel
-            from ecoheat_core.vehicle.plant import Prius
-        except ImportError as exc:
-            raise SourceUnavailable(f"sim mode needs the vehicle plant: {exc}") from None
         self.params = params
         self.dt_s = dt_s
         self.end_s = end_s

@@ -31,12 +31,12 @@ import dataclasses
 import gzip
 import io
 import json
-import zlib
 import math
 import os
 import threading
 import types
 import typing
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, get_args, get_origin, get_type_hints

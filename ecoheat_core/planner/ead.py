@@ -34,10 +34,17 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from ecoheat_core.params import bounded
-from ecoheat_core.planner.windows import green_windows
 from ecoheat_core.planner.queue import QueueParams, ShockwaveQueueEstimator
-from ecoheat_core.types import (GreenWindow, IntersectionPlan, QueueEstimate, SignalPlan, Spat,
-                                SpeedPreview, V2IFrame)
+from ecoheat_core.planner.windows import green_windows
+from ecoheat_core.types import (
+    GreenWindow,
+    IntersectionPlan,
+    QueueEstimate,
+    SignalPlan,
+    Spat,
+    SpeedPreview,
+    V2IFrame,
+)
 
 DISCHARGE_SPEED_MPS = 5.0  # typical speed of a discharging queue, to time leaving its tail
 

@@ -197,6 +197,8 @@ def _dask_client(scheduler: str | None, workers: int) -> tuple:
     try:
         # lazy: dask (heavy: only for --executor dask)
         import dask
+
+        # lazy: dask.distributed (heavy: only for --executor dask)
         from distributed import Client, LocalCluster
     except ImportError as exc:  # pragma: no cover - a dependency of the project
         raise SweepError(f"--executor dask needs dask.distributed: {exc}") from None

@@ -124,6 +124,8 @@ class CorridorSim:
     def start(self) -> None:
         # lazy: libsumo (SUMO's native library: loaded only for a corridor run)
         import libsumo as traci
+
+        # lazy: sumolib (SUMO's tools: only for building the network)
         from sumolib import checkBinary
 
         # Demand is rewritten every start (cheap) so an edited demand file always takes effect;

@@ -6,7 +6,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from ecoheat_core.params import PARAMS_DIR, ParamError, bounded, load_toml, from_mapping
+from ecoheat_core.params import PARAMS_DIR, ParamError, bounded, from_mapping, load_toml
 
 DEFAULT_VEHICLE_FILE = PARAMS_DIR / "prius2017.toml"
 

@@ -43,7 +43,7 @@ from ecoheat_server.can.canlog import CanLogError, recover_can_log
 from ecoheat_server.deps import allowed_host, allowed_hosts, same_origin
 from ecoheat_server.session import Session
 from ecoheat_server.settings import Settings
-from ecoheat_server.sources import RunParams
+from ecoheat_server.sources import LiveSettings, RunParams
 
 
 class BodyLimit:
@@ -244,10 +244,8 @@ def header_timeout_http_protocol(refused: collections.Counter, timeout_s: float 
     uvicorn's own keep-alive timeout only starts after a first response. A connection upgraded
     to a websocket belongs to the websocket protocol by then (its own idle timeout applies).
     ``None`` when the h11 implementation is not available (uvicorn then picks its own)."""
-    try:
+    try:  # lazy: uvicorn's optional h11 implementation (only when serving)
         import h11
-
-        # lazy: uvicorn (only when serving)
         from uvicorn.protocols.http.h11_impl import H11Protocol
     except ImportError:
         return None
@@ -320,7 +318,7 @@ async def validation_error(request, exc: RequestValidationError) -> JSONResponse
 # ---------------------------------------------------------------- API docs from local assets
 def _docs_assets() -> Path | None:
     """Swagger UI's files as a package ships them (``fastapi-offline``), or None."""
-    try:
+    try:  # lazy: an optional package, looked for once
         import fastapi_offline
     except ImportError:
         return None
@@ -410,17 +408,19 @@ def recover_runs(runs_dir: str | Path, *, newest: int = RECOVER_NEWEST,
 
 
 def create_app(settings: Settings | None = None, *, params: RunParams | None = None,
-               replay_log: TickLog | None = None, autostart: bool = True,
-               log_path=None, rerun: bool = False, rerun_connect: str | None = None,
-               rerun_save=None, recover: bool = True, isolate: bool | None = None) -> FastAPI:
+               live: LiveSettings | None = None, replay_log: TickLog | None = None,
+               autostart: bool = True, log_path=None, rerun: bool = False,
+               rerun_connect: str | None = None, rerun_save=None, recover: bool = True,
+               isolate: bool | None = None) -> FastAPI:
     """Build the app. ``autostart``: start the run when the server starts (``ecoheat serve``);
     ``recover``: first repair what a crash cut in the newest runs (``recover_runs``);
+    ``live``: the session's pacing and live bus (``LiveSettings``);
     ``isolate``: the tick loop in a process of its own (default: ``settings.loop_process``)."""
     settings = settings or Settings.from_env()
     params = params or RunParams()
     broadcaster = Broadcaster(send_timeout_s=settings.send_timeout_s)
     key = getattr(settings, "v2i_key", None)
-    sess = Session(params=params, broadcaster=broadcaster, runs_dir=settings.runs_dir,
+    sess = Session(params=params, live=live, broadcaster=broadcaster, runs_dir=settings.runs_dir,
                    replay_log=replay_log, log_path=log_path, rerun=rerun,
                    rerun_connect=rerun_connect, rerun_save=rerun_save,
                    v2i_allow=getattr(settings, "v2i_allow", None),

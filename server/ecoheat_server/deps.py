@@ -13,7 +13,6 @@ from ecoheat_server.broadcast import Broadcaster
 from ecoheat_server.session import Session
 from ecoheat_server.settings import TOKEN_ENV, Settings
 
-
 DEFAULT_ALLOWED_HOSTS = ("127.0.0.1", "localhost", "::1")  # Settings.allowed_hosts' default
 _WILDCARD_BINDS = ("", "0.0.0.0", "::")
 

@@ -17,19 +17,29 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from ecoheat_core.rates import TICK_HZ
-from ecoheat_core.loop.params import RunParams, SourceUnavailable, params_from_header  # noqa: F401
-from ecoheat_core.loop.run import (ReplayResult, TickLoop, make_sim_source,  # noqa: F401
-                                   make_stack, replay_ticklog)
+from ecoheat_core.loop.params import (  # noqa: F401
+    LiveSettings,
+    RunParams,
+    SourceUnavailable,
+    params_from_header,
+)
+from ecoheat_core.loop.run import (  # noqa: F401
+    ReplayResult,
+    TickLoop,
+    make_sim_source,
+    make_stack,
+    replay_ticklog,
+)
 from ecoheat_core.loop.scenarios import Scenario, load_scenario
 from ecoheat_core.loop.sources import ReplaySource
 from ecoheat_core.loop.ticklog import TickLog
+from ecoheat_core.rates import TICK_HZ
 from ecoheat_core.stack import AdvisoryStack
 from ecoheat_core.types import TickInput, TickOutput
-
 from ecoheat_server.advice import InstructionFilter, plan_instruction
 from ecoheat_server.can.source import CanSimSource
 from ecoheat_server.sources import LiveSource
+
 FRAME_HZ = 10.0  # websocket frames per wall-clock second, whatever the speedup
 SIGNALS_SHOWN = 3  # next intersections in a frame
 FRAME_PREVIEW_MAX_S = 60.0  # the tablet shows 35 s; a planner's plan may reach the trip's end
@@ -85,11 +95,13 @@ class FreeClock:
 
 
 # ---------------------------------------------------------------- building a run
-def make_source(params: RunParams, *, scenario: Scenario | None = None,
-                replay_log: TickLog | None = None, v2i_allow=None, v2i_key: str | None = None):
+def make_source(params: RunParams, *, live: LiveSettings | None = None,
+                scenario: Scenario | None = None, replay_log: TickLog | None = None,
+                v2i_allow=None, v2i_key: str | None = None):
     """The input source of ``params.mode``: the loop's simulated car (through the CAN codec on a
-    virtual bus with ``can_sim``), a recorded log, or the car over CAN (with the V2I feed's
-    sender allow-list ``v2i_allow`` and HMAC key ``v2i_key``; ``None``: the feed's defaults)."""
+    virtual bus with ``can_sim``), a recorded log, or the car over CAN (``live``'s bus and V2I
+    feed, with the feed's sender allow-list ``v2i_allow`` and HMAC key ``v2i_key``; ``None``:
+    the feed's defaults)."""
     if params.mode == "sim":
         source = make_sim_source(params, scenario or load_scenario(params))
         return CanSimSource(source) if params.can_sim else source
@@ -98,7 +110,7 @@ def make_source(params: RunParams, *, scenario: Scenario | None = None,
             raise SourceUnavailable("replay mode needs a tick log (--replay LOG)")
         return ReplaySource(replay_log)
     if params.mode == "live":
-        return LiveSource(params, v2i_allow=v2i_allow, v2i_key=v2i_key)
+        return LiveSource(params, live, v2i_allow=v2i_allow, v2i_key=v2i_key)
     raise SourceUnavailable(f"unknown mode {params.mode!r} (known: sim, replay, live)")
 
 

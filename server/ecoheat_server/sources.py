@@ -5,12 +5,12 @@ replayed log are the loop's (``ecoheat_core.loop.sources``); the contract is
 from __future__ import annotations
 
 from ecoheat_core.loop.contracts import Source
-from ecoheat_core.loop.params import RunParams, SourceUnavailable
+from ecoheat_core.loop.params import LiveSettings, RunParams, SourceUnavailable
 from ecoheat_core.types import TickInput, TickOutput
-from ecoheat_server.can import CanLogWriter
+from ecoheat_server.can import CanBusError, CanLogWriter, CanStackLink
 from ecoheat_server.v2i_feed import UdpV2IFeed, V2IFeedError
 
-__all__ = ["LiveSource", "RunParams", "SourceUnavailable"]
+__all__ = ["LiveSettings", "LiveSource", "RunParams", "SourceUnavailable"]
 
 
 class LiveSource(Source):
@@ -23,25 +23,20 @@ class LiveSource(Source):
     feed; ``None``: its defaults (``ECOHEAT_V2I_ALLOW`` / ``ECOHEAT_V2I_KEY``, else loopback, no
     authentication)."""
 
-    def __init__(self, params: RunParams, *, link=None, v2i_feed=None, v2i_allow=None,
-                 v2i_key: str | bytes | None = None) -> None:
-        try:
-            from ecoheat_server.can import CanBusError, CanStackLink
-        except ImportError:
-            raise SourceUnavailable(
-                "live mode needs the CAN adapter (ecoheat_server.can, the CAN issue), which is "
-                "not installed in this build; use --mode sim or --replay LOG") from None
+    def __init__(self, params: RunParams, live: LiveSettings | None = None, *, link=None,
+                 v2i_feed=None, v2i_allow=None, v2i_key: str | bytes | None = None) -> None:
+        live = live if live is not None else LiveSettings()
         if link is None:
             try:
-                link = CanStackLink.open(params.can_interface, params.can_channel)
+                link = CanStackLink.open(live.can_interface, live.can_channel)
             except CanBusError as exc:
                 raise SourceUnavailable(f"live mode: {exc}") from None
         self.link = link
         self.commands_sent = 0
         self.send_failures = 0
-        if v2i_feed is None and params.v2i_feed:
+        if v2i_feed is None and live.v2i_feed:
             try:
-                v2i_feed = UdpV2IFeed(params.v2i_feed, allow=v2i_allow, key=v2i_key)
+                v2i_feed = UdpV2IFeed(live.v2i_feed, allow=v2i_allow, key=v2i_key)
             except V2IFeedError as exc:
                 link.close()
                 raise SourceUnavailable(str(exc)) from None

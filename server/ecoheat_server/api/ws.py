@@ -13,7 +13,6 @@ import json
 import math
 
 import anyio
-
 from fastapi import APIRouter, WebSocket
 from fastapi.responses import JSONResponse
 

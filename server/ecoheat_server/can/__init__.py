@@ -9,7 +9,14 @@ from .bus import (
     HvacOverride,
     open_bus,
 )
-from .canlog import CanLog, CanLogError, CanLogWriter, LogReplay, read_can_log, replay_can_log
+from .canlog import (
+    CanLog,
+    CanLogError,
+    CanLogWriter,
+    LogReplay,
+    read_can_log,
+    replay_can_log,
+)
 from .codec import (
     CanDecodeError,
     CanEncodeError,

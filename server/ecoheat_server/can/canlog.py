@@ -36,7 +36,13 @@ from can.io import blf as _blf
 
 from ecoheat_core.loop.ticklog import BackgroundFsync
 
-from .codec import OK, DecodedState, HvacCommandDecoder, ReceivedCommand, VehicleStateDecoder
+from .codec import (
+    OK,
+    DecodedState,
+    HvacCommandDecoder,
+    ReceivedCommand,
+    VehicleStateDecoder,
+)
 
 LOG_SUFFIXES = (".asc", ".blf")
 FLUSH_EVERY_S = 1.0  # drive time between writes to the file: what a kill -9 can lose
