@@ -1,5 +1,5 @@
 """The tablet's HVAC panel gets the comfort index in every frame, computed at a low rate off the
-MPC's path (``runtime.build_frame`` -> ``heating.comfort.ComfortMeter``)."""
+MPC's path (``frame.build_frame`` -> ``heating.comfort.ComfortMeter``)."""
 
 import json
 import time
@@ -7,7 +7,7 @@ import time
 from ecoheat_core.heating.comfort import ComfortMeter
 from ecoheat_core.stack import fallback_hvac, fallback_preview
 from ecoheat_core.types import TickInput, TickOutput, VehicleState
-from ecoheat_server.runtime import build_frame
+from ecoheat_server.frame import Frame, build_frame
 
 
 def frame(seq, t, cabin):
@@ -28,12 +28,7 @@ def test_frame_carries_the_comfort_index():
     c = f["comfort"]
     assert set(c) == {"pmv", "ppd", "mrt_c", "air_speed_mps", "status"}
     assert c["status"] == "ok" and -1.5 < c["pmv"] < 0.5 and c["mrt_c"] == 21.0
-    try:  # the frame's published schema, where the server has one
-        from ecoheat_server.frame_schema import Frame
-    except ImportError:
-        Frame = None
-    if Frame is not None:
-        Frame.model_validate(f)
+    Frame.model_validate(f)  # the frame's published models (build_frame built it from them)
     # low rate: held between evaluations, recomputed after eval_period_s of run time
     assert frame(2, 1.0, 25.0)["comfort"]["pmv"] == c["pmv"]
     later = frame(60, 6.0, 25.0)["comfort"]

@@ -26,13 +26,11 @@ from ecoheat_core.loop.scenarios import Scenario, load_scenario
 from ecoheat_core.loop.sources import ReplaySource
 from ecoheat_core.loop.ticklog import TickLog
 from ecoheat_core.stack import AdvisoryStack
-from ecoheat_core.types import TickInput, TickOutput
 
-from ecoheat_server.advice import InstructionFilter, plan_instruction
+from ecoheat_server.advice import InstructionFilter
+from ecoheat_server.frame import build_frame  # the frame, next to its models
 from ecoheat_server.sources import LiveSource
 FRAME_HZ = 10.0  # websocket frames per wall-clock second, whatever the speedup
-SIGNALS_SHOWN = 3  # next intersections in a frame
-FRAME_PREVIEW_MAX_S = 60.0  # the tablet shows 35 s; a planner's plan may reach the trip's end
 JITTER_WINDOW = 600  # ticks kept for the status percentiles (60 s at 10 Hz)
 
 
@@ -119,100 +117,6 @@ def make_source(params: RunParams, *, scenario: Scenario | None = None,
     if params.mode == "live":
         return LiveSource(params, v2i_allow=v2i_allow, v2i_key=v2i_key)
     raise SourceUnavailable(f"unknown mode {params.mode!r} (known: sim, replay, live)")
-
-
-# ---------------------------------------------------------------- frames
-def _num(x: float | None, nd: int = 3) -> float | None:
-    """JSON-safe number: NaN/inf -> null (JSON.parse refuses NaN)."""
-    if x is None or not isinstance(x, (int, float)) or not math.isfinite(x):
-        return None
-    return round(float(x), nd)
-
-
-_COMFORT: dict = {}  # build_frame's comfort meter (one per process; reset with each new run)
-
-
-def _comfort_field(seq: int, inp: TickInput) -> dict:
-    """The HVAC panel's comfort index (``heating.comfort.ComfortMeter``): ISO 7730 PMV/PPD from
-    the cabin air, the controller-side MRT estimate and the blower flow, recomputed every
-    ``eval_period_s`` of data time; pythermalcomfort is loaded off the tick thread (until then,
-    and on any fault, the numbers are null with a ``status``)."""
-    try:
-        meter = _COMFORT.get("meter")
-        if meter is None:
-            from ecoheat_core.heating.comfort import ComfortMeter
-
-            meter = _COMFORT["meter"] = ComfortMeter()
-        if seq == 1:
-            meter.reset()
-        v = inp.vehicle
-        c = meter.update(inp.t_s, v.cabin_c, v.w_bl_pct)
-        return {"pmv": _num(c.get("pmv"), 2), "ppd": _num(c.get("ppd"), 1),
-                "mrt_c": _num(c.get("mrt_c"), 2), "air_speed_mps": _num(c.get("air_speed_mps"), 2),
-                "status": str(c.get("status", ""))}
-    except Exception as exc:  # a display figure must never cost the frame
-        return {"pmv": None, "ppd": None, "mrt_c": None, "air_speed_mps": None,
-                "status": f"error: {type(exc).__name__}"}
-
-
-def build_frame(*, seq: int, mode: str, inp: TickInput, out: TickOutput, extra: dict,
-                tick_unix_s: float, instruction_filter: InstructionFilter | None = None) -> dict:
-    """The websocket frame of one tick (format: docs/wire-format.md). SI units.
-
-    ``instruction`` is ``advice.plan_instruction`` of this frame's preview, passed through
-    ``instruction_filter`` (the run's 2 s hold) when one is given, raw otherwise."""
-    v = inp.vehicle
-    t = inp.t_s
-    p = out.preview
-    # preview resampled at 1 s from "now" to the end of the plan (>= 30 s ahead at 1 Hz replans)
-    n_ahead = max(int(math.floor(min(p.t0_s + p.horizon_s() - t, FRAME_PREVIEW_MAX_S) + 1e-9)), 0)
-    preview = [{"t_s": _num(t + i), "v_mps": _num(p.speed_at(t + i))} for i in range(n_ahead + 1)]
-    windows = {ip.intersection_id: ip for ip in p.intersections}
-    signals = []
-    spats = inp.v2i.spat if inp.v2i is not None else ()
-    for s in sorted(spats, key=lambda s: s.position_m):
-        dist = s.position_m - v.position_m
-        if not dist > 0:
-            continue  # behind the car
-        plan = windows.get(s.intersection_id)
-        win = plan.window if plan is not None else None
-        signals.append({
-            "id": s.intersection_id, "distance_m": _num(dist, 1), "state": s.state,
-            "time_to_change_s": _num(s.time_to_change_s - (t - s.t_s), 2),
-            "strategy": plan.strategy if plan is not None else None,
-            "green_window": None if win is None else {"start_s": _num(win.start_s, 2),
-                                                      "end_s": _num(win.end_s, 2)},
-        })
-        if len(signals) >= SIGNALS_SHOWN:
-            break
-    try:
-        # from the frame's own (rounded) numbers, so that a client can recompute it exactly
-        t_f, v_f = _num(t), _num(v.speed_mps)
-        instr = plan_instruction(t_f, v_f if v_f is not None else math.nan,
-                                 [(q["t_s"], q["v_mps"]) for q in preview], bool(p.valid))
-        if instruction_filter is not None:
-            instr = instruction_filter.update(t_f, instr)
-        instruction = instr.as_dict()
-    except Exception:  # a display figure must never cost the frame
-        instruction = {"kind": "none", "target_mps": None, "distance_m": None}
-    h = out.hvac
-    reasons = list(out.diagnostics.get("reasons", ())) if isinstance(out.diagnostics, dict) else []
-    return {
-        "type": "advisory", "seq": seq, "mode": mode, "t_s": _num(t),
-        "tick_unix_s": round(tick_unix_s, 6),
-        "speed_mps": _num(v.speed_mps), "advised_mps": _num(p.speed_at(t)),
-        "position_m": _num(v.position_m, 1),
-        "preview": preview, "preview_valid": bool(p.valid), "strategy": p.strategy,
-        "instruction": instruction,
-        "signals": signals,
-        "hvac": {"tsp_c": _num(h.tsp_c, 2), "w_bl_pct": _num(h.w_bl_pct, 1), "mode": h.mode,
-                 "valid": bool(h.valid), "reason": h.reason},
-        "coolant_c": _num(v.coolant_c, 2), "cabin_c": _num(v.cabin_c, 2),
-        "ambient_c": _num(v.ambient_c, 2), "soc": _num(v.soc, 4), "engine_on": bool(v.engine_on),
-        "comfort": _comfort_field(seq, inp),
-        "trip": {key: _num(val, 1) for key, val in extra.items()},
-        "valid": bool(out.valid), "reasons": reasons,
-    }
 
 
 # ---------------------------------------------------------------- the paced loop

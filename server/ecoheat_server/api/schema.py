@@ -2,7 +2,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from ecoheat_server.frame_schema import frame_json_schema
+from ecoheat_server.frame import frame_json_schema
 
 router = APIRouter(prefix="/api/schema", tags=["schema"])
 
