@@ -24,11 +24,7 @@ from ecoheat_core.heating.constant import baseline_command
 from ecoheat_core.types import HvacCommand, SpeedPreview, TickInput, TickOutput, VehicleState
 
 from ecoheat_core.loop import PLAN_PERIOD_S  # planner and MPC rate: the paper's dt
-PREVIEW_HORIZON_S = 40.0  # > 30 s so that, between two plans, >= 30 s remain ahead of "now"
-# A recorded profile is known to its end: its preview reaches as far as the EAD planner's does
-# (EadParams.horizon_s), so the heating MPC sees how long a stop beyond its own horizon lasts
-# (EcoHeatingMPC.stop_end_s) on a profile trip as on the corridor
-PROFILE_PREVIEW_S = 300.0
+from ecoheat_core.preview import FALLBACK_PREVIEW_S, PROFILE_PREVIEW_S  # the horizons' reasons there
 MAX_INPUT_AGE_S = 0.5  # vehicle state older than this (5 ticks at 10 Hz) is stale
 _T_EPS_S = 1e-6  # float slack on the planning schedule (t_s is k * 0.1 in floating point)
 
@@ -149,7 +145,7 @@ def check_hvac(c: object) -> str:
 
 
 def fallback_preview(t_s: float, speed_mps: float, reason: str,
-                     horizon_s: float = PREVIEW_HORIZON_S, dt_s: float = PLAN_PERIOD_S) -> SpeedPreview:
+                     horizon_s: float = FALLBACK_PREVIEW_S, dt_s: float = PLAN_PERIOD_S) -> SpeedPreview:
     """Conservative advice: hold the current speed (0 if unknown), flagged invalid."""
     v = max(speed_mps, 0.0) if _finite(speed_mps) else 0.0
     n = int(round(horizon_s / dt_s)) + 1
@@ -171,7 +167,7 @@ class AdvisoryStack:
 
     def __init__(self, *, preview_source: PreviewSource, heating: HeatingController,
                  plan_period_s: float = PLAN_PERIOD_S, max_input_age_s: float = MAX_INPUT_AGE_S,
-                 horizon_s: float = PREVIEW_HORIZON_S,
+                 horizon_s: float = FALLBACK_PREVIEW_S,
                  timer: Callable[[], float] | None = None) -> None:
         """``timer``: optional monotonic clock (s) injected by the runtime to time the planner
         and the heating controller; the figures go to ``diagnostics["timing_s"]`` and are the

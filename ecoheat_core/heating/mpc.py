@@ -57,6 +57,7 @@ from ecoheat_core.heating.beta import BetaTable, load_beta_table
 from ecoheat_core.heating.constant import BASELINE_TSP_C, BASELINE_W_BL_PCT, baseline_command
 from ecoheat_core.heating.dahp import CP_AIR_J_PER_KGK
 from ecoheat_core.heating.models import HvacModels, TainModel, load_hvac_models
+from ecoheat_core.preview import MPC_HORIZON_N
 from ecoheat_core.types import HvacCommand, SpeedPreview, VehicleState
 
 INF = np.inf
@@ -66,7 +67,7 @@ INF = np.inf
 class MpcSettings:
     """Tunables (weights are on normalized units: P / p_scale_w, m / m_scale_kgps)."""
 
-    horizon_n: int = 30  # the paper's N_p = 30 s
+    horizon_n: int = MPC_HORIZON_N  # the paper's N_p = 30 s
     dt_s: float = 1.0  # the paper's sampling time
     tsp_min_c: float = 18.0  # the paper's limits
     tsp_max_c: float = 24.0

@@ -66,7 +66,7 @@ import numpy as np
 
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.sources import SimSource
-from ecoheat_core.stack import PREVIEW_HORIZON_S
+from ecoheat_core.preview import FALLBACK_PREVIEW_S
 from ecoheat_core.types import SignalPlan, SpeedPreview, TickInput, TickOutput, V2IFrame
 
 SUMO_STEP_S = 0.5  # the step the corridor's traffic was calibrated at
@@ -208,7 +208,7 @@ class HeldSpeedPlanner:
 
     def plan(self, t_s: float, position_m: float, speed_mps: float, v2i) -> SpeedPreview:
         v = max(float(speed_mps), 0.0) if math.isfinite(speed_mps) else 0.0
-        return SpeedPreview(t0_s=float(t_s), dt_s=1.0, v_mps=(v,) * (int(PREVIEW_HORIZON_S) + 1),
+        return SpeedPreview(t0_s=float(t_s), dt_s=1.0, v_mps=(v,) * (int(FALLBACK_PREVIEW_S) + 1),
                             strategy="none")
 
 

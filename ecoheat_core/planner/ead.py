@@ -35,6 +35,7 @@ from typing import Sequence
 
 from ecoheat_core.params import bounded
 from ecoheat_core.planner.windows import green_windows
+from ecoheat_core.preview import PLANNER_HORIZON_S, PLANNER_MIN_HORIZON_S
 from ecoheat_core.traffic.queue import QueueParams, ShockwaveQueueEstimator
 from ecoheat_core.types import (GreenWindow, IntersectionPlan, QueueEstimate, SignalPlan, Spat,
                                 SpeedPreview, V2IFrame)
@@ -56,8 +57,8 @@ class EadParams:
     cruise_tol_s: float = bounded(0.5, lo=0.0, hi=5.0)
     stale_s: float = bounded(2.0, lo=0.1, hi=10.0)
     spat_tol_s: float = bounded(1.5, lo=0.1, hi=10.0, doc="allowed SPaT vs plan disagreement")
-    horizon_s: float = bounded(300.0, lo=30.0, hi=1200.0)
-    min_horizon_s: float = bounded(30.0, lo=10.0, hi=300.0)
+    horizon_s: float = bounded(PLANNER_HORIZON_S, lo=30.0, hi=1200.0)
+    min_horizon_s: float = bounded(PLANNER_MIN_HORIZON_S, lo=10.0, hi=300.0)
     dt_s: float = bounded(1.0, lo=0.1, hi=5.0)
     sim_dt_s: float = bounded(0.2, lo=0.02, hi=1.0)
     stop_margin_m: float = bounded(1.0, lo=0.0, hi=10.0)

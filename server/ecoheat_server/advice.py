@@ -21,7 +21,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-LOOKAHEAD_S = 10.0
+from ecoheat_core.preview import INSTRUCTION_LOOKAHEAD_S as LOOKAHEAD_S  # the plan's next 10 s
+
 HOLD_S = 2.0
 BAND_MPS = 0.9  # ~2 mph: inside it the advice is "hold"
 STOPPED_MPS = 0.3

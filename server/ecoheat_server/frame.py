@@ -11,12 +11,12 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from ecoheat_core.preview import FRAME_PREVIEW_MAX_S
 from ecoheat_core.types import TickInput, TickOutput
 
 from ecoheat_server.advice import InstructionFilter, plan_instruction
 
 SIGNALS_SHOWN = 3  # next intersections in a frame
-FRAME_PREVIEW_MAX_S = 60.0  # the tablet shows 35 s; a planner's plan may reach the trip's end
 
 Num = float | None
 
