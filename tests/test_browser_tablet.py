@@ -267,6 +267,7 @@ def comfort_shown(page) -> None:
 
 
 def test_layout_at_phone_tablet_and_car_viewports(fast_server):
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
 
     out = ARTIFACTS.parent
@@ -324,17 +325,18 @@ def test_layout_at_phone_tablet_and_car_viewports(fast_server):
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto(fast_server + "/", wait_until="domcontentloaded")
             page.wait_for_selector('body[data-connected="1"][data-stale="0"]', timeout=10000)
-            try:
-                page.wait_for_selector('#instruction[data-kind="slow_down"], '
-                                       '#instruction[data-kind="stop"]', timeout=45000)
-            except Exception:
-                pass
-            kind = page.get_attribute("#instruction", "data-kind")
-            text = page.inner_text("#instruction")
+            try:  # kind and text read together, in the same frame of the page
+                kind, text = page.wait_for_function(
+                    "() => { const e = document.getElementById('instruction');"
+                    " return ['slow_down', 'stop'].includes(e.dataset.kind)"
+                    " && [e.dataset.kind, e.innerText]; }", timeout=45000).json_value()
+            except PlaywrightTimeout:
+                st = json.loads(urllib.request.urlopen(fast_server + "/api/status", timeout=5).read())
+                pytest.fail("no slow-down or stop shown within 45 s (4x: 180 s of the drive); the "
+                            f"page shows {page.inner_text('#instruction')!r}, the run {st['run']}")
             page.screenshot(path=str(out / f"tablet-advice-{kind}.png"))
             assert INSTRUCTION.match(text), text
-            if kind in ("slow_down", "stop"):
-                assert text.startswith("slow to " if kind == "slow_down" else "stop"), text
+            assert text.startswith("slow to " if kind == "slow_down" else "stop"), (kind, text)
             countdowns_true(page)
             ctx.close()
         finally:
