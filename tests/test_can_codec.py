@@ -9,7 +9,7 @@ from pathlib import Path
 import can
 import pytest
 
-from ecoheat_core.types import HvacCommand, VehicleState
+from ecoheat_core.types import HvacCommand
 from ecoheat_server.can.codec import (
     STATE_FRAMES,
     STATE_SIGNALS,
@@ -24,9 +24,10 @@ from ecoheat_server.can.codec import (
     encode_vehicle_state,
 )
 from ecoheat_server.can.dbc import DbcMismatchError, crc8_j1850, frame_checksum, frame_specs, load_dbc
+from tests.factories import vehicle_state
 
-STATE = VehicleState(
-    t_s=10.0, speed_mps=13.41, engine_speed_rpm=1523.3, engine_on=True, maf_gps=8.217,
+STATE = vehicle_state(
+    10.0, speed_mps=13.41, engine_speed_rpm=1523.3, engine_on=True, maf_gps=8.217,
     lambda_ratio=0.9873, coolant_c=84.567, cabin_c=19.123, t_ain_c=45.678, ambient_c=-6.789,
     soc=0.5678, tsp_c=23.0, w_bl_pct=40.04, position_m=1234.567,
 )

@@ -9,16 +9,14 @@ import can
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ecoheat_core.types import VehicleState
 from ecoheat_server.can.codec import STATE_FRAMES, VehicleStateDecoder, VehicleStateEncoder, default_db
 from ecoheat_server.can.dbc import frame_checksum
+from tests.factories import vehicle_state
 
 DB = default_db()
 STATE_IDS = {DB.get_message_by_name(n).frame_id for n in STATE_FRAMES}
 OTHER_IDS = [0x000, 0x123, 0x3C0, 0x7FF, 0x1A1]  # 0x3C0 is the command frame: not a state frame
-BASE = VehicleState(t_s=0.0, speed_mps=10.0, engine_speed_rpm=1200.0, engine_on=True, maf_gps=5.0,
-                    lambda_ratio=1.0, coolant_c=80.0, cabin_c=18.0, t_ain_c=40.0, ambient_c=-5.0, soc=0.55,
-                    tsp_c=23.0, w_bl_pct=40.0, position_m=100.0)
+BASE = vehicle_state(0.0, soc=0.55, position_m=100.0)
 # One out-of-range physical value per frame (first signal of each frame)
 OUT_OF_RANGE = {"EH_Powertrain": ("VehicleSpeed", 300.0), "EH_Energy": ("Lambda", 5.0),
                 "EH_Odometer": ("TripDistance", 4.2e7), "EH_Thermal": ("CoolantTemp", 200.0),
@@ -72,7 +70,10 @@ def test_random_frames_counted_by_reason(frames):
         else:
             want = "rest"
         got = dec.feed(msg)
-        assert (got if want != "rest" else "rest") == want or (want == "rest" and got in ("ok", "counter", "range"))
+        if want == "rest":  # well-formed: accepted, or dropped on what only the decoder knows
+            assert got in ("ok", "counter", "range"), (i, f, got)
+        else:
+            assert got == want, (i, f, got)
         expect[want] += 1
         dec.snapshot(0.01 * i)  # building the state never raises either
     s = dec.stats

@@ -13,15 +13,16 @@ import pytest
 from ecoheat_core.types import HvacCommand, VehicleState
 from ecoheat_server.can.bus import CanBusError, CanStackLink, CanVehicleLink, open_bus
 from ecoheat_server.can.canlog import CanLogError, CanLogWriter, read_can_log, replay_can_log
+from tests.factories import vehicle_state
 
 _chan = itertools.count()
 OWN_TSP_C, OWN_WBL_PCT = 23.0, 40.0  # the simulated car's own HVAC setting
 
 
 def _state(t: float, tsp: float = OWN_TSP_C, wbl: float = OWN_WBL_PCT) -> VehicleState:
-    return VehicleState(t_s=t, speed_mps=8.0 + 0.5 * t, engine_speed_rpm=1000.0 + 10 * t, engine_on=t > 1.0,
-                        maf_gps=4.0, lambda_ratio=1.0, coolant_c=70.0 + t, cabin_c=15.0 + 0.1 * t, t_ain_c=40.0,
-                        ambient_c=-5.0, soc=0.6, tsp_c=tsp, w_bl_pct=wbl, position_m=10.0 * t)
+    return vehicle_state(t, speed_mps=8.0 + 0.5 * t, engine_speed_rpm=1000.0 + 10 * t, engine_on=t > 1.0,
+                         maf_gps=4.0, coolant_c=70.0 + t, cabin_c=15.0 + 0.1 * t, tsp_c=tsp, w_bl_pct=wbl,
+                         position_m=10.0 * t)
 
 
 @pytest.fixture

@@ -6,14 +6,13 @@ import time
 
 from ecoheat_core.heating.comfort import ComfortMeter
 from ecoheat_core.stack import fallback_hvac, fallback_preview
-from ecoheat_core.types import TickInput, TickOutput, VehicleState
+from ecoheat_core.types import TickInput, TickOutput
 from ecoheat_server.frame import Frame, build_frame
+from tests.factories import parked_state
 
 
 def frame(seq, t, cabin):
-    v = VehicleState(t_s=t, speed_mps=0.0, engine_speed_rpm=0.0, engine_on=False, maf_gps=0.0,
-                     lambda_ratio=1.0, coolant_c=70.0, cabin_c=cabin, t_ain_c=35.0,
-                     ambient_c=-8.0, soc=0.6, tsp_c=23.0, w_bl_pct=40.0)
+    v = parked_state(t, coolant_c=70.0, cabin_c=cabin, t_ain_c=35.0, ambient_c=-8.0)
     out = TickOutput(t_s=t, preview=fallback_preview(t, 0.0, "test"), hvac=fallback_hvac(t, "test"))
     extra = {"fuel_j": 0.0, "e_eq_j": 0.0, "distance_m": 0.0, "bad_samples": 0}
     return build_frame(seq=seq, mode="sim", inp=TickInput(t_s=t, vehicle=v), out=out, extra=extra,

@@ -198,13 +198,7 @@ def test_rerun_batches_every_second_of_drive_at_real_time(tmp_path):
 
 
 def test_the_next_start_repairs_and_reports_what_a_crash_cut(tmp_path):
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        from fastapi.testclient import TestClient
-    from ecoheat_server.app import create_app
-    from ecoheat_server.settings import Settings
+    from tests.factories import app_client
     from tests.test_server_ticklog import record
 
     def cut_run(name: str, age_s: float) -> Path:
@@ -223,8 +217,7 @@ def test_the_next_start_repairs_and_reports_what_a_crash_cut(tmp_path):
 
     old = cut_run("crashed", age_s=60.0)
     fresh = cut_run("running", age_s=0.0)  # maybe another server's live run: left alone
-    app = create_app(Settings(runs_dir=tmp_path), autostart=False)
-    with TestClient(app, base_url="http://127.0.0.1:8000") as client:
+    with app_client(tmp_path) as client:
         rec = client.get("/api/status").json()["recovered"]
     assert len(rec) == 1 and rec[0]["tick_log"]["path"] == str(old)
     assert rec[0]["tick_log"]["repaired"] and rec[0]["tick_log"]["ticks"] == 30

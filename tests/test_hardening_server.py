@@ -15,18 +15,13 @@ import pytest
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
-    from fastapi.testclient import TestClient
     from starlette.testclient import WebSocketDenialResponse
 
 from ecoheat_server.app import CSP, DOCS_CSP, create_app
 from ecoheat_server.broadcast import ConnectLimiter
 from ecoheat_server.deps import allowed_host, split_host
 from ecoheat_server.settings import Settings
-
-TOKEN = "t0ken-for-tests-0123456789"
-AUTH = {"Authorization": f"Bearer {TOKEN}"}
-BASE = "http://127.0.0.1:8000"
-WS_URL = "ws://127.0.0.1:8000/ws/advisory"
+from tests.factories import AUTH, TOKEN, WS_URL, app_client, client_of, server_settings
 
 
 class Overrides:
@@ -43,9 +38,7 @@ class Overrides:
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    settings = Settings(token=TOKEN, runs_dir=tmp_path_factory.mktemp("runs"))
-    app = create_app(settings)
-    with TestClient(app, base_url=BASE) as c:
+    with app_client(tmp_path_factory.mktemp("runs"), autostart=True, token=TOKEN) as c:
         yield c
 
 
@@ -69,10 +62,10 @@ def test_default_rate_and_burst_come_from_the_settings(client):
 
 @pytest.mark.slow
 def test_a_connect_storm_is_refused_fast_and_a_healthy_tablet_keeps_its_frames(tmp_path):
-    app = create_app(Settings(token=TOKEN, runs_dir=tmp_path))
+    app = create_app(server_settings(tmp_path, token=TOKEN))
     frozen = [0.0]  # the storm comes within one instant: only the burst gets in
     app.state.ws_limiter = ConnectLimiter(20.0, 5, clock=lambda: frozen[0])
-    with TestClient(app, base_url=BASE) as c, c.websocket_connect(WS_URL) as healthy:
+    with client_of(app) as c, c.websocket_connect(WS_URL) as healthy:
         before = healthy.receive_json()["seq"]
         accepted = refused = 0
         slowest_refusal = 0.0
@@ -98,8 +91,8 @@ def test_a_connect_storm_is_refused_fast_and_a_healthy_tablet_keeps_its_frames(t
 
 @pytest.mark.slow
 def test_the_client_cap_still_holds(tmp_path):
-    settings = Overrides(Settings(token=TOKEN, runs_dir=tmp_path), max_clients=1)
-    with TestClient(create_app(settings), base_url=BASE) as c, c.websocket_connect(WS_URL) as ws:
+    settings = Overrides(server_settings(tmp_path, token=TOKEN), max_clients=1)
+    with client_of(create_app(settings)) as c, c.websocket_connect(WS_URL) as ws:
         ws.receive_json()
         with pytest.raises(WebSocketDenialResponse) as exc:
             with c.websocket_connect(WS_URL):
@@ -232,7 +225,7 @@ def test_without_the_assets_package_docs_are_off_and_say_why(tmp_path, monkeypat
     import ecoheat_server.app as app_mod
 
     monkeypatch.setattr(app_mod, "_docs_assets", lambda: None)
-    with TestClient(create_app(Settings(runs_dir=tmp_path), autostart=False), base_url=BASE) as c:
+    with app_client(tmp_path) as c:
         r = c.get("/docs")
         assert r.status_code == 404 and "no CDN" in r.json()["detail"]
         assert c.get("/openapi.json").status_code == 200
@@ -241,8 +234,7 @@ def test_without_the_assets_package_docs_are_off_and_say_why(tmp_path, monkeypat
 
 # ------------------------------------------------------------------ per-address cap, idle timeout
 def test_connections_per_address_are_capped_and_counted(tmp_path):
-    settings = Settings(runs_dir=tmp_path, max_clients_per_addr=2)
-    with TestClient(create_app(settings, autostart=False), base_url=BASE) as c:
+    with app_client(tmp_path, max_clients_per_addr=2) as c:
         with c.websocket_connect(WS_URL), c.websocket_connect(WS_URL):
             with pytest.raises(WebSocketDenialResponse) as exc:
                 with c.websocket_connect(WS_URL):
@@ -274,7 +266,7 @@ def real_server(tmp_path, **settings_kw):
 
     sock = serve.listen_socket("127.0.0.1", 0)
     port = sock.getsockname()[1]
-    settings = Settings(port=port, runs_dir=tmp_path, **settings_kw)
+    settings = server_settings(tmp_path, port=port, **settings_kw)
     app = create_app(settings, autostart=False)
     server = uvicorn.Server(serve.uvicorn_config(app, settings, level="error"))
     th = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
@@ -370,9 +362,9 @@ def test_when_the_loops_process_dies_the_run_fails_and_the_server_answers(tmp_pa
     import os
     import signal
 
-    app = create_app(Settings(token=TOKEN, runs_dir=tmp_path), isolate=True)
+    app = create_app(server_settings(tmp_path, token=TOKEN), isolate=True)
     running = lambda run: run.get("state") == "running" and run.get("ticks", 0) > 0  # noqa: E731
-    with TestClient(app, base_url=BASE) as client:
+    with client_of(app) as client:
         st = _wait_status(client, running, 120.0)  # spawn, imports, warm-up on a loaded box
         assert running(st["run"]), st["run"]
         worker = app.state.session._worker

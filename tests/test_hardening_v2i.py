@@ -11,10 +11,10 @@ import time
 
 import pytest
 
-from ecoheat_core.loop.ticklog import to_jsonable
-from ecoheat_core.types import Bsm, SignalPlan, Spat, V2IFrame
+from ecoheat_core.types import Bsm, SignalPlan
 from ecoheat_server.v2i_feed import (MAX_BSMS_PER_POLL, MAX_DATAGRAMS_PER_POLL, UdpV2IFeed,
                                      V2IFeedError, sign)
+from tests.factories import spat, v2i_datagram, v2i_frame
 
 
 def _spat(**kw) -> dict:
@@ -192,10 +192,9 @@ def test_intersections_held_are_capped(feed):
 def test_good_frames_round_trip_unchanged(feed):
     f, tx = feed
     plan = SignalPlan(cycle_s=90.0, green_s=40.0, yellow_s=4.0, offset_s=3.0)
-    frame = V2IFrame(t_s=5.0, spat=(Spat(t_s=5.0, intersection_id="I1", position_m=300.0,
-                                          state="green", time_to_change_s=12.0, plan=plan),),
-                     bsms=(Bsm(t_s=5.0, vehicle_id="v1", position_m=120.0, speed_mps=8.0),))
-    _send_all(tx, f.addr, [json.dumps(to_jsonable(frame)).encode()])
+    frame = v2i_frame(5.0, [spat(5.0, plan, state="green", time_to_change_s=12.0)],
+                      bsms=(Bsm(t_s=5.0, vehicle_id="v1", position_m=120.0, speed_mps=8.0),))
+    _send_all(tx, f.addr, [v2i_datagram(frame)])
     got = f.poll(9.0)
     assert got.spat[0].plan == plan and got.bsms[0].speed_mps == 8.0 and got.bsms[0].t_s == 9.0
     assert sum(f.stats()["rejected"].values()) == 0

@@ -8,13 +8,13 @@ import pytest
 
 from ecoheat_core.heating.comfort import default_params
 from ecoheat_core.heating.mpc import EcoHeatingMPC, MpcSettings
-from ecoheat_core.types import GreenWindow, IntersectionPlan, SpeedPreview, VehicleState
+from ecoheat_core.types import GreenWindow, IntersectionPlan, SpeedPreview
+from tests.factories import parked_state
 
 
 def state(t=0.0, *, cabin=20.0, coolant=75.0, v=0.0, amb=-8.0):
-    return VehicleState(t_s=t, speed_mps=v, engine_speed_rpm=0.0, engine_on=False, maf_gps=0.0,
-                        lambda_ratio=1.0, coolant_c=coolant, cabin_c=cabin, t_ain_c=30.0,
-                        ambient_c=amb, soc=0.6, tsp_c=23.0, w_bl_pct=40.0)
+    return parked_state(t, speed_mps=v, coolant_c=coolant, cabin_c=cabin, t_ain_c=30.0,
+                        ambient_c=amb)
 
 
 def stopped_preview(t0, n=41, window_start=None, strategy="stop"):

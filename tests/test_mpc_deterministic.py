@@ -11,7 +11,8 @@ from ecoheat_core.heating.coolant_model import load_coolant_model
 from ecoheat_core.heating.constant import BASELINE_TSP_C, BASELINE_W_BL_PCT, baseline_command
 from ecoheat_core.heating.models import BlowerMap, HvacModels, TainModel
 from ecoheat_core.heating.mpc import EcoHeatingMPC, MpcSettings
-from ecoheat_core.types import SpeedPreview, VehicleState
+from ecoheat_core.types import SpeedPreview
+from tests.factories import vehicle_state
 
 MODELS = HvacModels(tain=TainModel(a1=0.5, a2=0.08, a3=-0.004, a4=-4.0),
                     blower=BlowerMap(w_bl_pct=(10.0, 40.0, 70.0), m_bl_kgps=(0.03, 0.075, 0.12)))
@@ -19,11 +20,8 @@ DIAG_KEYS = ("beta", "p_dahp_targ_w", "p_dahp_pred_w", "iterations", "status", "
 
 
 def state(t, v=10.0, coolant=80.0, ambient=-8.0, cabin=16.0, **kw):
-    base = dict(t_s=float(t), speed_mps=v, engine_speed_rpm=1200.0, engine_on=v > 8.0, maf_gps=5.0,
-                lambda_ratio=1.0, coolant_c=coolant, cabin_c=cabin, t_ain_c=50.0,
-                ambient_c=ambient, soc=0.6, tsp_c=23.0, w_bl_pct=40.0)
-    base.update(kw)
-    return VehicleState(**base)
+    return vehicle_state(float(t), **{"speed_mps": v, "engine_on": v > 8.0, "coolant_c": coolant,
+                                      "cabin_c": cabin, "t_ain_c": 50.0, "ambient_c": ambient, **kw})
 
 
 def speed(t):

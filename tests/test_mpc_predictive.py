@@ -16,7 +16,8 @@ from ecoheat_core.heating.constant import ConstantHeating
 from ecoheat_core.heating.dahp import CP_AIR_J_PER_KGK
 from ecoheat_core.heating.models import BlowerMap, HvacModels, TainModel
 from ecoheat_core.heating.mpc import EcoHeatingMPC
-from ecoheat_core.types import SpeedPreview, VehicleState
+from ecoheat_core.types import SpeedPreview
+from tests.factories import parked_state, vehicle_state
 
 TAIN = TainModel(a1=0.5, a2=0.08, a3=0.0, a4=-4.0)
 BLOWER = BlowerMap(w_bl_pct=(10.0, 40.0, 70.0), m_bl_kgps=(0.03, 0.075, 0.12))
@@ -50,10 +51,10 @@ def toy_sim(t_s, v_mps, *, ambient_c, heating, coolant0_c=72.0, cabin0_c=14.0):
         elif tcl > 67.0:
             forced = False
         on = v > 9.0 or p_road > 9000.0 or forced
-        st = VehicleState(t_s=float(t_s[k]), speed_mps=float(v), engine_speed_rpm=1200.0 * on,
-                          engine_on=bool(on), maf_gps=0.0, lambda_ratio=1.0, coolant_c=tcl,
-                          cabin_c=tcab, t_ain_c=TAIN.t_ain_c(tsp, tcl), ambient_c=ambient_c,
-                          soc=0.6, tsp_c=tsp, w_bl_pct=w)
+        st = vehicle_state(float(t_s[k]), speed_mps=float(v), engine_speed_rpm=1200.0 * on,
+                           engine_on=bool(on), maf_gps=0.0, coolant_c=tcl, cabin_c=tcab,
+                           t_ain_c=TAIN.t_ain_c(tsp, tcl), ambient_c=ambient_c, tsp_c=tsp,
+                           w_bl_pct=w)
         lo = k + 31
         pv = SpeedPreview(t0_s=float(t_s[k]), dt_s=1.0,
                           v_mps=tuple(np.r_[v_mps[k:lo], np.full(max(0, lo - n), v_mps[-1])]))
@@ -159,9 +160,7 @@ def test_predictive_never_raises_heat_forced_time(coolant_model, ambient):
 def test_predictive_fallback_on_nan_cabin(coolant_model):
     mpc = EcoHeatingMPC(mode="predictive", models=MODELS, beta=BetaTable.unity(),
                         coolant_model=coolant_model)
-    st = VehicleState(t_s=0.0, speed_mps=10.0, engine_speed_rpm=0.0, engine_on=False, maf_gps=0.0,
-                      lambda_ratio=1.0, coolant_c=80.0, cabin_c=math.nan, t_ain_c=40.0,
-                      ambient_c=-8.0, soc=0.6, tsp_c=23.0, w_bl_pct=40.0)
+    st = parked_state(0.0, speed_mps=10.0, cabin_c=math.nan, ambient_c=-8.0)
     cmd = mpc.command(st, None)
     assert not cmd.valid and cmd.mode == "fallback" and mpc.fallback_count == 1
     from dataclasses import replace

@@ -7,7 +7,8 @@ import pytest
 from ecoheat_core.planner.dp import optimal_profile, profile_energy_j
 from ecoheat_core.planner.ead import EadPlanner, PlannedIntersection
 from ecoheat_core.planner.windows import green_windows
-from ecoheat_core.types import SignalPlan, Spat, V2IFrame
+from ecoheat_core.types import SignalPlan
+from tests.factories import spat, v2i_frame
 
 V_LIM = 17.88
 
@@ -19,10 +20,8 @@ def _planner_trip(plan, pos_m, length_m, v0):
     t, x, v = 0.0, 0.0, v0
     ts, vs = [0.0], [v0]
     while x < length_m and t < 600:
-        st, ttc = plan.state_at(t)
-        spat = Spat(t_s=t, intersection_id="A", position_m=pos_m, state=st, time_to_change_s=ttc,
-                    plan=plan) if x < pos_m else None
-        pv = pl.plan(t, x, v, V2IFrame(t_s=t, spat=(spat,) if spat else ()))
+        ahead = [spat(t, plan, intersection_id="A", position_m=pos_m)] if x < pos_m else []
+        pv = pl.plan(t, x, v, v2i_frame(t, ahead))
         assert pv.valid, pv.reason
         v_next = pv.v_mps[1]
         x += 0.5 * (v + v_next)

@@ -10,7 +10,8 @@ import pytest
 
 from ecoheat_core.planner.ead import EadParams, EadPlanner, PlannedIntersection
 from ecoheat_core.traffic.corridor import load_corridor
-from ecoheat_core.types import SignalPlan, Spat, V2IFrame
+from ecoheat_core.types import SignalPlan, V2IFrame
+from tests.factories import spat, v2i_frame
 
 V_LIM = 17.88
 
@@ -22,10 +23,8 @@ def _planner(pos_m, plan, trip_end_m=None, **kw):
 
 
 def _frame(t, plan, pos_m, *, age_s=0.0, state=None, ttc=None):
-    st, tt = plan.state_at(t - age_s)
-    return V2IFrame(t_s=t, spat=(Spat(t_s=t - age_s, intersection_id="A", position_m=pos_m,
-                                      state=state or st,
-                                      time_to_change_s=tt if ttc is None else ttc, plan=plan),))
+    return v2i_frame(t, [spat(t, plan, intersection_id="A", position_m=pos_m, age_s=age_s,
+                              state=state, time_to_change_s=ttc)])
 
 
 def _arrival(preview, x0, pos_m):
@@ -209,12 +208,12 @@ def test_bad_spat_gives_flagged_conservative_stop(case):
 def test_phase_jump_is_flagged():
     # No plan known (neither in the map nor in the SPaT): only the countdown can be checked.
     pl = _planner(300.0, None)
-    ok = V2IFrame(t_s=10.0, spat=(Spat(t_s=10.0, intersection_id="A", position_m=300.0,
-                                       state="green", time_to_change_s=50.0, plan=None),))
+    ok = v2i_frame(10.0, [spat(10.0, None, intersection_id="A", state="green",
+                               time_to_change_s=50.0)])
     assert pl.plan(10.0, 0.0, 15.0, ok).valid
     # one second later the broadcast green suddenly has 20 s more
-    bad = V2IFrame(t_s=11.0, spat=(Spat(t_s=11.0, intersection_id="A", position_m=300.0,
-                                        state="green", time_to_change_s=69.0, plan=None),))
+    bad = v2i_frame(11.0, [spat(11.0, None, intersection_id="A", state="green",
+                                time_to_change_s=69.0)])
     pv = pl.plan(11.0, 15.0, 15.0, bad)
     assert not pv.valid and "jump" in pv.reason
 
@@ -251,9 +250,8 @@ def test_planner_does_not_depend_on_the_sumo_adapter():
 
 
 def _two_frame(t, signals):
-    return V2IFrame(t_s=t, spat=tuple(
-        Spat(t_s=t, intersection_id=iid, position_m=pos, state=plan.state_at(t)[0],
-             time_to_change_s=plan.state_at(t)[1], plan=plan) for iid, pos, plan in signals))
+    return v2i_frame(t, [spat(t, plan, intersection_id=iid, position_m=pos)
+                         for iid, pos, plan in signals])
 
 
 def test_a_far_stop_waits_for_the_first_green_it_can_reach():

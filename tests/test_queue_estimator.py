@@ -6,7 +6,8 @@ from dataclasses import dataclass
 import pytest
 
 from ecoheat_core.traffic.queue import QueueParams, ShockwaveQueueEstimator
-from ecoheat_core.types import Bsm, DetectorEvent, SignalPlan, Spat, V2IFrame
+from ecoheat_core.types import Bsm, DetectorEvent, SignalPlan
+from tests.factories import spat, v2i_frame
 
 STOP_M = 1000.0
 ADV_M = 120.0
@@ -25,12 +26,9 @@ def _frame(t, counts=(0, 0), probes=()):
     dets = tuple(DetectorEvent(t_s=t, detector_id=f"I1_advance_{ln}", intersection_id="I1",
                                kind="advance", position_m=STOP_M - ADV_M, occupied=False,
                                count=c) for ln, c in enumerate(counts))
-    st, ttc = PLAN.state_at(t)
-    spat = (Spat(t_s=t, intersection_id="I1", position_m=STOP_M, state=st, time_to_change_s=ttc,
-                 plan=PLAN),)
     bsms = tuple(Bsm(t_s=t, vehicle_id=vid, position_m=x, speed_mps=v, lane=0)
                  for vid, x, v in probes)
-    return V2IFrame(t_s=t, spat=spat, bsms=bsms, detectors=dets)
+    return v2i_frame(t, [spat(t, PLAN, position_m=STOP_M)], bsms=bsms, detectors=dets)
 
 
 def _drive(est, t0, t1, counts=None, probes=None):

@@ -17,6 +17,7 @@ from ecoheat_server.rerun_log import (
     blueprint,
     log_trace,
 )
+from tests.factories import parked_state
 
 TRACE_COLUMNS = ("t_s", "v_mps", "v_target_mps", "engine_on", "heat_forced", "engine_speed_rpm", "fuel_rate_gps",
                  "soc", "coolant_c", "cabin_c", "t_ain_c", "tsp_c", "w_bl_pct", "m_bl_kgps", "p_dahp_w")
@@ -157,16 +158,14 @@ def test_preview_ahead_interpolates(tmp_path):
 
 def test_can_log_replay_into_rerun(tmp_path):
     """A decoded CAN drive log reviewed in Rerun: speed and the stale flag come through."""
-    from ecoheat_core.types import VehicleState
     from ecoheat_server.can import CanSimBridge, replay_can_log
     from ecoheat_server.rerun_log import vehicle_state_row
 
     with CanSimBridge(log=tmp_path / "d.blf") as br:
         for k in range(20):
             t = 0.1 * k
-            st = VehicleState(t_s=t, speed_mps=float(k), engine_speed_rpm=0.0, engine_on=False, maf_gps=0.0,
-                              lambda_ratio=1.0, coolant_c=60.0, cabin_c=15.0, t_ain_c=30.0, ambient_c=0.0, soc=0.5,
-                              tsp_c=23.0, w_bl_pct=40.0, position_m=0.0)
+            st = parked_state(t, speed_mps=float(k), coolant_c=60.0, cabin_c=15.0, t_ain_c=30.0,
+                              ambient_c=0.0, soc=0.5)
             if k < 10:  # the car goes silent after 0.9 s; the stack keeps ticking
                 br.exchange(st)
             else:

@@ -17,6 +17,7 @@ from ecoheat_core.vehicle.plant import Prius
 from ecoheat_server.can import CanVehicleLink
 from ecoheat_server.runtime import make_stack
 from ecoheat_server.sources import LiveSource, RunParams, SourceUnavailable
+from tests.factories import spat, v2i_datagram, v2i_frame
 
 
 class TwoDegreesWarmer(ConstantHeating):
@@ -155,18 +156,14 @@ def test_live_v2i_feed_over_udp_is_merged_restamped_and_survives_garbage():
     import json
     import socket
 
-    from ecoheat_core.types import SignalPlan, Spat, V2IFrame
-    from ecoheat_core.loop.ticklog import to_jsonable
     from ecoheat_server.v2i_feed import UdpV2IFeed
 
     feed = UdpV2IFeed("127.0.0.1:0")
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         assert feed.poll(0.0) is None  # nothing yet
-        plan = SignalPlan(cycle_s=90.0, green_s=40.0, yellow_s=4.0, offset_s=0.0)
-        frame = V2IFrame(t_s=12345.0, spat=(Spat(t_s=12345.0, intersection_id="I1", position_m=300.0, state="red",
-                                                  time_to_change_s=20.0, plan=plan),))
-        tx.sendto(json.dumps(to_jsonable(frame)).encode(), feed.addr)
+        frame = v2i_frame(12345.0, [spat(12345.0, state="red", time_to_change_s=20.0)])
+        tx.sendto(v2i_datagram(frame), feed.addr)
         tx.sendto(b"{not json", feed.addr)
         tx.sendto(json.dumps({"t_s": 1.0, "spat": [], "bsms": [], "detectors": [], "extra": 1}).encode(), feed.addr)
         import time
@@ -182,22 +179,17 @@ def test_live_v2i_feed_over_udp_is_merged_restamped_and_survives_garbage():
 
 
 def test_live_source_hands_the_feed_to_the_stack():
-    import json
     import socket
     import time
-
-    from ecoheat_core.types import SignalPlan, Spat, V2IFrame
-    from ecoheat_core.loop.ticklog import to_jsonable
 
     channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
     params = RunParams(mode="live", can_interface="virtual", can_channel=channel, v2i_feed="127.0.0.1:0")
     src = LiveSource(params)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        plan = SignalPlan(cycle_s=90.0, green_s=40.0, yellow_s=4.0, offset_s=0.0)
-        frame = V2IFrame(t_s=0.0, spat=(Spat(t_s=0.0, intersection_id="I2", position_m=800.0, state="green",
-                                              time_to_change_s=15.0, plan=plan),))
-        tx.sendto(json.dumps(to_jsonable(frame)).encode(), src.v2i_feed.addr)
+        frame = v2i_frame(0.0, [spat(0.0, intersection_id="I2", position_m=800.0, state="green",
+                                     time_to_change_s=15.0)])
+        tx.sendto(v2i_datagram(frame), src.v2i_feed.addr)
         time.sleep(0.05)
         inp = src.read(0, 3.0, None)
         assert inp.v2i is not None and inp.v2i.spat[0].intersection_id == "I2"

@@ -8,20 +8,20 @@ import math
 
 import pytest
 
-from ecoheat_core.types import (GreenWindow, HvacCommand, IntersectionPlan, SignalPlan, Spat,
-                                SpeedPreview, TickInput, TickOutput, V2IFrame, VehicleState)
+from ecoheat_core.types import (GreenWindow, HvacCommand, IntersectionPlan, SignalPlan, SpeedPreview,
+                                TickInput, TickOutput)
 from ecoheat_core.loop.ticklog import TickLogError, TickLogWriter, max_abs_diff, read_ticklog, to_jsonable
+from tests.factories import spat, v2i_frame, vehicle_state
 
 
 def record(k: int) -> tuple[TickInput, TickOutput]:
     t = 0.1 * k
-    v = VehicleState(t_s=t, speed_mps=3.0 + k, engine_speed_rpm=0.0, engine_on=k % 2 == 0,
-                     maf_gps=math.nan if k == 2 else 2.5, lambda_ratio=1.0, coolant_c=70.0,
-                     cabin_c=15.0, t_ain_c=30.0, ambient_c=-8.0, soc=0.55, tsp_c=23.0,
-                     w_bl_pct=40.0, position_m=1.5 * k)
-    spat = Spat(t_s=t, intersection_id="I1", position_m=300.0, state="red", time_to_change_s=12.5,
-                plan=SignalPlan(cycle_s=90.0, green_s=40.0, yellow_s=4.0, offset_s=3.0))
-    inp = TickInput(t_s=t, vehicle=v, v2i=V2IFrame(t_s=t, spat=(spat,)))
+    v = vehicle_state(t, speed_mps=3.0 + k, engine_speed_rpm=0.0, engine_on=k % 2 == 0,
+                      maf_gps=math.nan if k == 2 else 2.5, coolant_c=70.0, cabin_c=15.0,
+                      t_ain_c=30.0, ambient_c=-8.0, soc=0.55, position_m=1.5 * k)
+    sig = spat(t, SignalPlan(cycle_s=90.0, green_s=40.0, yellow_s=4.0, offset_s=3.0), state="red",
+               time_to_change_s=12.5)
+    inp = TickInput(t_s=t, vehicle=v, v2i=v2i_frame(t, [sig]))
     win = GreenWindow(intersection_id="I1", position_m=300.0, start_s=20.0, end_s=50.0)
     prev = SpeedPreview(t0_s=t, dt_s=1.0, v_mps=(1.0, 2.0, 3.0), strategy="slow_down",
                         intersections=(IntersectionPlan(intersection_id="I1", position_m=300.0,

@@ -9,14 +9,12 @@ import pytest
 from ecoheat_core.heating.constant import BASELINE_TSP_C, BASELINE_W_BL_PCT, ConstantHeating
 from ecoheat_core.stack import AdvisoryStack, PlannerPreview
 from ecoheat_core.types import HvacCommand, SpeedPreview, TickInput, V2IFrame, VehicleState
+from tests.factories import vehicle_state
 
 
 def state(t: float, **kw) -> VehicleState:
-    base = dict(t_s=t, speed_mps=10.0, engine_speed_rpm=1200.0, engine_on=True, maf_gps=4.0,
-                lambda_ratio=1.0, coolant_c=85.0, cabin_c=18.0, t_ain_c=45.0, ambient_c=-5.0,
-                soc=0.6, tsp_c=23.0, w_bl_pct=40.0, position_m=10.0 * t)
-    base.update(kw)
-    return VehicleState(**base)
+    return vehicle_state(t, **{"maf_gps": 4.0, "coolant_c": 85.0, "t_ain_c": 45.0,
+                               "position_m": 10.0 * t, **kw})
 
 
 class RampPlanner:
