@@ -4,7 +4,6 @@ the evaluation's MRT from the plant's interior node."""
 
 import json
 import math
-import time
 
 import numpy as np
 import pytest

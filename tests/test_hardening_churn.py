@@ -8,7 +8,6 @@ core). ``scripts/bench_faults.py`` runs ``churn_benchmark`` for its figures."""
 from __future__ import annotations
 
 import json
-import os
 import socket
 import subprocess
 import sys

@@ -11,7 +11,6 @@ Negative times and times far from the offset are included.
 
 from __future__ import annotations
 
-import math
 from fractions import Fraction
 
 import numpy as np
