@@ -16,10 +16,10 @@ advice).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
+from ecoheat_core.checks import finite
 from ecoheat_core.heating.constant import baseline_command
 from ecoheat_core.preview import (  # the horizons' reasons there
     FALLBACK_PREVIEW_S,
@@ -103,20 +103,12 @@ class PlannerPreview:
         return self.planner.plan(inp.t_s, v.position_m, v.speed_mps, inp.v2i)
 
 
-def _finite(*xs: float) -> bool:
-    """All finite numbers (``math.isfinite`` refuses what is not a number)."""
-    try:
-        return all(map(math.isfinite, xs))
-    except TypeError:
-        return False
-
-
 def check_vehicle(inp: TickInput, max_age_s: float = MAX_INPUT_AGE_S) -> str:
     """Empty string when the vehicle input is usable, else the reason it is not."""
     v = inp.vehicle
     if not v.valid:
         return "vehicle state flagged invalid"
-    if not _finite(inp.t_s, v.t_s, v.speed_mps, v.coolant_c, v.cabin_c, v.position_m):
+    if not finite(inp.t_s, v.t_s, v.speed_mps, v.coolant_c, v.cabin_c, v.position_m):
         return "vehicle state has non-finite values"
     age_s = inp.t_s - v.t_s
     if age_s > max_age_s:
@@ -133,9 +125,9 @@ def check_preview(p: object) -> str:
         return f"preview source returned {type(p).__name__}, not SpeedPreview"
     if not p.v_mps:
         return "empty preview"
-    if not (_finite(p.t0_s, p.dt_s) and p.dt_s > 0):
+    if not (finite(p.t0_s, p.dt_s) and p.dt_s > 0):
         return "preview has a bad time base"
-    if not (_finite(*p.v_mps) and min(p.v_mps) >= 0.0):
+    if not (finite(*p.v_mps) and min(p.v_mps) >= 0.0):
         return "preview has non-finite or negative speeds"
     if not p.valid:
         return p.reason or "preview flagged invalid"
@@ -145,7 +137,7 @@ def check_preview(p: object) -> str:
 def check_hvac(c: object) -> str:
     if not isinstance(c, HvacCommand):
         return f"heating controller returned {type(c).__name__}, not HvacCommand"
-    if not _finite(c.tsp_c, c.w_bl_pct):
+    if not finite(c.tsp_c, c.w_bl_pct):
         return "HVAC command has non-finite values"
     if not c.valid:
         return c.reason or "HVAC command flagged invalid"
@@ -155,7 +147,7 @@ def check_hvac(c: object) -> str:
 def fallback_preview(t_s: float, speed_mps: float, reason: str,
                      horizon_s: float = FALLBACK_PREVIEW_S, dt_s: float = PLAN_PERIOD_S) -> SpeedPreview:
     """Conservative advice: hold the current speed (0 if unknown), flagged invalid."""
-    v = max(speed_mps, 0.0) if _finite(speed_mps) else 0.0
+    v = max(speed_mps, 0.0) if finite(speed_mps) else 0.0
     n = int(round(horizon_s / dt_s)) + 1
     return SpeedPreview(t0_s=t_s, dt_s=dt_s, v_mps=(v,) * n, strategy="none", valid=False,
                         reason=reason)
@@ -212,13 +204,13 @@ class AdvisoryStack:
             return {}
 
     def _due(self, t_s: float) -> bool:
-        if self._plan_t_s is None or not _finite(t_s):
+        if self._plan_t_s is None or not finite(t_s):
             return True
         # t_s going backwards (a new session fed into an old stack) restarts the schedule
         return t_s < self._plan_t_s or t_s - self._plan_t_s >= self.plan_period_s - _T_EPS_S
 
     def _plan(self, inp: TickInput, input_reason: str) -> None:
-        t = inp.t_s if _finite(inp.t_s) else (self._plan_t_s or 0.0)
+        t = inp.t_s if finite(inp.t_s) else (self._plan_t_s or 0.0)
         reasons: list[str] = []
         if input_reason:
             preview = fallback_preview(t, inp.vehicle.speed_mps, input_reason, self.horizon_s)

@@ -40,6 +40,12 @@ class VehicleState:
     valid: bool = True
 
 
+# the inputs the Prius HVAC accepts: the setpoint LO (15 C) .. HI (32 C) of its climate panel,
+# the blower's PWM 0..100 % (REFERENCE.md, the Prius and thermal values); the plant clamps to them
+HVAC_TSP_RANGE_C = (15.0, 32.0)
+HVAC_W_BL_RANGE_PCT = (0.0, 100.0)
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class HvacCommand:
     """Override of the HVAC inputs: cabin setpoint and blower PWM (fresh-air mode)."""

@@ -113,6 +113,7 @@ def test_the_same_json_through_sweep_as_through_experiment(one_pair, tmp_path, c
     import shutil
     from pathlib import Path
 
+    from ecoheat_core.experiments.tasks import TRIPS
     from ecoheat_core.sweep.grid import load_grid
     from ecoheat_core.sweep.run import result_json
     from ecoheat_server.cli import main
@@ -125,7 +126,7 @@ def test_the_same_json_through_sweep_as_through_experiment(one_pair, tmp_path, c
     r, out = one_pair
     import re
 
-    text = (Path(load_grid("eco-driving").path).read_text()
+    text = (Path(load_grid("eco-driving", TRIPS).path).read_text()
             .replace("seed = { start = 0, stop = 30 }", "seed = [1]"))
     text = re.sub(r"driving = \[[^\]]*\]", "driving = " + json.dumps(list(DRIVINGS)), text)
     grid = tmp_path / "ed.toml"

@@ -359,13 +359,16 @@ def test_run_parameters_of_a_test_are_checked():
     for kw, needle in (({"driver": "racer"}, "unknown driver 'racer'"),
                        ({"vehicle": "moon-buggy"}, "unknown vehicle variant 'moon-buggy'"),
                        ({"vehicle": "../params/prius2017"}, "unknown vehicle variant"),
-                       ({"constant_tsp_c": 40.0}, "constant_tsp_c=40.0 outside 15..32"),
-                       ({"constant_w_bl_pct": math.nan}, "constant_w_bl_pct=nan outside 0..100"),
                        ({"heating": "eco", "constant_tsp_c": 20.0}, "apply to heating 'constant'")):
         args = {"heating": "constant", **kw}
         rp = profile_params(u.t_s[:30], u.v_mps[:30], ambient_c=0.0, **args)
         with pytest.raises(SourceUnavailable, match=needle):
             run_trip(rp)
+    # the HVAC's accepted inputs are the configuration's ranges: refused when the key is made
+    for kw, needle in (({"constant_tsp_c": 40.0}, "(?s)constant_tsp_c.*less than or equal to 32"),
+                       ({"constant_w_bl_pct": math.nan}, "(?s)constant_w_bl_pct.*finite number")):
+        with pytest.raises(ValueError, match=needle):
+            profile_params(u.t_s[:30], u.v_mps[:30], ambient_c=0.0, heating="constant", **kw)
 
 
 # ---------------------------------------------------------------- the dynamometer driver

@@ -28,9 +28,10 @@ import numpy as np
 
 from ecoheat_core import figures
 from ecoheat_core.experiments.eco_heating import trip_metrics
+from ecoheat_core.experiments.spec import ComfortReferenced
 from ecoheat_core.experiments.tasks import TRIPS
 from ecoheat_core.experiments.trips import check_seed_range, end_state_credit
-from ecoheat_core.heating.comfort import parity, warmup_end_s
+from ecoheat_core.heating.comfort import parity
 from ecoheat_core.stats import pair_statistics
 from ecoheat_core.sweep.grid import load_grid
 from ecoheat_core.sweep.run import run_experiment
@@ -72,37 +73,23 @@ def _warm_start(task) -> bool:
     return not (bool(task.get("cold_start")) or task.get("soak_min") is not None)
 
 
-class _Experiment:
-    """The combined experiment's spec for the sweep (``sweep.tasks``, ``sweep.run``). Every case
-    depends on eco + constant heating of its seed: comfort counts after the warm-up, 100 s from
-    a warm start; from a cold start or a partial soak, once eco + constant heating's cabin first
-    reaches the floor (``heating.comfort.warmup_end_s``), which its payload carries."""
+class _Experiment(ComfortReferenced):
+    """The combined experiment's spec. Every case depends on eco + constant heating of its seed,
+    the comfort reference (a cold start or a partial soak counts as cold)."""
 
-    name = "combined"
+    reference = "eco + constant heating"
+
+    def is_reference(self, task) -> bool:
+        return _case_of(task) == "eco_constant"
+
+    def cold(self, task) -> bool:
+        return not _warm_start(task)
 
     def record(self, task, run, info: dict, payload) -> dict:
-        case = _case_of(task)
-        if case == "eco_constant":
-            t_from = warmup_end_s(not _warm_start(task), run.trace["t_s"], run.trace["cabin_c"])
-        elif payload is None or "comfort_from_s" not in payload:
-            raise RuntimeError("the case needs eco + constant heating's warm-up end")
-        else:
-            t_from = payload["comfort_from_s"]
-        return {"case": case, "comfort_from_s": t_from, "figures": _case_figures(run, t_from)}
+        t_from = self.comfort_from_s(task, run, payload)
+        return {"case": _case_of(task), "comfort_from_s": t_from,
+                "figures": _case_figures(run, t_from)}
 
-    def payload(self, task, run, record):
-        if record["case"] == "eco_constant":
-            return {"comfort_from_s": record["comfort_from_s"]}
-        return None
-
-    def aggregate(self, grid, rows: list[dict], meta: dict) -> dict:
-        return aggregate(grid, rows, meta)
-
-    def write_figures(self, result: dict, out_dir) -> list:
-        return write_figures(result, out_dir)
-
-
-EXPERIMENT = _Experiment()
 
 
 def grid(*, runs: int | None = None, seed: int = 0, ambient_c: float | None = None,
@@ -236,3 +223,6 @@ def write_figures(result: dict, out_dir) -> list:
     with 95 % CIs over the runs, the paper's target beside (``figures``), as a
     300 dpi PNG and an SVG. Returns the files written."""
     return figures.combined_savings(result, out_dir)
+
+
+EXPERIMENT = _Experiment("combined", aggregate=aggregate, write_figures=write_figures)

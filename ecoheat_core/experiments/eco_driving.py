@@ -31,6 +31,7 @@ import numpy as np
 from ecoheat_core import figures
 from ecoheat_core.experiments import rde
 from ecoheat_core.experiments.dp import drivability
+from ecoheat_core.experiments.spec import ExperimentSpec
 from ecoheat_core.experiments.tasks import TRIPS
 from ecoheat_core.experiments.trips import check_seed_range, end_state_credit, trace_1hz
 from ecoheat_core.loop.corridor import count_stops, trip_intersections
@@ -106,10 +107,9 @@ def _signals(run) -> list[dict]:
             for it in trip_intersections(run.source.traffic)]
 
 
-class _Experiment:
-    """The eco-driving experiment's spec for the sweep (``sweep.tasks``, ``sweep.run``)."""
-
-    name = GRID
+class _Experiment(ExperimentSpec):
+    """The eco-driving experiment's spec (the eco trip's payload, the DP's windows and time, is
+    the trip catalog's own)."""
 
     def record(self, task, run, info: dict, payload) -> dict:
         """One trip's record (in the worker): its row of ``runs`` and its traces for the
@@ -130,17 +130,6 @@ class _Experiment:
         return {"row": _profile_row(d, seed, dp, info["dp_note"], run),
                 "figure": {"t_s": dp.t_s.tolist(), "v_mps": dp.v_mps.tolist()}}
 
-    def payload(self, task, run, record):
-        return None  # the eco trip's payload (windows, time) is the sweep's own
-
-    def aggregate(self, grid, rows: list[dict], meta: dict) -> dict:
-        return aggregate(grid, rows, meta)
-
-    def write_figures(self, result: dict, out_dir) -> list:
-        return write_figures(result, Path(out_dir))
-
-
-EXPERIMENT = _Experiment()
 
 
 def grid(*, runs: int | None = None, seed: int = 0, penetration: float | None = None,
@@ -448,3 +437,6 @@ def bench(*, runs: int = 2) -> dict:
             "experiment_wall_s": wall, "experiment_runs": runs,
             "experiment_wall_per_pair_s": wall / runs, "eco_trip_wall_s": t_trips / runs,
             "replans": int(a.size)}
+
+
+EXPERIMENT = _Experiment(GRID, aggregate=aggregate, write_figures=write_figures)

@@ -38,6 +38,7 @@ from typing import Sequence
 import numpy as np
 
 from ecoheat_core import figures
+from ecoheat_core.experiments.spec import ComfortReferenced
 from ecoheat_core.experiments.tasks import TRIPS
 from ecoheat_core.experiments.trips import eco_trajectory_profile
 from ecoheat_core.heating.beta import BetaTable, load_beta_table
@@ -45,7 +46,6 @@ from ecoheat_core.heating.comfort import (
     default_params,
     parity,
     trip_comfort,
-    warmup_end_s,
 )
 from ecoheat_core.heating.constant import ConstantHeating
 from ecoheat_core.heating.coolant_model import CoolantModel, load_coolant_model
@@ -292,44 +292,27 @@ def _pct(a: float, b: float) -> float:
     return (a - b) / b * 100.0 if b else math.nan
 
 
-class _Experiment:
-    """The eco-heating experiment's spec for the sweep (``sweep.tasks``, ``sweep.run``). The
-    eco modes' trips depend on constant heating's of the same trip and ambient (the grid's
-    ``depends_on``): comfort counts after the warm-up, 100 s from a warm start, from a cold
-    start once constant heating's cabin first reaches the floor (``warmup_end_s``), which the
-    constant trip's payload carries."""
+class _Experiment(ComfortReferenced):
+    """The eco-heating experiment's spec. The eco modes' trips depend on constant heating's of
+    the same trip and ambient (the grid's ``depends_on``), the comfort reference."""
 
-    name = "eco-heating"
+    reference = "constant heating"
+
+    def is_reference(self, task) -> bool:
+        return task.get("heating") == "constant"
+
+    def cold(self, task) -> bool:
+        return bool(task.get("cold_start"))
 
     def record(self, task, run, info: dict, payload) -> dict:
         rec = {"note": info.get("profile_note", "")}
-        if task.get("heating") == "constant":
-            tr = run.trace
-            t_from = warmup_end_s(bool(task.get("cold_start")), tr["t_s"], tr["cabin_c"])
+        if self.is_reference(task):
             t, v = info["profile"]
             rec["profile"] = {"t_s": [round(float(x), 3) for x in t],
                               "v_mps": [round(float(x), 4) for x in v]}
-        elif payload is None or "comfort_from_s" not in payload:
-            raise RuntimeError("an eco mode's trip needs constant heating's warm-up end")
-        else:
-            t_from = payload["comfort_from_s"]
-        rec["comfort_from_s"] = t_from
+        rec["comfort_from_s"] = t_from = self.comfort_from_s(task, run, payload)
         rec["metrics"] = trip_metrics(run, comfort_from_s=t_from)
         return rec
-
-    def payload(self, task, run, record):
-        if task.get("heating") == "constant":
-            return {"comfort_from_s": record["comfort_from_s"]}
-        return None
-
-    def aggregate(self, grid, rows: list[dict], meta: dict) -> dict:
-        return aggregate(grid, rows, meta)
-
-    def write_figures(self, result: dict, out_dir) -> list:
-        return write_figures(result, out_dir)
-
-
-EXPERIMENT = _Experiment()
 
 
 def _profile_file(profile, folder: Path) -> str:
@@ -650,3 +633,6 @@ def write_figures(result: dict, out_dir) -> list[Path]:
     floor = default_params().floor_c
     return (figures.eco_heating_traces(traces, out_dir, label=ft["label"], floor_c=floor)
             + figures.eco_heating_savings(result, out_dir))
+
+
+EXPERIMENT = _Experiment("eco-heating", aggregate=aggregate, write_figures=write_figures)

@@ -12,9 +12,10 @@ import numpy as np
 
 from ecoheat_core.lookup import interp_held
 from ecoheat_core.params import PARAMS_DIR, ParamError
+from ecoheat_core.types import HVAC_TSP_RANGE_C
 
 TAIN_MODEL_PATH = PARAMS_DIR / "tain_model.json"
-TSP_MIN_PRIUS_C = 15.0  # lowest setpoint of the Prius HVAC (the paper's underline T_sp)
+TSP_MIN_PRIUS_C = HVAC_TSP_RANGE_C[0]  # lowest setpoint of the Prius HVAC (the paper's underline T_sp)
 
 
 @dataclass(frozen=True, kw_only=True)

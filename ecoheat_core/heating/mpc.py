@@ -54,6 +54,7 @@ import osqp
 import scipy.sparse as sp
 from scipy.optimize import minimize
 
+from ecoheat_core.checks import finite
 from ecoheat_core.energy import CP_AIR_J_PER_KGK
 from ecoheat_core.heating.beta import BetaTable, load_beta_table
 from ecoheat_core.heating.comfort import default_params
@@ -127,10 +128,6 @@ class MpcSettings:
     # wall time above this is only counted (overrun_count), never acted on
     time_budget_ms: float = 50.0
     stale_after_s: float = 2.0  # t_s older than this vs the last state: stale
-
-
-def _finite(*xs: float) -> bool:
-    return all(isinstance(x, (int, float)) and math.isfinite(x) for x in xs)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -455,7 +452,7 @@ class EcoHeatingMPC:
         needed = [state.t_s, state.speed_mps, state.coolant_c, state.ambient_c]
         if self.mode == "predictive":
             needed.append(state.cabin_c)
-        if not _finite(*needed):
+        if not finite(*needed):
             return "non-finite input"
         if self._last_t_s is not None and state.t_s < self._last_t_s - s.stale_after_s:
             return (f"stale state (t_s {state.t_s:.1f} < last {self._last_t_s:.1f} - "
@@ -591,7 +588,7 @@ class EcoHeatingMPC:
             if w is None:
                 continue
             start = getattr(w, "start_s", math.nan)
-            if not _finite(start):
+            if not finite(start):
                 self.bad_preview_count += 1
                 continue
             if start > t_end_s and (best is None or ip.strategy == "stop"):
@@ -600,13 +597,13 @@ class EcoHeatingMPC:
                     break
         if best is not None:
             return best
-        if not (_finite(preview.t0_s, preview.dt_s) and preview.dt_s > 0):
+        if not (finite(preview.t0_s, preview.dt_s) and preview.dt_s > 0):
             return None
         k0 = int(math.ceil((t_end_s - preview.t0_s) / preview.dt_s))
         vv = preview.v_mps
         for k in range(max(k0, 0), len(vv)):
             x = vv[k]
-            if not _finite(x):
+            if not finite(x):
                 self.bad_preview_count += 1
                 return None
             if x > 0.5:
@@ -625,7 +622,7 @@ class EcoHeatingMPC:
         s, n, cm = self.s, self.n, self.coolant_model
         dt = s.dt_s
         tcl0, tamb, tcab0 = float(state.coolant_c), float(state.ambient_c), float(state.cabin_c)
-        heat = cm.engine_heat_k_per_s(v, dt, soc=float(state.soc) if _finite(state.soc) else 0.6,
+        heat = cm.engine_heat_k_per_s(v, dt, soc=float(state.soc) if finite(state.soc) else 0.6,
                                       on0=bool(state.engine_on))[:n]  # predicted engine heat into the coolant, K/s
         # coolant-dependent terms beyond the linear ones (thermostat knee) from the last forecast
         if self.coolant_forecast_c is not None and len(self.coolant_forecast_c) == n + 1:

@@ -12,8 +12,8 @@ commands carry ``mode=<name>``), one ``HeatingStrategy`` entry here with a new, 
 (the signal holds codes 0..7). The docs' lists are checked against this table by
 ``tests/test_registries.py``.
 
-Import-light: the controllers are imported by their factories, so the codec, the API and the tick
-log can read the names without loading an MPC.
+``make_heating`` is the one place a controller is built from a run's settings (a mode, a beta
+table other than the calibrated file's, constant heating at other settings).
 """
 
 from __future__ import annotations
@@ -21,7 +21,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from ecoheat_core.heating.constant import ConstantHeating
+from ecoheat_core.heating.beta import BetaTable
+from ecoheat_core.heating.constant import (
+    BASELINE_TSP_C,
+    BASELINE_W_BL_PCT,
+    ConstantHeating,
+)
 from ecoheat_core.heating.mpc import EcoHeatingMPC
 
 
@@ -81,10 +86,25 @@ ALL_HEATING_MODES: tuple[str, ...] = tuple(STRATEGIES)
 HEATING_MODES: tuple[str, ...] = tuple(n for n, s in STRATEGIES.items() if s.selectable)
 
 
-def make_heating(name: str, *, beta=None):
-    """A fresh controller for ``name`` (``beta``: a ``BetaTable`` other than the calibrated
-    file's); raises ValueError for an unknown or unavailable mode."""
+def make_heating(name: str, *, beta=None, tsp_c: float | None = None,
+                 w_bl_pct: float | None = None):
+    """A fresh controller for ``name``. ``beta``: a ``BetaTable`` other than the calibrated
+    file's, or its ``(v_mph, beta)`` pair. ``tsp_c`` / ``w_bl_pct``: constant heating at
+    another setpoint / blower setting than the baseline's (the EPA tests' HVAC off, the cold
+    test's heater; the baseline's for the one not given). Raises ValueError for an unknown or
+    unavailable mode, a bad table, or settings for a mode other than ``constant``."""
     s = STRATEGIES.get(name)
     if s is None or not s.selectable:
         raise ValueError(f"unknown heating mode {name!r} (choose from {', '.join(HEATING_MODES)})")
-    return s.factory(beta=beta)
+    if isinstance(beta, tuple):
+        try:
+            beta = BetaTable(v_mph=tuple(beta[0] or ()), beta=tuple(beta[1]))
+        except ValueError as exc:
+            raise ValueError(f"heating_beta: {exc}") from None
+    if tsp_c is None and w_bl_pct is None:
+        return s.factory(beta=beta)
+    if name != "constant":
+        raise ValueError(f"constant_tsp_c / constant_w_bl_pct apply to heating 'constant', "
+                         f"not {name!r}")
+    return ConstantHeating(tsp_c=float(BASELINE_TSP_C if tsp_c is None else tsp_c),
+                           w_bl_pct=float(BASELINE_W_BL_PCT if w_bl_pct is None else w_bl_pct))

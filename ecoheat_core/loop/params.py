@@ -23,7 +23,8 @@ import annotated_types
 from pydantic import ConfigDict, Field, TypeAdapter, ValidationError
 from pydantic.dataclasses import dataclass
 
-from ecoheat_core.vehicle.plant import SOAK_MAX_MIN
+from ecoheat_core.types import HVAC_TSP_RANGE_C, HVAC_W_BL_RANGE_PCT
+from ecoheat_core.vehicle.plant import AMBIENT_RANGE_C, SOAK_MAX_MIN
 
 SEED_MAX = 2**31 - 1  # SUMO's and numpy's seeds are 32-bit signed integers
 SPEEDUP_MAX = 100.0  # the server's pacing: faster than this the frames no longer keep up
@@ -51,14 +52,16 @@ class RunParams:
     """sim | replay | live"""
     scenario: str = "default"
     """the scenario (loop.scenarios.SCENARIOS)"""
-    ambient_c: Annotated[float, _quantity("C", ge=-40.0, le=45.0)] = -5.0
+    ambient_c: Annotated[float, _quantity("C", ge=AMBIENT_RANGE_C[0], le=AMBIENT_RANGE_C[1])] = -5.0
     """ambient temperature, C"""
     heating: str = "constant"
     """the heating strategy (heating.registry.HEATING_MODES)"""
-    constant_tsp_c: float | None = None
+    constant_tsp_c: Annotated[float | None, _quantity("C", ge=HVAC_TSP_RANGE_C[0],
+                                                      le=HVAC_TSP_RANGE_C[1])] = None
     """constant heating at another setpoint than the baseline's 23 C (the EPA tests' HVAC off,
     the cold test's heater), C; heating "constant" only; null = the baseline's"""
-    constant_w_bl_pct: float | None = None
+    constant_w_bl_pct: Annotated[float | None, _quantity("%", ge=HVAC_W_BL_RANGE_PCT[0],
+                                                         le=HVAC_W_BL_RANGE_PCT[1])] = None
     """constant heating at another blower setting than the baseline's 40 %, %; null = the
     baseline's"""
     driving: str = "eco"

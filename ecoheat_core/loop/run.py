@@ -21,13 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ecoheat_core.heating.beta import BetaTable
-from ecoheat_core.heating.constant import (
-    BASELINE_TSP_C,
-    BASELINE_W_BL_PCT,
-    ConstantHeating,
-)
-from ecoheat_core.heating.registry import HEATING_MODES, make_heating
+from ecoheat_core.heating.registry import make_heating
 from ecoheat_core.loop.contracts import GroundTruth, Sink, Source
 from ecoheat_core.loop.corridor import CorridorSource
 from ecoheat_core.loop.params import RunParams, SourceUnavailable, params_from_header
@@ -43,43 +37,6 @@ from ecoheat_core.vehicle.params import load_vehicle_variant
 
 
 # ---------------------------------------------------------------- building a run
-def make_heating_for(params: RunParams):
-    """The heating controller a run's parameters name (with its beta table, if carried)."""
-    if params.heating not in HEATING_MODES:
-        raise SourceUnavailable(f"unknown heating {params.heating!r} "
-                                f"(known: {', '.join(HEATING_MODES)})")
-    beta = None
-    if params.heating_beta is not None:
-        try:
-            beta = BetaTable(v_mph=tuple(params.heating_beta_v_mph or ()),
-                             beta=tuple(params.heating_beta))
-        except ValueError as exc:
-            raise SourceUnavailable(f"heating_beta: {exc}") from None
-    if params.constant_tsp_c is None and params.constant_w_bl_pct is None:
-        return make_heating(params.heating, beta=beta)
-    return _constant_at(params)
-
-
-# the HVAC's accepted inputs (the Prius's setpoint LO 15 C .. HI 32 C, the blower's PWM)
-CONSTANT_TSP_RANGE_C = (15.0, 32.0)
-CONSTANT_W_BL_RANGE_PCT = (0.0, 100.0)
-
-
-def _constant_at(params: RunParams):
-    """Constant heating at the settings the run names (``constant_tsp_c``, ``constant_w_bl_pct``;
-    the baseline's for the one not named)."""
-    if params.heating != "constant":
-        raise SourceUnavailable(f"constant_tsp_c / constant_w_bl_pct apply to heating 'constant', "
-                                f"not {params.heating!r}")
-    tsp = BASELINE_TSP_C if params.constant_tsp_c is None else params.constant_tsp_c
-    w_bl = BASELINE_W_BL_PCT if params.constant_w_bl_pct is None else params.constant_w_bl_pct
-    for key, x, (lo, hi) in (("constant_tsp_c", tsp, CONSTANT_TSP_RANGE_C),
-                             ("constant_w_bl_pct", w_bl, CONSTANT_W_BL_RANGE_PCT)):
-        if not (isinstance(x, (int, float)) and math.isfinite(x) and lo <= x <= hi):
-            raise SourceUnavailable(f"{key}={x!r} outside {lo:g}..{hi:g}")
-    return ConstantHeating(tsp_c=float(tsp), w_bl_pct=float(w_bl))
-
-
 def make_stack(params: RunParams, *, heating=None, timer=None) -> tuple[AdvisoryStack, Scenario]:
     """The stack a run's parameters ask for, and its scenario. ``heating``: a controller object
     instead of ``params.heating`` (identification drives; such a run is not replayable from its
@@ -89,7 +46,15 @@ def make_stack(params: RunParams, *, heating=None, timer=None) -> tuple[Advisory
         preview_source = ProfilePreview(*scenario.profile)
     else:
         preview_source = PlannerPreview(scenario.planner_factory())
-    ctl = heating if heating is not None else make_heating_for(params)
+    if heating is None:
+        beta = None if params.heating_beta is None else (params.heating_beta_v_mph,
+                                                         params.heating_beta)
+        try:
+            heating = make_heating(params.heating, beta=beta, tsp_c=params.constant_tsp_c,
+                                   w_bl_pct=params.constant_w_bl_pct)
+        except ValueError as exc:
+            raise SourceUnavailable(str(exc)) from None
+    ctl = heating
     return AdvisoryStack(preview_source=preview_source, heating=ctl, timer=timer), scenario
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 from ecoheat_core import energy
+from ecoheat_core.checks import finite
 from ecoheat_core.energy import p_dahp_w
 from ecoheat_core.heating.models import load_hvac_models
 from ecoheat_core.types import TickInput, TickOutput
@@ -31,13 +32,6 @@ SUMMARY_ORDER = ("fuel_g", "fuel_mj", "e_eq_mj", "soc_start", "soc_end", "e_dahe
                  "l_per_100km", "speed_error_mean_abs_mph", "speed_error_std_mph", "stops",
                  "coolant_c_min", "cabin_c_mean", "cabin_c_end", "hvac_invalid_s", "eta_batt",
                  "nec_pct_of_fuel", "within_j1711", "v_end_mps")
-
-
-def _finite(*xs) -> bool:
-    try:
-        return all(map(math.isfinite, xs))
-    except TypeError:  # not a number
-        return False
 
 
 class TripMeter:
@@ -80,7 +74,7 @@ class TripMeter:
 
     def update(self, k: int, inp: TickInput, out: TickOutput) -> dict:
         v = inp.vehicle
-        ok = v.valid and _finite(v.maf_gps, v.lambda_ratio, v.soc, v.position_m, v.speed_mps,
+        ok = v.valid and finite(v.maf_gps, v.lambda_ratio, v.soc, v.position_m, v.speed_mps,
                                  v.coolant_c, v.cabin_c, v.t_ain_c, v.w_bl_pct, v.ambient_c) \
             and v.lambda_ratio > 0
         if not ok:
@@ -109,7 +103,7 @@ class TripMeter:
         self.cabin_end_c = v.cabin_c
         self.v_end_mps = v.speed_mps
         err = mps_to_mph(v.speed_mps - out.preview.speed_at(inp.t_s))
-        if _finite(err):
+        if finite(err):
             self.err_sum += err
             self.err_abs_sum += abs(err)
             self.err_sq_sum += err * err

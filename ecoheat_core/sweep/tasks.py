@@ -18,7 +18,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import math
 import time
 import traceback
 from pathlib import Path
@@ -114,5 +113,3 @@ def record_of(row: dict) -> dict | None:
     return json.loads(r) if r else None
 
 
-def finite_or_none(x):
-    return x if not isinstance(x, float) or math.isfinite(x) else None

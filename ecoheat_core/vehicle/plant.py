@@ -11,12 +11,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from ecoheat_core.types import HvacCommand, VehicleState
+from ecoheat_core.types import HVAC_TSP_RANGE_C, HvacCommand, VehicleState
 from ecoheat_core.units import RPM_TO_RADPS
 from ecoheat_core.vehicle import components as comp
 from ecoheat_core.vehicle.params import VehicleParams, load_vehicle_params
 
-TSP_RANGE_C = (15.0, 32.0)  # the Prius HVAC accepts LO (15) .. HI (32)
+# the ambients the plant's models are meant for (its thermal and engine maps: a winter in
+# Minnesota to a summer in Arizona); the run configuration's range (``RunParams.ambient_c``)
+AMBIENT_RANGE_C = (-40.0, 45.0)
+TSP_RANGE_C = HVAC_TSP_RANGE_C  # the Prius HVAC accepts LO (15) .. HI (32)
 A_MAX_MPS2 = 3.5  # traction limit of the drivetrain at low speed
 SOC_HARD_MAX = 0.85  # no regeneration above this (friction brakes only)
 
@@ -128,8 +131,9 @@ class Prius:
 
     def __init__(self, *, ambient_c: float, soc0: float | None = None, coolant0_c: float | None = None,
                  cabin0_c: float | None = None, params: VehicleParams | None = None) -> None:
-        if not math.isfinite(ambient_c) or not -40.0 <= ambient_c <= 45.0:
-            raise ValueError(f"ambient_c={ambient_c!r} outside -40..45 C")
+        lo, hi = AMBIENT_RANGE_C
+        if not math.isfinite(ambient_c) or not lo <= ambient_c <= hi:
+            raise ValueError(f"ambient_c={ambient_c!r} outside {lo:g}..{hi:g} C")
         self.p = params or load_vehicle_params()
         init = self.p.initial
         self.ambient_c = float(ambient_c)

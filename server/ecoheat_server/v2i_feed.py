@@ -47,6 +47,7 @@ import os
 import socket
 from collections.abc import Iterable
 
+from ecoheat_core.checks import finite
 from ecoheat_core.loop.ticklog import TickLogError, from_jsonable
 from ecoheat_core.types import Bsm, DetectorEvent, Spat, V2IFrame
 
@@ -110,8 +111,8 @@ def parse_allow(allow: Iterable[str] | str | None) -> tuple:
 
 
 # ------------------------------------------------------------------------- value checks
-def _finite(x: float, where: str, lo: float = -math.inf, hi: float = math.inf) -> None:
-    if not (math.isfinite(x) and lo <= x <= hi):
+def _number_in(x: float, where: str, lo: float = -math.inf, hi: float = math.inf) -> None:
+    if not (finite(x) and lo <= x <= hi):
         raise _Rejected("value", f"{where} = {x!r}: not a finite number in [{lo:g}, {hi:g}]")
 
 
@@ -121,18 +122,18 @@ def _ident(s: str, where: str) -> None:
 
 
 def check_spat(s: Spat, where: str = "spat") -> None:
-    _finite(s.t_s, f"{where}.t_s")
+    _number_in(s.t_s, f"{where}.t_s")
     _ident(s.intersection_id, f"{where}.intersection_id")
-    _finite(s.position_m, f"{where}.position_m", -MAX_POSITION_M, MAX_POSITION_M)
-    _finite(s.time_to_change_s, f"{where}.time_to_change_s", 0.0, MAX_TIME_TO_CHANGE_S)
+    _number_in(s.position_m, f"{where}.position_m", -MAX_POSITION_M, MAX_POSITION_M)
+    _number_in(s.time_to_change_s, f"{where}.time_to_change_s", 0.0, MAX_TIME_TO_CHANGE_S)
     p = s.plan
     if p is not None:
-        _finite(p.cycle_s, f"{where}.plan.cycle_s", 0.0, MAX_CYCLE_S)
+        _number_in(p.cycle_s, f"{where}.plan.cycle_s", 0.0, MAX_CYCLE_S)
         if p.cycle_s <= 0.0:
             raise _Rejected("value", f"{where}.plan.cycle_s = {p.cycle_s!r}: must be > 0")
-        _finite(p.green_s, f"{where}.plan.green_s", 0.0, MAX_CYCLE_S)
-        _finite(p.yellow_s, f"{where}.plan.yellow_s", 0.0, MAX_CYCLE_S)
-        _finite(p.offset_s, f"{where}.plan.offset_s", -1e9, 1e9)
+        _number_in(p.green_s, f"{where}.plan.green_s", 0.0, MAX_CYCLE_S)
+        _number_in(p.yellow_s, f"{where}.plan.yellow_s", 0.0, MAX_CYCLE_S)
+        _number_in(p.offset_s, f"{where}.plan.offset_s", -1e9, 1e9)
         if p.green_s + p.yellow_s > p.cycle_s:
             raise _Rejected("value", f"{where}.plan: green + yellow ({p.green_s + p.yellow_s:g} s)"
                                      f" longer than the cycle ({p.cycle_s:g} s)")
@@ -142,26 +143,26 @@ def check_spat(s: Spat, where: str = "spat") -> None:
 
 
 def check_bsm(b: Bsm, where: str = "bsm") -> None:
-    _finite(b.t_s, f"{where}.t_s")
+    _number_in(b.t_s, f"{where}.t_s")
     _ident(b.vehicle_id, f"{where}.vehicle_id")
-    _finite(b.position_m, f"{where}.position_m", -MAX_POSITION_M, MAX_POSITION_M)
-    _finite(b.speed_mps, f"{where}.speed_mps", 0.0, MAX_SPEED_MPS)
+    _number_in(b.position_m, f"{where}.position_m", -MAX_POSITION_M, MAX_POSITION_M)
+    _number_in(b.speed_mps, f"{where}.speed_mps", 0.0, MAX_SPEED_MPS)
     if not 0 <= b.lane <= MAX_LANE:
         raise _Rejected("value", f"{where}.lane = {b.lane}: not in 0..{MAX_LANE}")
 
 
 def check_detector(d: DetectorEvent, where: str = "detector") -> None:
-    _finite(d.t_s, f"{where}.t_s")
+    _number_in(d.t_s, f"{where}.t_s")
     _ident(d.detector_id, f"{where}.detector_id")
     _ident(d.intersection_id, f"{where}.intersection_id")
-    _finite(d.position_m, f"{where}.position_m", -MAX_POSITION_M, MAX_POSITION_M)
+    _number_in(d.position_m, f"{where}.position_m", -MAX_POSITION_M, MAX_POSITION_M)
     if not 0 <= d.count <= MAX_COUNT:
         raise _Rejected("value", f"{where}.count = {d.count}: not in 0..{MAX_COUNT}")
 
 
 def check_frame(f: V2IFrame) -> None:
     """Every value of a decoded frame in range and consistent (raises ``_Rejected``)."""
-    _finite(f.t_s, "t_s")
+    _number_in(f.t_s, "t_s")
     if len(f.spat) > MAX_SPAT_PER_FRAME:
         raise _Rejected("value", f"{len(f.spat)} SPaT records, more than {MAX_SPAT_PER_FRAME}")
     for i, s in enumerate(f.spat):
