@@ -147,5 +147,56 @@ def test_every_source_and_sink_declares_its_protocol():
             if not bases & declared:
                 missing.append(f"{f.relative_to(ROOT)}: {name} ({kind})")
     assert not missing, missing
-    assert {"SimSource", "CorridorSource", "ReplaySource", "LiveSource", "CanSimSource",
-            "RerunSink", "ProgressSink"} <= set(found)
+    # every source runs through the contract test above, every sink through the one below: a
+    # new one fails here until it is added there
+    assert set(found) == {*SOURCE_CLASSES, *SINK_CLASSES, "TickLogWriter"}, sorted(found)
+
+
+SOURCE_CLASSES = {"SimSource", "CanSimSource", "ReplaySource", "LiveSource", "CorridorSource"}
+SINK_CLASSES = {"RerunSink", "ProgressSink", "_FirstTick", "_OnControl"}  # + the tick log's writer
+
+
+class _Bar:
+    def __init__(self) -> None:
+        self.n, self.refreshed = 0, 0
+
+    def update(self, n) -> None:
+        self.n += n
+
+    def refresh(self) -> None:
+        self.refreshed += 1
+
+
+def test_every_sink_honours_the_contract(tmp_path):
+    """Each sink sees every tick of a real loop and is closed once; a sink that raises ends the
+    run as failed, never the caller."""
+    from ecoheat_core.loop.run import _OnControl
+    from ecoheat_server.commands.bench import _FirstTick
+    from ecoheat_server.commands.common import ProgressSink
+    from ecoheat_server.sinks import RerunSink
+
+    controls = []
+    bar = _Bar()
+    first = _FirstTick()
+    sinks = (RerunSink(tmp_path / "r.rrd"), ProgressSink(bar, ticks_per_unit=5), first,
+             _OnControl(lambda state, preview, hvac: controls.append(preview.t0_s)))
+    assert {type(x).__name__ for x in sinks} == SINK_CLASSES
+    assert all(isinstance(x, Sink) for x in sinks)
+    params, stack, src = _sim()
+    loop = TickLoop(params=params, stack=stack, source=src, max_ticks=TICKS, sinks=sinks,
+                    log_path=tmp_path / "c.jsonl")
+    loop.run()
+    assert loop.state == "finished", loop.error
+    assert sinks[0].errors == 0 and (tmp_path / "r.rrd").stat().st_size > 0
+    assert bar.n == TICKS // 5 and bar.refreshed == 1  # one unit per 5 ticks, closed once
+    assert first.t is not None
+    assert controls == [float(t) for t in range(0, TICKS // 10 + 1)]  # a plan each second
+
+    class Broken(Sink):
+        def tick(self, k, inp, out, extra):
+            raise OSError("disk full")
+
+    params, stack, src = _sim()
+    loop = TickLoop(params=params, stack=stack, source=src, max_ticks=5, sinks=(Broken(),))
+    loop.run()
+    assert loop.state == "failed" and "disk full" in loop.error

@@ -44,6 +44,7 @@ from typing import Annotated, Any, Literal, get_args, get_origin, get_type_hints
 from ecoheat_core import __version__ as CORE_VERSION
 from ecoheat_core.heating import registry as heating_registry
 from ecoheat_core.loop.contracts import Sink
+from ecoheat_core.params import strict_fields
 from ecoheat_core.types import HeatingMode, TickInput, TickOutput
 
 FORMAT = "ecoheat-ticklog"
@@ -154,19 +155,13 @@ def from_jsonable(cls: type, data: Any, where: str = "") -> Any:
     where = where or cls.__name__
     if not isinstance(data, dict):
         raise TickLogError(f"{where}: expected an object")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
+    present, unknown, missing = strict_fields(cls, data)
     if unknown:
-        raise TickLogError(f"{where}: unknown field {unknown[0]!r}")
+        raise TickLogError(f"{where}: unknown field {unknown!r}")
+    if missing:
+        raise TickLogError(f"{where}: missing field {missing!r}")
     hints = _hints(cls)
-    kwargs = {}
-    for name, f in fields.items():
-        if name not in data:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise TickLogError(f"{where}: missing field {name!r}")
-            continue
-        kwargs[name] = _decode(hints[name], data[name], f"{where}.{name}")
-    return cls(**kwargs)
+    return cls(**{name: _decode(hints[name], data[name], f"{where}.{name}") for name in present})
 
 
 # ---------------------------------------------------------------- writing

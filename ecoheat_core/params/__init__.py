@@ -59,19 +59,28 @@ def _check_value(cls_name: str, key: str, value: Any, f: dataclasses.Field) -> A
     return value
 
 
+def strict_fields(cls: type, data: dict[str, Any]) -> tuple[dict, str | None, str | None]:
+    """The fields of dataclass ``cls`` that ``data`` gives (name -> field, in field order), the
+    first key of ``data`` that is no field, and the first required field it lacks (``None``
+    when there is none): what every strict reader of a dataclass checks first."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    missing = [n for n, f in fields.items() if n not in data and f.default is dataclasses.MISSING
+               and f.default_factory is dataclasses.MISSING]
+    return ({n: f for n, f in fields.items() if n in data}, unknown[0] if unknown else None,
+            missing[0] if missing else None)
+
+
 def from_mapping(cls: type[T], data: dict[str, Any], *, source: str = "") -> T:
     """Build ``cls`` from a mapping, strictly."""
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     prefix = f"{source}: " if source else ""
-    unknown = sorted(set(data) - set(fields))
+    present, unknown, missing = strict_fields(cls, data)
     if unknown:
-        raise ParamError(f"{prefix}unknown key {cls.__name__}.{unknown[0]}")
+        raise ParamError(f"{prefix}unknown key {cls.__name__}.{unknown}")
+    if missing:
+        raise ParamError(f"{prefix}missing key {cls.__name__}.{missing}")
     kwargs = {}
-    for name, f in fields.items():
-        if name not in data:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ParamError(f"{prefix}missing key {cls.__name__}.{name}")
-            continue
+    for name, f in present.items():
         try:
             kwargs[name] = _check_value(cls.__name__, name, data[name], f)
         except ParamError as exc:
