@@ -37,9 +37,17 @@ def _cli_options():
             yield name, p
 
 
+# bounded fields that no command sets: the EPA tests' HVAC settings (experiments.validate)
+NOT_OPTIONS = {"constant_tsp_c", "constant_w_bl_pct"}
+
+
 def test_the_models_declare_the_ranges_the_issue_names():
-    assert set(MODEL_BOUNDS) == {"ambient_c", "seed", "soak_min", "penetration", "speedup"}
+    assert set(MODEL_BOUNDS) == {"ambient_c", "seed", "soak_min", "penetration", "speedup",
+                                 *NOT_OPTIONS}
     assert MODEL_BOUNDS["ambient_c"] == Bounds(-40.0, 45.0, True, True, "C")  # the plant's range
+    # the HVAC's accepted inputs (the Prius's setpoint LO .. HI, the blower's PWM)
+    assert MODEL_BOUNDS["constant_tsp_c"] == Bounds(15.0, 32.0, True, True, "C")
+    assert MODEL_BOUNDS["constant_w_bl_pct"] == Bounds(0.0, 100.0, True, True, "%")
     assert not set(RunParams.__pydantic_fields__) & set(LiveSettings.__pydantic_fields__)
 
 
@@ -55,7 +63,7 @@ def test_the_cli_bounds_are_the_models():
             continue
         assert got == want._replace(unit=""), f"{cmd} {p.opts}: {got} != the model's {want}"
         seen.add(p.name)
-    assert seen == set(MODEL_BOUNDS)  # every bounded field is an option somewhere
+    assert seen == set(MODEL_BOUNDS) - NOT_OPTIONS  # every bounded field is an option somewhere
 
 
 def test_the_api_bounds_are_the_models():

@@ -41,12 +41,8 @@ from tqdm import tqdm
 
 from ecoheat_core.stats import pair_statistics
 from ecoheat_core.sweep.grid import AXES, Grid, Task, parse_grid
-from ecoheat_core.sweep.tasks import (
-    code_fingerprint,
-    load_payload,
-    run_task,
-    save_payload,
-)
+from ecoheat_core.sweep import tasks
+from ecoheat_core.sweep.tasks import load_payload, run_task, save_payload
 
 EXECUTORS = ("local", "dask")
 
@@ -83,7 +79,7 @@ def done_keys(out: Path, code: str | None = None) -> set[str]:
     """The keys of the tasks done: a row with ``status = "ok"`` made by this code (its ``code``
     fingerprint, ``tasks.code_fingerprint``; ``code`` to compare with another). A failed task's
     row, or one the code has changed since, is replaced when a rerun runs the task again."""
-    want = code or code_fingerprint()
+    want = code or tasks.code_fingerprint()
     d = out / "rows"
     if not d.is_dir():
         return set()
@@ -261,7 +257,7 @@ def _run_dependent(job: _Job, task: Task, dep_result: dict) -> dict:
 def _failed_row(t: Task, why: str) -> dict:
     return {"key": t.key, "trip": t.trip, "depends_on": t.depends_on, **t.as_dict(),
             "status": "failed", "error": why, "wall_s": 0.0, "tick_log": None, "record": None,
-            "code": code_fingerprint()}
+            "code": tasks.code_fingerprint()}
 
 
 # ---------------------------------------------------------------- the sweep
