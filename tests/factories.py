@@ -7,13 +7,18 @@ from __future__ import annotations
 
 import contextlib
 import json
+import threading
+import time
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
+import uvicorn
+
 from ecoheat_core.loop.ticklog import to_jsonable
 from ecoheat_core.types import Bsm, DetectorEvent, SignalPlan, Spat, V2IFrame, VehicleState
 from ecoheat_server.app import create_app
+from ecoheat_server.commands import serve
 from ecoheat_server.settings import Settings
 
 with warnings.catch_warnings():
@@ -96,3 +101,29 @@ def app_client(runs_dir: str | Path, *, autostart: bool = False, isolate: bool |
                      isolate=isolate)
     with client_of(app) as c:
         yield c
+
+
+@contextlib.contextmanager
+def real_server(tmp_path, *, routes=None, **settings_kw):
+    """The app behind a real uvicorn (``serve``'s own socket and configuration) on a free
+    loopback port, in a thread: yields ``(app, port)``; stopped on exit. ``routes(app)`` may add
+    routes first (a test's own endpoint)."""
+    sock = serve.listen_socket("127.0.0.1", 0)
+    port = sock.getsockname()[1]
+    settings = server_settings(tmp_path, port=port, **settings_kw)
+    app = create_app(settings, autostart=False)
+    if routes is not None:
+        routes(app)
+    server = uvicorn.Server(serve.uvicorn_config(app, settings, level="error"))
+    th = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    th.start()
+    try:
+        for _ in range(100):
+            if server.started:
+                break
+            time.sleep(0.1)
+        yield app, port
+    finally:
+        server.should_exit = True
+        th.join(10)
+        sock.close()

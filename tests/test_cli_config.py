@@ -95,6 +95,7 @@ def test_the_grid_bounds_and_defaults_are_the_models(axis):
     (["simulate", "--ambient-c", "46"], "--ambient-c"),
     (["simulate", "--ambient-c", "nan"], "--ambient-c"),
     (["serve", "--speedup", "0"], "--speedup"),
+    (["serve", "--speedup", "0.001"], "--speedup"),
     (["serve", "--ambient-c", "45", "--seed", "-1"], "--seed"),
     (["experiment", "eco-driving", "--penetration", "0"], "--penetration"),
 ])
@@ -109,7 +110,7 @@ def test_the_run_params_refuse_a_value_out_of_range_and_a_live_setting():
         RunParams(ambient_c=50.0)
     with pytest.raises(ValueError, match="speedup"):
         RunParams(speedup=2.0)  # a session's pacing, not the trip's key: LiveSettings
-    assert bounds(LiveSettings, "speedup").text() == "(0, 100] x"
+    assert bounds(LiveSettings, "speedup").text() == "0.01..100 x"
 
 
 def _ref_header() -> dict:

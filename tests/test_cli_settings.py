@@ -17,8 +17,9 @@ from ecoheat_server.settings import MIN_TOKEN_CHARS, Settings, SettingsError
 
 FIELDS = ("host", "port", "token", "max_body_bytes", "send_timeout_s", "ws_max_message_bytes",
           "max_clients", "runs_dir", "web_dir", "allowed_hosts", "ws_connects_per_s",
-          "ws_connect_burst", "max_clients_per_addr", "ws_idle_timeout_s", "loop_process",
-          "v2i_allow", "v2i_key")
+          "ws_connect_burst", "max_clients_per_addr", "ws_idle_timeout_s", "request_timeout_s",
+          "keep_alive_timeout_s", "max_connections_per_addr", "api_requests_per_s", "api_burst",
+          "ws_control_per_s", "max_json_depth", "loop_process", "v2i_allow", "v2i_key")
 
 
 @pytest.fixture(autouse=True)
@@ -40,6 +41,10 @@ def test_defaults_and_field_descriptions():
     assert s.runs_dir == Path("runs") and (s.web_dir / "index.html").is_file()
     assert s.allowed_hosts == ["127.0.0.1", "localhost", "::1"]
     assert (s.ws_connects_per_s, s.ws_connect_burst) == (20.0, 40)
+    assert (s.request_timeout_s, s.keep_alive_timeout_s, s.max_connections_per_addr) == \
+        (10.0, 5.0, 64)
+    assert (s.api_requests_per_s, s.api_burst, s.ws_control_per_s, s.max_json_depth) == \
+        (10.0, 40, 10.0, 32)
     assert tuple(Settings.model_fields) == FIELDS
     for name, f in Settings.model_fields.items():
         assert f.description, f"Settings.{name} has no description"

@@ -5,8 +5,6 @@ assets."""
 
 from __future__ import annotations
 
-import contextlib
-
 import re
 import time
 import warnings
@@ -15,13 +13,23 @@ import pytest
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
+    from fastapi.testclient import TestClient
     from starlette.testclient import WebSocketDenialResponse
 
 from ecoheat_server.app import CSP, DOCS_CSP, create_app
 from ecoheat_server.broadcast import ConnectLimiter
 from ecoheat_server.deps import allowed_host, split_host
 from ecoheat_server.settings import Settings
-from tests.factories import AUTH, TOKEN, WS_URL, app_client, client_of, server_settings
+from tests.factories import (
+    AUTH,
+    BASE,
+    TOKEN,
+    WS_URL,
+    app_client,
+    client_of,
+    real_server,
+    server_settings,
+)
 
 
 class Overrides:
@@ -166,6 +174,94 @@ def test_non_finite_numbers_in_a_body_are_422(client, body):
     assert client.get("/api/status").json()["run"]["state"] == "running"
 
 
+DEEP = 5000  # nested beyond Python's recursion limit, within the 16 KiB body limit
+BAD_BODIES = {  # bytes -> what is wrong (each was a 500, or a 400 from FastAPI's parser)
+    "lone high surrogate": b'{"action": "\\ud800"}',
+    "lone low surrogate": b'{"action": "start", "scenario": "\\udfff"}',
+    "surrogate in a key": b'{"\\udc00": 1, "action": "stop"}',
+    "surrogate deep in a list": b'{"action": "stop", "x": [[["\\ud83d"]]]}',
+    "reversed pair": b'{"action": "\\ude00\\ud83d"}',
+    "invalid UTF-8": b'{"action": "\xff\xfe"}',
+    "truncated UTF-8": b'{"action": "stop\xc3"}',
+    "overlong UTF-8": b'{"action": "\xc0\xaf"}',
+    "UTF-16 body": '{"action": "stop"}'.encode("utf-16"),
+    "CESU surrogate bytes": b'{"action": "\xed\xa0\x80"}',
+    "nested 33 deep": b'{"action": "stop", "x": ' + b"[" * 33 + b"]" * 33 + b"}",
+    "nested 900 deep": b"[" * 900 + b"]" * 900,
+    "nested beyond recursion": b"[" * DEEP + b"]" * DEEP,
+    "objects beyond recursion": b'{"a":' * 2000 + b"1" + b"}" * 2000,
+    "5000-digit integer": b'{"action": "reset", "seed": ' + b"9" * 5000 + b"}",
+    "400-digit integer": b'{"action": "reset", "seed": ' + b"9" * 400 + b"}",
+    "400-digit ambient": b'{"action": "reset", "ambient_c": -' + b"9" * 400 + b"}",
+    "seed 2^31": b'{"action": "reset", "seed": 2147483648}',
+    "float seed": b'{"action": "reset", "seed": 1.0}',
+    "1e-300 speedup": b'{"action": "reset", "speedup": 1e-300}',
+    "speedup below 0.01": b'{"action": "reset", "speedup": 0.009}',
+    "speedup 0": b'{"action": "reset", "speedup": 0}',
+    "speedup -1e308": b'{"action": "reset", "speedup": -1e308}',
+    "tiny denormal speedup": b'{"action": "reset", "speedup": 5e-324}',
+    "huge exponent": b'{"action": "reset", "ambient_c": 1e99999999}',
+}
+
+
+@pytest.fixture(scope="module")
+def raw_client(tmp_path_factory):
+    """A client that sees the 500 a bug would give (instead of the exception), no run started."""
+    app = create_app(server_settings(tmp_path_factory.mktemp("runs"), token=TOKEN,
+                                     api_burst=1000), autostart=False)
+    with TestClient(app, base_url=BASE, raise_server_exceptions=False) as c:
+        yield c
+
+
+@pytest.mark.parametrize("name", BAD_BODIES)
+@pytest.mark.parametrize("auth", [True, False], ids=["token", "no-token"])
+def test_an_unreadable_or_out_of_range_body_is_422_with_the_headers(raw_client, name, auth):
+    r = raw_client.post("/api/session", content=BAD_BODIES[name],
+                        headers={**(AUTH if auth else {}), "content-type": "application/json"})
+    expect = {422} if auth else {401, 422}  # no token: 401, unless the bytes are unreadable
+    assert r.status_code in expect, (name, r.status_code, r.text[:200])
+    assert r.headers["x-content-type-options"] == "nosniff" and r.headers["x-frame-options"]
+    assert r.json()["detail"]
+    assert raw_client.get("/api/status").json()["run"]["state"] in ("idle", "stopped")
+
+
+def test_the_speedup_bound_is_the_run_configurations_at_both_ends(raw_client):
+    r = raw_client.post("/api/session", json={"action": "stop", "speedup": 0.01}, headers=AUTH)
+    assert r.status_code == 422 and "stop takes no run parameters" in r.text  # in range
+    r = raw_client.post("/api/session", json={"action": "stop", "speedup": 0.0099}, headers=AUTH)
+    assert r.status_code == 422 and "greater than or equal to 0.01" in r.text
+
+
+def test_a_valid_surrogate_pair_is_not_refused_for_its_encoding(raw_client):
+    r = raw_client.post("/api/session", content=b'{"action": "\\ud83d\\ude00"}',
+                        headers={**AUTH, "content-type": "application/json"})
+    assert r.status_code == 422 and r.json()["detail"][0]["type"] == "literal_error"
+    assert r.json()["detail"][0]["input"] == "\U0001f600"
+
+
+def test_the_422_renders_whatever_it_echoes():
+    from ecoheat_server.app import SafeJSONResponse
+
+    body = SafeJSONResponse({"input": "\ud800", "ok": "\u00e9"}).body
+    assert body == b'{"input":"\\ud800","ok":"\\u00e9"}'
+
+
+def test_a_bug_is_a_500_with_the_security_headers(tmp_path):
+    app = create_app(server_settings(tmp_path, token=TOKEN), autostart=False)
+
+    @app.get("/api/boom")
+    def boom() -> dict:
+        raise RuntimeError("a bug")
+
+    app.router.routes.insert(0, app.router.routes.pop())  # before the tablet page's mount at /
+
+    with TestClient(app, base_url=BASE, raise_server_exceptions=False) as c:
+        r = c.get("/api/boom")
+    assert r.status_code == 500 and r.json() == {"detail": "internal server error"}
+    assert r.headers["content-security-policy"] == CSP and r.headers["x-frame-options"] == "DENY"
+    assert "a bug" not in r.text
+
+
 # ------------------------------------------------------------------ headers and /docs
 @pytest.mark.parametrize("method, path, code", [
     ("GET", "/", 200), ("GET", "/app.js", 200), ("GET", "/api/health", 200),
@@ -254,35 +350,6 @@ def test_per_address_cap_default_comes_from_the_settings():
         Settings(max_clients_per_addr=0)
 
 
-@contextlib.contextmanager
-def real_server(tmp_path, **settings_kw):
-    """The app behind a real uvicorn (``serve``'s own socket and configuration) on a free
-    loopback port, in a thread: yields ``(app, port)``; stopped on exit."""
-    import threading
-
-    import uvicorn
-
-    from ecoheat_server.commands import serve
-
-    sock = serve.listen_socket("127.0.0.1", 0)
-    port = sock.getsockname()[1]
-    settings = server_settings(tmp_path, port=port, **settings_kw)
-    app = create_app(settings, autostart=False)
-    server = uvicorn.Server(serve.uvicorn_config(app, settings, level="error"))
-    th = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    th.start()
-    try:
-        for _ in range(100):
-            if server.started:
-                break
-            time.sleep(0.1)
-        yield app, port
-    finally:
-        server.should_exit = True
-        th.join(10)
-        sock.close()
-
-
 def test_a_websocket_that_answers_no_ping_is_closed_by_the_idle_timeout(tmp_path):
     """A client that completes the handshake and then neither reads nor answers the keepalive
     ping is closed (and counted ``ws_idle``). Bounded wait, no timing assert."""
@@ -305,16 +372,13 @@ def test_a_websocket_that_answers_no_ping_is_closed_by_the_idle_timeout(tmp_path
         assert app.state.refused["ws_idle"] == 1
 
 
-def test_a_connection_that_never_completes_a_request_is_closed(tmp_path, monkeypatch):
-    """Slowloris: a socket that sends half a request line and stops is closed after the first-
+def test_a_connection_that_never_completes_a_request_is_closed(tmp_path):
+    """Slowloris: a socket that sends half a request line and stops is closed after the
     request deadline (counted ``http_slow``); a websocket opened within it outlives it, and a
     normal request on another connection is served. Bounded waits, no timing assert."""
     import socket
 
-    from ecoheat_server import app as app_module
-
-    monkeypatch.setattr(app_module, "HEADER_TIMEOUT_S", 0.5)
-    with real_server(tmp_path, ws_idle_timeout_s=30.0) as (app, port):
+    with real_server(tmp_path, ws_idle_timeout_s=30.0, request_timeout_s=0.5) as (app, port):
         ws = socket.create_connection(("127.0.0.1", port), timeout=15)
         ws.sendall((f"GET /ws/advisory HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket"
                     f"\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
@@ -383,7 +447,7 @@ def test_when_the_loops_process_dies_the_run_fails_and_the_server_answers(tmp_pa
 
 
 def test_the_first_request_deadline_never_keeps_a_connection_alive():
-    """The deadline's timer sits in the loop's heap for HEADER_TIMEOUT_S; it must not hold the
+    """The deadline's timer sits in the loop's heap for request_timeout_s; it must not hold the
     HTTP protocol (and through it the transport, socket and h11 state) of a connection that is
     upgraded to a websocket (this protocol's connection_lost never runs then) or closed. Held,
     every churned connection lived 10 s, and the web process's full garbage collections took
@@ -396,9 +460,10 @@ def test_the_first_request_deadline_never_keeps_a_connection_alive():
     import uvicorn
     from uvicorn.server import ServerState
 
-    from ecoheat_server.app import header_timeout_http_protocol
+    from ecoheat_server.app import request_deadline_http_protocol
 
-    proto_cls = header_timeout_http_protocol(collections.Counter(), timeout_s=60.0)
+    proto_cls = request_deadline_http_protocol(collections.Counter(), timeout_s=60.0,
+                                               max_per_addr=4)
 
     def holds(handle, obj) -> bool:
         cb = handle._callback

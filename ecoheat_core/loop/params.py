@@ -28,6 +28,7 @@ from ecoheat_core.vehicle.plant import AMBIENT_RANGE_C, SOAK_MAX_MIN
 
 SEED_MAX = 2**31 - 1  # SUMO's and numpy's seeds are 32-bit signed integers
 SPEEDUP_MAX = 100.0  # the server's pacing: faster than this the frames no longer keep up
+SPEEDUP_MIN = 0.01  # slower, a tick takes > 10 s of wall time; 1e-300 overflowed the clock
 # the configuration's own pydantic config: attribute docstrings are the field descriptions (the
 # server's OpenAPI schema, the CLI's help); an unknown keyword is refused by name
 _CONFIG = ConfigDict(use_attribute_docstrings=True, extra="forbid")
@@ -112,7 +113,7 @@ class LiveSettings:
     """How a server session runs its trip: the wall-clock pacing and live mode's car and V2I
     feed. Not the trip's key (a trip replays the same at any pacing, from any bus)."""
 
-    speedup: Annotated[float, _quantity("x", gt=0.0, le=SPEEDUP_MAX)] = 1.0
+    speedup: Annotated[float, _quantity("x", ge=SPEEDUP_MIN, le=SPEEDUP_MAX)] = 1.0
     """sim/replay: time per wall time (1 = real time; live runs in real time)"""
     can_interface: str = "socketcan"
     """live mode: python-can interface ("virtual" for tests)"""

@@ -46,13 +46,70 @@ from ecoheat_server.settings import Settings
 from ecoheat_server.sources import LiveSettings, RunParams
 
 
+def _unprocessable(kind: str, msg: str) -> dict:
+    return {"type": kind, "loc": ["body"], "msg": msg}
+
+
+def body_problem(body: bytes, content_type: str | None, max_depth: int) -> dict | None:
+    """Why a request body is refused (422) before any route parses it, as an item of a 422's
+    ``detail`` (FastAPI's shape), or ``None``: bytes that are not UTF-8; for a JSON body (or one
+    without a type) text that JSON readers refuse other than by a syntax error (an integer of
+    more than 4,300 digits, nesting beyond the recursion limit: FastAPI answered 400), nesting
+    deeper than ``max_depth``, a lone surrogate (``"\\ud800"``: no Unicode character, and
+    rendering the 422 that echoed it failed with a 500). A JSON syntax error is left to
+    FastAPI's own 422."""
+    if not body:
+        return None
+    try:
+        text = body.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        return _unprocessable("utf8_invalid", f"the body is not UTF-8 (byte {exc.start})")
+    if content_type is not None and "json" not in content_type.lower():
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        return None
+    except (ValueError, RecursionError) as exc:
+        why = "nested too deeply" if isinstance(exc, RecursionError) else str(exc).split(":")[0]
+        return _unprocessable("json_invalid", f"JSON body not read: {why}")
+    todo = [(value, 0)]
+    while todo:  # iterative: no recursion on a deep document
+        v, depth = todo.pop()
+        if isinstance(v, str):
+            if not _utf8(v):
+                return _unprocessable("string_unicode", "a string holds a lone surrogate "
+                                                        "(\\ud800-\\udfff not in a pair)")
+        elif isinstance(v, (dict, list)):
+            if depth >= max_depth:
+                return _unprocessable("json_too_deep", f"JSON nested deeper than {max_depth}")
+            if isinstance(v, dict):
+                todo.extend((k, depth) for k in v)
+                todo.extend((x, depth + 1) for x in v.values())
+            else:
+                todo.extend((x, depth + 1) for x in v)
+    return None
+
+
+def _utf8(text: str) -> bool:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
 class BodyLimit:
     """ASGI middleware: HTTP request bodies over ``max_bytes`` get 413 before the app sees them
-    (declared Content-Length checked first; streamed bodies counted while buffering)."""
+    (declared Content-Length checked first; streamed bodies counted while buffering); a body
+    that ``body_problem`` refuses gets 422 (the same for every client: nothing of the schema
+    is in it). A client that disconnects before its body is complete gets nothing: the app never
+    sees a cut body."""
 
-    def __init__(self, app, max_bytes: int) -> None:
+    def __init__(self, app, max_bytes: int, max_depth: int) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.max_depth = int(max_depth)
 
     async def _reject(self, send) -> None:
         body = json.dumps({"detail": f"request body larger than {self.max_bytes} bytes"}).encode()
@@ -77,7 +134,7 @@ class BodyLimit:
         while True:
             msg = await receive()
             if msg["type"] != "http.request":
-                break  # disconnect: let the app see it
+                return  # disconnected (or closed by the request deadline): no one to answer
             chunk = msg.get("body", b"")
             total += len(chunk)
             if total > self.max_bytes:
@@ -86,6 +143,11 @@ class BodyLimit:
             if not msg.get("more_body", False):
                 break
         body, replayed = b"".join(chunks), False
+        ctype = next((v.decode("latin-1") for k, v in scope.get("headers", ())
+                      if k == b"content-type"), None)
+        problem = body_problem(body, ctype, self.max_depth)
+        if problem is not None:
+            return await SafeJSONResponse({"detail": [problem]}, 422)(scope, receive, send)
 
         async def replay():
             nonlocal replayed
@@ -210,11 +272,14 @@ class ClientGuard:
                 del self.per_addr[addr]
 
 
-def idle_ws_protocol(refused: collections.Counter):
+def idle_ws_protocol(refused: collections.Counter, control_per_s: float | None = None):
     """uvicorn's websocket protocol (websockets sans-I/O) counting, in ``refused["ws_idle"]``,
     the connections its keepalive closes: no pong within ``ws_ping_timeout`` of a ping (a
-    client that never reads, or is gone). ``None`` when that protocol is not available (uvicorn
-    then picks its own; the timeout still applies, uncounted)."""
+    client that never reads, or is gone); and capping the control frames (ping, pong) a client
+    sends: a token bucket of ``control_per_s`` a second, as many at once; the frame beyond
+    closes the connection (1008, counted ``ws_control``) instead of costing a pong each (a ping
+    flood). ``None`` when that protocol is not available (uvicorn then picks its own; the
+    timeout still applies, uncounted, and control frames are not capped)."""
     try:
         # lazy: uvicorn (only when serving)
         from uvicorn.protocols.websockets.websockets_sansio_impl import (
@@ -226,33 +291,80 @@ def idle_ws_protocol(refused: collections.Counter):
         return None
 
     class IdleCountingWebSocketProtocol(WebSocketsSansIOProtocol):
+        _control: ConnectLimiter | None = None
+
         def keepalive_timeout(self) -> None:
             if not (self.close_sent or self.transport.is_closing()):
                 refused["ws_idle"] += 1
             super().keepalive_timeout()
 
+        def _control_frame_allowed(self) -> bool:
+            if control_per_s is None:
+                return True
+            if self._control is None:
+                self._control = ConnectLimiter(control_per_s, max(1, math.ceil(control_per_s)))
+            if self._control.take():
+                return True
+            if not (self.close_sent or self.transport.is_closing()):
+                refused["ws_control"] += 1
+                self.conn.fail(ws.CLOSE_POLICY, "too many control frames")
+                self.transport.write(b"".join(self.conn.data_to_send()))
+                self.close_sent = True
+                self.transport.close()
+            return False
+
+        def handle_ping(self) -> None:
+            if self._control_frame_allowed():
+                super().handle_ping()
+
+        def handle_pong(self, event) -> None:
+            if self._control_frame_allowed():
+                super().handle_pong(event)
+
     return IdleCountingWebSocketProtocol
 
 
-HEADER_TIMEOUT_S = 10.0  # a connection must send a complete first request within this
+def _too_many_connections(max_per_addr: int) -> bytes:
+    body = json.dumps({"detail": f"too many connections from this address (at most "
+                                 f"{max_per_addr})"}).encode()
+    head = [b"HTTP/1.1 429 Too Many Requests", b"content-type: application/json",
+            b"content-length: " + str(len(body)).encode(), b"retry-after: 5",
+            b"connection: close", *(k + b": " + v for k, v in SECURITY_HEADERS)]
+    return b"\r\n".join(head) + b"\r\n\r\n" + body
 
 
-def header_timeout_http_protocol(refused: collections.Counter, timeout_s: float | None = None):
-    """uvicorn's h11 HTTP protocol with a deadline on the first request: a connection that has
-    not sent a complete request line and headers ``timeout_s`` after it was accepted (a
-    slowloris, or a socket opened and left) is closed and counted ``refused["http_slow"]``.
-    uvicorn's own keep-alive timeout only starts after a first response. A connection upgraded
-    to a websocket belongs to the websocket protocol by then (its own idle timeout applies).
-    ``None`` when the h11 implementation is not available (uvicorn then picks its own)."""
+def request_deadline_http_protocol(refused: collections.Counter, timeout_s: float,
+                                   max_per_addr: int | None = None):
+    """uvicorn's h11 HTTP protocol with a deadline on each request and a cap on the connections
+    of one client address:
+
+    - a request whose line, headers and body are not all received ``timeout_s`` after the
+      connection was accepted (its first request) or after the previous response was sent (each
+      kept-alive request) closes the connection, with no response: counted
+      ``refused["http_slow"]`` (no complete request line and headers: a slowloris, or a socket
+      opened and left) or ``refused["http_slow_body"]`` (headers, then a body too slow). The
+      time the app takes to answer is not in it. uvicorn has no such deadline: its keep-alive
+      timeout starts after a response and stops at the first byte of the next request, and
+      nothing bounds a body;
+    - at most ``max_per_addr`` connections open at once from one address while they speak HTTP;
+      the one beyond gets a 429 (``Retry-After: 5``) and is closed at once (counted
+      ``refused["http_per_addr"]``). A connection upgraded to a websocket leaves this count
+      (``ClientGuard`` counts the websockets).
+
+    A connection upgraded to a websocket belongs to the websocket protocol then (its own idle
+    timeout applies). ``None`` when the h11 implementation is not available (uvicorn then picks
+    its own)."""
     try:  # lazy: uvicorn's optional h11 implementation (only when serving)
         import h11
         from uvicorn.protocols.http.h11_impl import H11Protocol
     except ImportError:
         return None
 
-    timeout_s = HEADER_TIMEOUT_S if timeout_s is None else float(timeout_s)
+    timeout_s = float(timeout_s)
+    too_many = _too_many_connections(max_per_addr) if max_per_addr else b""
+    per_addr: collections.Counter = collections.Counter()
 
-    class HeaderTimeoutH11Protocol(H11Protocol):
+    class RequestDeadlineH11Protocol(H11Protocol):
         # The deadline's timer holds the protocol weakly and is cancelled once the connection
         # is upgraded or lost: the loop's timer heap keeps a handle until its time, and a handle
         # holding the protocol kept each connection's objects (transport, socket, h11 state) alive
@@ -260,40 +372,70 @@ def header_timeout_http_protocol(refused: collections.Counter, timeout_s: float 
         # connection_lost. At hundreds of connections a second that put thousands of dead
         # connections into the collector's oldest generation: full collections of 150-200 ms in
         # the web process, the tablets' largest frame gaps (docs/server.md, churn).
+        _request_deadline = None
+        _addr: str | None = None  # counted in per_addr while not None
+
         def connection_made(self, transport) -> None:
             super().connection_made(transport)
-            self._first_request_deadline = self.loop.call_later(
-                timeout_s, _first_request_due, weakref.ref(self))
+            addr = self.client[0] if self.client else ""
+            if max_per_addr and per_addr[addr] >= max_per_addr:
+                refused["http_per_addr"] += 1
+                transport.write(too_many)
+                transport.close()
+                return
+            per_addr[addr] += 1
+            self._addr = addr
+            self._arm_deadline()
+
+        def _release(self) -> None:
+            if self._addr is not None:
+                per_addr[self._addr] -= 1
+                if per_addr[self._addr] <= 0:
+                    del per_addr[self._addr]
+                self._addr = None
+
+        def _arm_deadline(self) -> None:
+            self._cancel_deadline()
+            self._request_deadline = self.loop.call_later(timeout_s, _request_due,
+                                                          weakref.ref(self))
 
         def _cancel_deadline(self) -> None:
-            handle = getattr(self, "_first_request_deadline", None)
+            handle = self._request_deadline
             if handle is not None:
                 handle.cancel()
-                self._first_request_deadline = None
+                self._request_deadline = None
+
+        def on_response_complete(self) -> None:
+            super().on_response_complete()
+            if not self.transport.is_closing():
+                self._arm_deadline()  # the next request on this kept-alive connection
 
         def handle_websocket_upgrade(self, event) -> None:
             self._cancel_deadline()
+            self._release()
             super().handle_websocket_upgrade(event)
 
         def connection_lost(self, exc) -> None:
             self._cancel_deadline()
+            self._release()
             super().connection_lost(exc)
 
-        def _first_request_due(self) -> None:
+        def _request_due(self) -> None:
+            self._request_deadline = None
             t = self.transport
             if t.is_closing() or t.get_protocol() is not self:  # closed, or now a websocket
                 return
-            if self.cycle is None and self.conn.their_state is h11.IDLE \
-                    and self.conn.their_http_version is None:  # not one request completed
-                refused["http_slow"] += 1
+            state = self.conn.their_state
+            if state is h11.IDLE or state is h11.SEND_BODY:  # the request is not all in
+                refused["http_slow" if state is h11.IDLE else "http_slow_body"] += 1
                 t.close()
 
-    def _first_request_due(ref) -> None:
+    def _request_due(ref) -> None:
         proto = ref()
         if proto is not None:
-            proto._first_request_due()
+            proto._request_due()
 
-    return HeaderTimeoutH11Protocol
+    return RequestDeadlineH11Protocol
 
 
 # ---------------------------------------------------------------- 422, never 500
@@ -309,10 +451,71 @@ def json_safe(x):
     return x
 
 
+class SafeJSONResponse(JSONResponse):
+    """A JSON response whose text is ASCII: a lone surrogate echoed from a request (``\\ud800``)
+    is written as its escape. Starlette's own writes UTF-8, which has no such character: the 422
+    that echoed one failed to render, and the client got a 500."""
+
+    def render(self, content) -> bytes:
+        return json.dumps(content, ensure_ascii=True, allow_nan=False, indent=None,
+                          separators=(",", ":")).encode("ascii")
+
+
 async def validation_error(request, exc: RequestValidationError) -> JSONResponse:
     """FastAPI's 422 (the same body), made JSON-safe: ``NaN``, ``Infinity`` or ``1e999`` in a
-    request body are 422 like any other invalid value."""
-    return JSONResponse({"detail": json_safe(jsonable_encoder(exc.errors()))}, 422)
+    request body are 422 like any other invalid value; a lone surrogate is escaped."""
+    return SafeJSONResponse({"detail": json_safe(jsonable_encoder(exc.errors()))}, 422)
+
+
+async def internal_error(request, exc: Exception) -> Response:
+    """A bug's 500 (Starlette's outermost error middleware answers it, outside every middleware
+    of the app): with the security headers, like every other response. The traceback is logged
+    by the server, never sent."""
+    return JSONResponse({"detail": "internal server error"}, 500,
+                        headers={k.decode(): v.decode() for k, v in SECURITY_HEADERS})
+
+
+class ApiRateLimit:
+    """ASGI middleware: a token bucket per client address for the REST API (paths under
+    ``/api/``): ``burst`` requests at once, then ``rate_per_s`` sustained; beyond, 429 with
+    ``Retry-After`` (counted ``http_rate``) before any other work. The buckets of the
+    ``MAX_ADDRS`` addresses seen last are kept (least recently seen dropped first: a dropped
+    address starts again with a full bucket). The tablet page and its stream are not limited
+    here (the websocket has its own limits)."""
+
+    MAX_ADDRS = 4096
+
+    def __init__(self, app, rate_per_s: float, burst: int, refused: collections.Counter,
+                 clock=time.monotonic) -> None:
+        self.app = app
+        self.rate, self.burst = float(rate_per_s), int(burst)
+        self.refused = refused
+        self.clock = clock
+        self.buckets: collections.OrderedDict[str, ConnectLimiter] = collections.OrderedDict()
+
+    def bucket(self, addr: str) -> ConnectLimiter:
+        b = self.buckets.get(addr)
+        if b is None:
+            b = self.buckets[addr] = ConnectLimiter(self.rate, self.burst, clock=self.clock)
+            if len(self.buckets) > self.MAX_ADDRS:
+                self.buckets.popitem(last=False)
+        else:
+            self.buckets.move_to_end(addr)
+        return b
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or not scope.get("path", "").startswith("/api/"):
+            return await self.app(scope, receive, send)
+        client = scope.get("client")
+        b = self.bucket(client[0] if client else "")
+        if b.take():
+            return await self.app(scope, receive, send)
+        self.refused["http_rate"] += 1
+        retry = str(max(1, math.ceil(b.retry_after_s())))
+        return await JSONResponse(
+            {"detail": f"too many requests from this address (at most {self.rate:g}/s, "
+                       f"{self.burst} at once): retry after {retry} s"}, 429,
+            headers={"Retry-After": retry})(scope, receive, send)
 
 
 # ---------------------------------------------------------------- API docs from local assets
@@ -460,12 +663,16 @@ def create_app(settings: Settings | None = None, *, params: RunParams | None = N
     for mod in (health, status, session_api, ws, schema):
         app.include_router(mod.router)
     app.add_exception_handler(RequestValidationError, validation_error)
+    app.add_exception_handler(Exception, internal_error)
     add_docs(app)
     if settings.web_dir.is_dir():
         app.mount("/", StaticFiles(directory=settings.web_dir, html=True), name="web")
     app.add_middleware(ClientGuard, max_per_addr=getattr(settings, "max_clients_per_addr", 8),
                        refused=refused)
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes,
+                       max_depth=settings.max_json_depth)
     app.add_middleware(HostGuard, settings=settings, refused=refused)
+    app.add_middleware(ApiRateLimit, rate_per_s=settings.api_requests_per_s,
+                       burst=settings.api_burst, refused=refused)
     app.add_middleware(SecurityHeaders)  # outermost: on every response, refusals included
     return app

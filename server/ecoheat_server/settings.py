@@ -63,6 +63,26 @@ class Settings(BaseSettings):
                                      "websocket ping for this long (one that never reads) is "
                                      "closed: a ping every half of it, the pong due within the "
                                      "other half")
+    request_timeout_s: float = Field(10.0, gt=0, description="a request's deadline: its line, "
+                                     "headers and body complete within this of the connection's "
+                                     "accept (the first) or of the previous response (each "
+                                     "kept-alive one); else the connection is closed")
+    keep_alive_timeout_s: float = Field(5.0, gt=0, description="a kept-alive connection that "
+                                        "sends nothing for this long after a response is closed")
+    max_connections_per_addr: int = Field(64, gt=0, description="most HTTP connections open at "
+                                          "once from one client address (websockets are counted "
+                                          "by max_clients_per_addr once upgraded); beyond: 429 "
+                                          "and closed")
+    api_requests_per_s: float = Field(10.0, gt=0, description="REST API (/api/...) requests per "
+                                      "second from one client address (token bucket, sustained "
+                                      "rate); beyond: 429 with Retry-After")
+    api_burst: int = Field(40, gt=0, description="REST API requests at once from one client "
+                                                 "address above the sustained rate")
+    ws_control_per_s: float = Field(10.0, gt=0, description="websocket control frames (ping, "
+                                    "pong) and ping messages a tablet may send per second (as "
+                                    "many at once); beyond: closed (1008)")
+    max_json_depth: int = Field(32, gt=0, description="deepest nesting of a JSON request body "
+                                                      "(422 beyond)")
     loop_process: bool = Field(True, description="run the tick loop in a process of its own "
                                "(no web work can take its GIL); false: a thread of the server")
     v2i_allow: Annotated[list[str] | None, NoDecode] = Field(
@@ -115,7 +135,8 @@ class Settings(BaseSettings):
             return [h.strip() for h in text.split(",") if h.strip()]
         return v
 
-    @field_validator("send_timeout_s", "ws_connects_per_s", "ws_idle_timeout_s")
+    @field_validator("send_timeout_s", "ws_connects_per_s", "ws_idle_timeout_s", "request_timeout_s",
+                     "keep_alive_timeout_s", "api_requests_per_s", "ws_control_per_s")
     @classmethod
     def _finite(cls, v: float) -> float:
         if not math.isfinite(v):

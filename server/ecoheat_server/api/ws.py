@@ -16,6 +16,7 @@ import anyio
 from fastapi import APIRouter, WebSocket
 from fastapi.responses import JSONResponse
 
+from ecoheat_server.broadcast import ConnectLimiter
 from ecoheat_server.deps import WsBroadcasterDep, WsSettingsDep, same_origin
 
 router = APIRouter(tags=["tablet"])
@@ -25,15 +26,22 @@ CLOSE_UNSUPPORTED = 1003  # binary message
 CLOSE_TOO_BIG = 1009
 CLOSE_TRY_LATER = 1013  # server full
 CLOSE_TOO_SLOW = 4000  # the client did not take a frame within the send timeout
+TOO_MANY = "too many messages"  # the close reason of a ping flood (counted ws_control)
 
 
-async def _receive(ws: WebSocket, max_bytes: int) -> tuple[int, str] | None:
+async def _receive(ws: WebSocket, max_bytes: int,
+                   max_per_s: float | None = None) -> tuple[int, str] | None:
     """Read client messages until something is wrong; ``None`` = the client disconnected.
-    Tablets are read-only: the only accepted message is ``{"type": "ping"}`` (ignored)."""
+    Tablets are read-only: the only accepted message is ``{"type": "ping"}`` (ignored), at most
+    ``max_per_s`` a second (a token bucket, as many at once; the protocol's own ping and pong
+    frames have the same cap in ``app.idle_ws_protocol``)."""
+    bucket = ConnectLimiter(max_per_s, max(1, math.ceil(max_per_s))) if max_per_s else None
     while True:
         msg = await ws.receive()
         if msg["type"] == "websocket.disconnect":
             return None
+        if bucket is not None and not bucket.take():
+            return CLOSE_POLICY, f"{TOO_MANY} ({max_per_s:g} a second)"
         if msg.get("bytes") is not None:
             return CLOSE_UNSUPPORTED, "binary messages are not accepted (read-only stream)"
         text = msg.get("text") or ""
@@ -101,7 +109,8 @@ async def advisory(ws: WebSocket, broadcaster: WsBroadcasterDep, settings: WsSet
         tg.cancel_scope.cancel()
 
     async def receive_loop() -> None:
-        outcome["receive"] = await _receive(ws, settings.ws_max_message_bytes)
+        outcome["receive"] = await _receive(ws, settings.ws_max_message_bytes,
+                                            settings.ws_control_per_s)
         tg.cancel_scope.cancel()
 
     try:  # anyio task group: cancellation from the server (shutdown) reaches both loops
@@ -112,6 +121,9 @@ async def advisory(ws: WebSocket, broadcaster: WsBroadcasterDep, settings: WsSet
         broadcaster.remove(slot)
     if "receive" in outcome:
         close = outcome["receive"]  # None: the client disconnected
+        refused = getattr(state, "refused", None)
+        if close is not None and close[1].startswith(TOO_MANY) and refused is not None:
+            refused["ws_control"] += 1
     elif outcome.get("send") == "send timeout":
         close = CLOSE_TOO_SLOW, "too slow: frame not taken within the send timeout"
     else:

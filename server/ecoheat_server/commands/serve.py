@@ -251,25 +251,30 @@ def build(args):
 def uvicorn_config(app, settings, *, level: str | None = None):
     """uvicorn's configuration: our address, the CLI's log level and handler, websocket size cap,
     the websocket idle timeout (a keepalive ping every ``ws_idle_timeout_s / 2``; no pong within
-    as long again closes the connection, counted ``refused["ws_idle"]``), and a deadline on a
-    connection's first request (``app.HEADER_TIMEOUT_S``, counted ``refused["http_slow"]``)."""
+    as long again closes the connection, counted ``refused["ws_idle"]``) and its control-frame cap
+    (``ws_control_per_s``, ``refused["ws_control"]``), a deadline on each request
+    (``request_timeout_s``, ``refused["http_slow"]`` / ``["http_slow_body"]``), the HTTP
+    connections per address (``max_connections_per_addr``, ``refused["http_per_addr"]``) and
+    the keep-alive timeout (``keep_alive_timeout_s``)."""
     import uvicorn  # lazy: the web server loads for serve, not every command
 
     from ecoheat_server.app import (  # lazy: as above
-        header_timeout_http_protocol,
         idle_ws_protocol,
+        request_deadline_http_protocol,
     )
 
     level = level or common.current_level()
-    idle = float(getattr(settings, "ws_idle_timeout_s", 20.0))
+    idle = float(settings.ws_idle_timeout_s)
     refused = getattr(getattr(app, "state", None), "refused", None)
-    proto = idle_ws_protocol(refused) if refused is not None else None
-    http = header_timeout_http_protocol(refused) if refused is not None else None
+    proto = idle_ws_protocol(refused, settings.ws_control_per_s) if refused is not None else None
+    http = request_deadline_http_protocol(refused, settings.request_timeout_s,
+                                          settings.max_connections_per_addr) \
+        if refused is not None else None
     return uvicorn.Config(app, host=settings.host, port=settings.port, log_level=level,
                           log_config=common.uvicorn_log_config(level),
                           access_log=level == "debug" or level == "info",
                           ws_max_size=64 * 1024, lifespan="on", ws=proto or "auto",
-                          http=http or "auto",
+                          http=http or "auto", timeout_keep_alive=settings.keep_alive_timeout_s,
                           ws_ping_interval=idle / 2, ws_ping_timeout=idle / 2)
 
 
