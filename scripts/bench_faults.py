@@ -15,10 +15,18 @@ the figures).
 - V2I garbage (``test_hardening_v2i`` helpers): datagrams sent, rejections by reason;
 - the churn benchmark (``test_hardening_churn.churn_benchmark``): 200 clients connecting and
   disconnecting, 2 that never read, one healthy tablet; with caps that admit every client (the
-  loop's isolation) and at the default limits (how the per-address cap and the rate limit act).
+  loop's isolation) and at the default limits (how the per-address cap and the rate limit act);
+- slow and greedy clients (``slow``; ``test_hardening_clients.slow_client_figures``) against
+  ``ecoheat serve`` itself (a process of its own, default settings, a token): each slow
+  scenario (headers or body stalled or trickled, on a fresh or a kept-alive connection, an
+  idle kept-alive one) closed against its deadline; 1,000 slow bodies from one address (closed
+  at once by the per-address cap or at the deadline; the server's descriptors); 300
+  wrong-token POSTs (403 / 429 with Retry-After); websocket ping floods (frames, messages);
+  the hand-made bad bodies of ``test_hardening_server.BAD_BODIES`` over real sockets, with and
+  without the token: responses >= 500 (target 0).
 
-Usage: ``.venv/bin/python scripts/bench_faults.py [--only kill,can,canfuzz,v2i,churn]
-[--churn-seconds 60] [--json]``. The machine's load average is printed with each part: on a
+Usage: ``.venv/bin/python scripts/bench_faults.py [--only kill,can,canfuzz,v2i,churn,slow]
+[--churn-seconds 60] [--slow-flood 1000] [--json]``. The machine's load average is printed with each part: on a
 shared 2-core box it moves the timing figures.
 """
 
@@ -37,9 +45,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "server")]
 
-PARTS = ("kill", "can", "canfuzz", "v2i", "churn")
+PARTS = ("kill", "can", "canfuzz", "v2i", "churn", "slow")
 TARGETS = {"kill_lost_s": 1.0, "jitter_p99_ms": 20.0, "healthy_gap_ms": 250.0,
-           "healthy_skipped": 0, "can_ticks_after_timeout": 2, "canfuzz_exceptions": 0}
+           "healthy_skipped": 0, "can_ticks_after_timeout": 2, "canfuzz_exceptions": 0,
+           "slow_closed_late": 0, "responses_5xx": 0}
 
 
 def load() -> float:
@@ -305,6 +314,67 @@ def churn_figures(seconds: float) -> dict:
     return out
 
 
+def slow_figures(flood: int) -> dict:
+    import subprocess
+    import urllib.request
+
+    from ecoheat_server.settings import Settings
+    from tests.test_hardening_clients import (
+        _connect,
+        _read_response,
+        _request,
+        _status,
+        slow_client_figures,
+    )
+    from tests.test_hardening_server import BAD_BODIES
+
+    defaults = Settings()
+    token = "bench-token-0123456789abcdef"
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    env = {**os.environ, "ECOHEAT_TOKEN": token,
+           "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "server")])}
+    with tempfile.TemporaryDirectory(prefix="ecoheat-slow-") as d:
+        srv = subprocess.Popen([sys.executable, "-m", "ecoheat_server.commands.serve", "--port",
+                                str(port), "--no-start", "--scenario", "default", "--runs-dir", d,
+                                "--no-rerun"], env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+        try:
+            for _ in range(600):
+                try:
+                    urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=1)
+                    break
+                except OSError:
+                    time.sleep(0.1)
+            t0 = time.perf_counter()
+            res = slow_client_figures(port, deadline_s=defaults.request_timeout_s,
+                                      keep_alive_s=defaults.keep_alive_timeout_s, flood=flood,
+                                      server_pid=srv.pid)
+            codes: dict = {}
+            for i, (name, body) in enumerate(BAD_BODIES.items()):
+                for j, auth in enumerate(({"Authorization": f"Bearer {token}"}, {})):
+                    s = _connect(port, f"127.0.{1 + j}.{10 + i}")  # a fresh rate bucket each
+                    try:
+                        s.sendall(_request(port, "POST", "/api/session", body, auth))
+                        code = _status(_read_response(s))
+                    finally:
+                        s.close()
+                    codes[code] = codes.get(code, 0) + 1
+            res["bad_bodies"] = {"sent": 2 * len(BAD_BODIES), "status": codes,
+                                 "responses_5xx": sum(v for k, v in codes.items()
+                                                      if k is None or k >= 500)}
+            res["wall_s"] = round(time.perf_counter() - t0, 1)
+        finally:
+            srv.terminate()
+            srv.wait(20)
+    res["settings"] = {k: getattr(defaults, k) for k in (
+        "request_timeout_s", "keep_alive_timeout_s", "max_connections_per_addr",
+        "api_requests_per_s", "api_burst", "ws_control_per_s", "max_json_depth")}
+    res["load"] = load()
+    return res
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", default=",".join(PARTS),
@@ -312,6 +382,8 @@ def main(argv=None) -> int:
     ap.add_argument("--churn-seconds", type=float, default=60.0,
                     help="churn duration with every client admitted (>= 60: the server's "
                          "jitter window then holds the churn only)")
+    ap.add_argument("--slow-flood", type=int, default=1000,
+                    help="slow: connections of the one-address flood of slow bodies")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     parts = [p.strip() for p in args.only.split(",") if p.strip()]
@@ -322,7 +394,8 @@ def main(argv=None) -> int:
     for part in parts:
         res[part] = {"kill": kill_figures, "can": can_figures, "canfuzz": canfuzz_figures,
                      "v2i": v2i_figures,
-                     "churn": lambda: churn_figures(args.churn_seconds)}[part]()
+                     "churn": lambda: churn_figures(args.churn_seconds),
+                     "slow": lambda: slow_figures(args.slow_flood)}[part]()
         if not args.json:
             print(f"{part} (load {res[part].get('load', load())}):", flush=True)
             print("  " + json.dumps(res[part]), flush=True)
@@ -359,6 +432,33 @@ def main(argv=None) -> int:
                   f"healthy tablet {r['healthy_frames']} frames, largest gap "
                   f"{r['healthy_max_gap_ms']} ms, skipped {r['healthy_skipped']}; clients "
                   f"{r['clients']}; refused {r['refused']}")
+    if "slow" in res:
+        r = res["slow"]
+        late = [n for n, f in r["slow"].items() if not f["within"]]
+        print("  slow clients (" + ", ".join(f"{k} {v}" for k, v in r["settings"].items()) + "):")
+        for name, f in r["slow"].items():
+            print(f"    {name}: closed after {f['closed_after_s']} s (deadline {f['deadline_s']} "
+                  f"s), response {f['response']}")
+        print(f"    closed late or never: {len(late)} {late} (target 0)")
+        f = r["flood"]
+        print(f"    {f['connections']} slow bodies from one address: {f['closed_at_once']} closed "
+              f"at once ({f['of_which_429_seen']}"
+              f" with their 429), {f['closed_at_deadline']} at the deadline, {f['closed_late']} "
+              f"late, {f['still_open']} open; the last after {f['last_closed_after_s']} s; server "
+              f"descriptors {f['server_fds_before']} before, at most {f['server_fds_max']} (for "
+              f"an instant), {f['server_fds_after_1s']} held 1 s in")
+        q = r["rate"]
+        print(f"    {q['requests']} wrong-token POSTs in {q['wall_s']} s: {q['status']}; 429 with "
+              f"Retry-After {q['429_with_retry_after']}, security headers "
+              f"{q['with_security_headers']}")
+        for k in ("ping_frames", "ping_messages"):
+            p = r[k]
+            print(f"    websocket ping {p['kind']} flood: closed {p['close_code']} "
+                  f"({p['close_reason']}) after {p['sent']} sent, {p['closed_after_s']} s")
+        b = r["bad_bodies"]
+        print(f"    hand-made bad bodies: {b['sent']} sent, status {b['status']}, responses >= "
+              f"500: {b['responses_5xx']} (target 0)")
+        print(f"    refused counters: {r['refused']}")
     return 0
 
 

@@ -3,11 +3,15 @@ at / (static files from web/), the API docs at /docs (local assets). The lifespa
 broadcaster binding and the tick thread.
 
 Around every request (outermost first): ``SecurityHeaders`` (CSP, nosniff, no framing, no
-referrer on every HTTP response), ``HostGuard`` (a Host header outside the allow-list gets 400,
-HTTP and websocket alike: the DNS-rebinding guard; a state-changing request from another
-Origin gets 403), ``BodyLimit`` (413), ``ClientGuard`` (websocket connections per client
-address, 429). Refusals are counted in ``app.state.refused``; so are the websockets that
-uvicorn's keepalive closes for idleness (``idle_ws_protocol``, ``ws_idle``)."""
+referrer on every HTTP response; a bug's 500, answered outside every middleware, has them from
+``internal_error``), ``ApiRateLimit`` (a token bucket per client address for ``/api/``, 429),
+``HostGuard`` (a Host header outside the allow-list gets 400, HTTP and websocket alike: the
+DNS-rebinding guard; a state-changing request from another Origin gets 403), ``BodyLimit``
+(413; a body that is not UTF-8, holds a lone surrogate or nests too deep: 422), ``ClientGuard``
+(websocket connections per client address, 429). Under them, in ``serve``, uvicorn's protocols
+extended: a deadline on each request and the HTTP connections per address
+(``request_deadline_http_protocol``), the websockets' idle timeout and control-frame cap
+(``idle_ws_protocol``). Refusals are counted in ``app.state.refused``."""
 
 from __future__ import annotations
 

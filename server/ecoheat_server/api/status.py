@@ -74,9 +74,11 @@ class Status(BaseModel):
     v2i: V2IStats | None = Field(None, description="live mode's V2I feed; null without a feed")
     refused: dict[str, int] = Field({}, description="connections and requests refused, by "
                                     "reason: ws_rate (accept-rate limit), ws_full (global cap), ws_per_addr "
-                                    "(per-address cap), ws_idle (closed for idleness), http_slow (no complete "
-                                    "first request in time), ws_origin, ws_host, "
-                                    "http_host, http_origin (docs/server.md)")
+                                    "(per-address cap), ws_idle (closed for idleness), ws_control (a ping "
+                                    "flood), http_slow (no complete request line and headers in time), "
+                                    "http_slow_body (a body not complete in time), http_per_addr (HTTP "
+                                    "connections per address), http_rate (the REST API's rate limit), "
+                                    "ws_origin, ws_host, http_host, http_origin (docs/server.md)")
     recovered: list[dict[str, Any]] = Field([], description="what the start-up recovery "
                                             "repaired in the newest runs (a crash's cut logs)")
 
