@@ -55,7 +55,8 @@ print(json.dumps(counts))
 """
 
 
-ADMIT_ALL = {"max_clients": 1000, "max_clients_per_addr": 1000, "ws_connects_per_s": 100000.0,
+ADMIT_ALL = {"max_clients": 1000, "max_clients_per_addr": 1000, "max_connections_per_addr": 1000,
+             "ws_connects_per_s": 100000.0,
              "ws_connect_burst": 100000}  # caps high enough to admit every client
 
 
