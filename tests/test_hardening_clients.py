@@ -371,6 +371,26 @@ def test_one_address_holds_at_most_its_connections(server):
     ok.close()
 
 
+def test_the_connection_beyond_the_cap_gets_a_429_with_the_headers(server):
+    app, port = server
+    held = [_connect(port, "127.0.0.8") for _ in range(16)]
+    try:
+        time.sleep(0.2)  # all 16 accepted
+        extra = _connect(port, "127.0.0.8")  # sends nothing: it reads the 429 in full
+        t0, got = time.monotonic(), b""
+        while chunk := extra.recv(65536):
+            got += chunk
+        extra.close()
+        assert time.monotonic() - t0 < 1.0
+        head = got.split(b"\r\n\r\n", 1)[0].lower()
+        assert _status(got) == 429 and b"\r\nretry-after: 5" in head, got
+        assert b"\r\nx-content-type-options: nosniff" in head and b"frame-ancestors" in head
+        assert b"too many connections" in got
+    finally:
+        for s in held:
+            s.close()
+
+
 def test_the_rest_api_has_a_token_bucket_per_address(server):
     app, port = server
     r = wrong_token_posts(port, n=30, src="127.0.0.7")
