@@ -417,10 +417,10 @@ def test_a_websocket_ping_flood_is_closed(server, app_level):
 def test_a_tablet_within_the_cap_keeps_its_stream(server):
     app, port = server
     with ws_connect(f"ws://127.0.0.1:{port}/ws/advisory", open_timeout=10) as ws:
-        for _ in range(4):
+        for _ in range(8):  # 4 a second of each, for 2 s: under the cap of 5
             ws.ping()
             ws.send('{"type": "ping"}')
-            time.sleep(1.0)
+            time.sleep(0.25)
         ws.send('{"type": "ping"}')
         with pytest.raises(TimeoutError):  # no run, so no frames; but not closed
             ws.recv(timeout=0.5)
