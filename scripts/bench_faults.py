@@ -12,13 +12,16 @@ the figures).
 - CAN fuzz (``canfuzz``): 100,000 random and mutated frames through the stack's link and
   decoder: exceptions (target 0), the frames counted by reason, each frame's outcome checked
   against the one it must get, and that the counts add up to the frames sent;
-- V2I garbage (``test_hardening_v2i`` helpers): datagrams sent, rejections by reason;
+- V2I (``test_hardening_v2i`` helpers): garbage, datagrams sent and rejections by reason; with
+  a key, the replayed, stale, held-back (400 s) and sequence-going-back datagrams refused (%),
+  the signed datagrams accepted at 10/s under a junk flood of 5,000/s (%), and the kernel's
+  drops counted against the datagrams sent into a small receive buffer;
 - the churn benchmark (``test_hardening_churn.churn_benchmark``): 200 clients connecting and
   disconnecting, 2 that never read, one healthy tablet; with caps that admit every client (the
   loop's isolation) and at the default limits (how the per-address cap and the rate limit act).
 
 Usage: ``.venv/bin/python scripts/bench_faults.py [--only kill,can,canfuzz,v2i,churn]
-[--churn-seconds 60] [--json]``. The machine's load average is printed with each part: on a
+[--churn-seconds 60] [--v2i-flood-seconds 5] [--json]``. The machine's load average is printed with each part: on a
 shared 2-core box it moves the timing figures.
 """
 
@@ -39,7 +42,8 @@ sys.path[:0] = [str(ROOT), str(ROOT / "server")]
 
 PARTS = ("kill", "can", "canfuzz", "v2i", "churn")
 TARGETS = {"kill_lost_s": 1.0, "jitter_p99_ms": 20.0, "healthy_gap_ms": 250.0,
-           "healthy_skipped": 0, "can_ticks_after_timeout": 2, "canfuzz_exceptions": 0}
+           "healthy_skipped": 0, "can_ticks_after_timeout": 2, "canfuzz_exceptions": 0,
+           "v2i_replayed_stale_refused_pct": 100.0, "v2i_signed_under_flood_pct": 99.0}
 
 
 def load() -> float:
@@ -76,9 +80,10 @@ def can_figures() -> dict:
     return {"faults": out, "frame_timeout_ticks": timeout_ticks, "load": load()}
 
 
-def v2i_figures() -> dict:
-    from ecoheat_server.v2i_feed import MAX_DATAGRAMS_PER_POLL, UdpV2IFeed, sign
-    from tests.test_hardening_v2i import _bsm, _frame, _send_all, _spat
+def v2i_figures(flood_seconds: float = 5.0) -> dict:
+    from ecoheat_server.v2i_feed import MAX_DATAGRAMS_PER_POLL, UdpV2IFeed, V2ISender
+    from tests.test_hardening_v2i import (_bsm, _frame, _send_all, _spat, flood_run,
+                                          kernel_drop_run, replay_stale_run)
 
     rng = random.Random(13)
     garbage = [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200))) for _ in range(40)]
@@ -91,8 +96,7 @@ def v2i_figures() -> dict:
     sent = {"random_bytes": len(garbage), "bad_values": len(bad_values), "schema": len(schema),
             "flood_in_one_tick": len(flood)}
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    feed = UdpV2IFeed("127.0.0.1:0")
-    feed.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+    feed = UdpV2IFeed("127.0.0.1:0", max_poll_s=1.0)  # each batch in one poll
     t0 = time.perf_counter()
     polls = []
     try:
@@ -105,19 +109,33 @@ def v2i_figures() -> dict:
     finally:
         feed.close()
     keyed = UdpV2IFeed("127.0.0.1:0", key="bench-shared-key")
+    rsu = V2ISender(keyed.addr, "bench-shared-key")
+    wrong = V2ISender(keyed.addr, "wrong")
     try:
-        good = sign(_frame([_spat()]), b"bench-shared-key")
-        _send_all(tx, keyed.addr, [_frame([_spat()]), sign(_frame([_spat()]), b"wrong"), good])
+        _send_all(tx, keyed.addr, [_frame([_spat()]), wrong.encode(_frame([_spat()]))])
+        rsu.send(_frame([_spat()]))
         got = keyed.poll(1.0)
         auth = {"sent": {"unsigned": 1, "wrong_key": 1, "signed": 1},
                 "rejected_auth": keyed.stats()["rejected"]["auth"], "accepted": got is not None}
     finally:
+        wrong.close()
+        rsu.close()
         keyed.close()
         tx.close()
-    return {"sent": sent, "received": plain["received"], "dropped": plain["dropped"],
-            "rejected": {k: v for k, v in plain["rejected"].items() if v},
-            "poll_ms": polls, "hmac": auth, "wall_s": round(time.perf_counter() - t0, 2),
-            "load": load()}
+    fresh = replay_stale_run(50)
+    kinds = ("replayed", "stale", "held_400_s", "sequence_back")
+    refused = sum(sum(fresh[k]["refused"].values()) for k in kinds)
+    out = {"sent": sent, "received": plain["received"], "dropped": plain["dropped"],
+           "rejected": {k: v for k, v in plain["rejected"].items() if v},
+           "poll_ms": polls, "hmac": auth, "freshness": fresh,
+           "replayed_stale_refused_pct": round(100.0 * refused
+                                               / sum(fresh[k]["sent"] for k in kinds), 2),
+           "load_before_flood": load()}
+    out["flood"] = flood_run(seconds=flood_seconds)
+    out["kernel"] = kernel_drop_run(20_000, rcvbuf=64 * 1024)
+    out["wall_s"] = round(time.perf_counter() - t0, 2)
+    out["load"] = load()
+    return out
 
 
 FUZZ_KINDS = {  # kind -> (weight, the outcome it must get; None: one of ok/counter/range)
@@ -312,16 +330,20 @@ def main(argv=None) -> int:
     ap.add_argument("--churn-seconds", type=float, default=60.0,
                     help="churn duration with every client admitted (>= 60: the server's "
                          "jitter window then holds the churn only)")
+    ap.add_argument("--v2i-flood-seconds", type=float, default=5.0,
+                    help="how long the V2I junk flood lasts (1..120 s)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     parts = [p.strip() for p in args.only.split(",") if p.strip()]
     bad = set(parts) - set(PARTS)
     if bad or not 5 <= args.churn_seconds <= 600:
         ap.error(f"unknown parts {sorted(bad)}" if bad else "--churn-seconds 5..600")
+    if not 1 <= args.v2i_flood_seconds <= 120:
+        ap.error("--v2i-flood-seconds 1..120")
     res: dict = {"targets": TARGETS}
     for part in parts:
         res[part] = {"kill": kill_figures, "can": can_figures, "canfuzz": canfuzz_figures,
-                     "v2i": v2i_figures,
+                     "v2i": lambda: v2i_figures(args.v2i_flood_seconds),
                      "churn": lambda: churn_figures(args.churn_seconds)}[part]()
         if not args.json:
             print(f"{part} (load {res[part].get('load', load())}):", flush=True)
@@ -351,6 +373,20 @@ def main(argv=None) -> int:
         v = res["v2i"]
         print(f"  V2I: sent {v['sent']}, received {v['received']}, dropped {v['dropped']}, "
               f"rejected {v['rejected']}, poll ms {v['poll_ms']}; HMAC: {v['hmac']}")
+        fr, fl, kd = v["freshness"], v["flood"], v["kernel"]
+        print("  V2I replayed / stale refused: " + ", ".join(
+            f"{k} {fr[k]['refused_pct']} % of {fr[k]['sent']}" for k in
+            ("replayed", "stale", "held_400_s", "sequence_back"))
+            + f"; together {v['replayed_stale_refused_pct']} % (target 100 %); the sender's "
+              f"next datagram accepted: {fr['next_accepted']}")
+        print(f"  V2I signed under a junk flood ({fl['junk_sent']} junk in {fl['seconds']} s, "
+              f"{fl['junk_per_s']:g}/s): {fl['signed_accepted']} of {fl['signed_sent']} "
+              f"accepted, {fl['signed_accepted_pct']} % (target >= 99 %); junk refused "
+              f"{fl['rejected']}; kernel drops {fl['kernel_drops']} (receive buffer "
+              f"{fl['rcvbuf_bytes']} B); poll p50/max {fl['poll_ms_p50']}/{fl['poll_ms_max']} ms")
+        print(f"  V2I kernel drops: {kd['sent']} datagrams into a {kd['rcvbuf_bytes']} B buffer: "
+              f"{kd['read']} read, {kd['kernel_drops']} counted as dropped by the kernel, "
+              f"{kd['counted']} of {kd['sent']} accounted for")
     if "churn" in res:
         for name, r in res["churn"].items():
             print(f"  churn {name} ({r['duration_s']} s, load {r['load_before']}->"

@@ -6,15 +6,14 @@ is about."""
 from __future__ import annotations
 
 import contextlib
-import json
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
-from ecoheat_core.loop.ticklog import to_jsonable
 from ecoheat_core.types import Bsm, DetectorEvent, SignalPlan, Spat, V2IFrame, VehicleState
 from ecoheat_server.app import create_app
 from ecoheat_server.settings import Settings
+from ecoheat_server.v2i_feed import frame_json
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -61,8 +60,9 @@ def v2i_frame(t_s: float, spats: tuple[Spat, ...] | list[Spat] = (), *,
 
 
 def v2i_datagram(frame: V2IFrame) -> bytes:
-    """``frame`` as the live V2I feed receives it (the tick log's JSON form)."""
-    return json.dumps(to_jsonable(frame)).encode()
+    """``frame`` as an unsigned live V2I feed receives it (the tick log's JSON form; a signed
+    one: ``ecoheat_server.v2i_feed.V2ISender``)."""
+    return frame_json(frame)
 
 
 # ---------------------------------------------------------------- the server

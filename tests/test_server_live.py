@@ -301,10 +301,13 @@ def test_can_faults_give_a_flagged_fallback_and_the_car_its_own_hvac(fault):
 
 # ---------------------------------------------------------------- serve --v2i-allow / key file
 @pytest.mark.slow
-def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path):
-    """``serve --v2i-allow CIDR`` (repeatable) and ``--v2i-key-file`` reach the live feed in the
-    loop's process; the key is in no status."""
+def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path, monkeypatch):
+    """``serve --v2i-allow CIDR`` (repeatable), ``--v2i-key-file`` and the freshness window
+    (``ECOHEAT_V2I_WINDOW_S``) reach the live feed in the loop's process; the key is in no
+    status."""
     from ecoheat_server.commands import common, serve
+
+    monkeypatch.setenv("ECOHEAT_V2I_WINDOW_S", "0.5")
 
     key = tmp_path / "v2i.key"
     key.write_text("a-shared-key-for-the-feed\n")
@@ -321,12 +324,14 @@ def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path):
         feed = sess.runtime.source.v2i_feed
         st = feed.stats()
         assert st["allow"] == ["10.1.0.0/16", "192.0.2.7/32"] and st["authenticated"] is True
+        assert st["window_s"] == 0.5
         assert "a-shared-key" not in repr(sess.status()) and "a-shared-key" not in repr(st)
     finally:
         sess.close()
 
 
-def test_serve_refuses_a_bad_v2i_cidr_and_a_missing_key_file(tmp_path):
+def test_serve_refuses_a_bad_v2i_cidr_a_missing_key_file_and_a_bad_window(tmp_path,
+                                                                          monkeypatch):
     from ecoheat_server.commands import common, serve
     from ecoheat_server.errors import CliError
 
@@ -337,3 +342,8 @@ def test_serve_refuses_a_bad_v2i_cidr_and_a_missing_key_file(tmp_path):
     args.v2i_allow, args.v2i_key_file = None, str(tmp_path / "nope.key")
     with pytest.raises(CliError, match="v2i-key-file"):
         serve.build(args)
+    args.v2i_key_file = None
+    for bad in ("0", "nan", "-1", "1e9"):
+        monkeypatch.setenv("ECOHEAT_V2I_WINDOW_S", bad)
+        with pytest.raises(CliError, match="v2i_window_s"):
+            serve.build(args)

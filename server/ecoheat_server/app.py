@@ -425,6 +425,7 @@ def create_app(settings: Settings | None = None, *, params: RunParams | None = N
                    rerun_connect=rerun_connect, rerun_save=rerun_save,
                    v2i_allow=getattr(settings, "v2i_allow", None),
                    v2i_key=key.get_secret_value() if key is not None else None,
+                   v2i_window_s=getattr(settings, "v2i_window_s", None),
                    isolate=getattr(settings, "loop_process", False) if isolate is None
                    else isolate)
 

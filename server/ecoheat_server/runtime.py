@@ -95,11 +95,11 @@ class FreeClock:
 # ---------------------------------------------------------------- building a run
 def make_source(params: RunParams, *, live: LiveSettings | None = None,
                 scenario: Scenario | None = None, replay_log: TickLog | None = None,
-                v2i_allow=None, v2i_key: str | None = None):
+                v2i_allow=None, v2i_key: str | None = None, v2i_window_s: float | None = None):
     """The input source of ``params.mode``: the loop's simulated car (through the CAN codec on a
     virtual bus with ``can_sim``), a recorded log, or the car over CAN (``live``'s bus and V2I
-    feed, with the feed's sender allow-list ``v2i_allow`` and HMAC key ``v2i_key``; ``None``:
-    the feed's defaults)."""
+    feed, with the feed's sender allow-list ``v2i_allow``, HMAC key ``v2i_key`` and freshness
+    window ``v2i_window_s``; ``None``: the feed's defaults)."""
     if params.mode == "sim":
         source = make_sim_source(params, scenario or load_scenario(params))
         return CanSimSource(source) if params.can_sim else source
@@ -108,7 +108,8 @@ def make_source(params: RunParams, *, live: LiveSettings | None = None,
             raise SourceUnavailable("replay mode needs a tick log (--replay LOG)")
         return ReplaySource(replay_log)
     if params.mode == "live":
-        return LiveSource(params, live, v2i_allow=v2i_allow, v2i_key=v2i_key)
+        return LiveSource(params, live, v2i_allow=v2i_allow, v2i_key=v2i_key,
+                          v2i_window_s=v2i_window_s)
     raise SourceUnavailable(f"unknown mode {params.mode!r} (known: sim, replay, live)")
 
 

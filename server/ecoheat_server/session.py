@@ -55,11 +55,12 @@ class Session:
                  live: LiveSettings | None = None, replay_log: TickLog | None = None, log_path: Path | None = None,
                  rerun: bool = False, rerun_connect: str | None = None,
                  rerun_save: Path | None = None, v2i_allow=None, v2i_key: str | None = None,
-                 isolate: bool = False) -> None:
+                 v2i_window_s: float | None = None, isolate: bool = False) -> None:
         """``rerun``: write an .rrd next to each run's tick log (the first run's at
         ``rerun_save`` when given); ``rerun_connect``: stream to a Viewer at ``host:port``.
         ``v2i_allow`` / ``v2i_key``: the live V2I feed's sender allow-list (CIDRs) and HMAC key
-        (``None``: the feed's own defaults, ``ECOHEAT_V2I_ALLOW`` / ``ECOHEAT_V2I_KEY``).
+        (``None``: the feed's own defaults, ``ECOHEAT_V2I_ALLOW`` / ``ECOHEAT_V2I_KEY``) and its
+        freshness window ``v2i_window_s`` (``None``: 2 s).
         ``live``: the pacing and live mode's bus and feed (default ``LiveSettings()``).
         ``isolate``: run the loop in a process of its own (module doc)."""
         self.params = params
@@ -73,6 +74,7 @@ class Session:
         self._first_rrd_path = rerun_save
         self.v2i_allow = tuple(v2i_allow) if v2i_allow is not None else None
         self.v2i_key = v2i_key
+        self.v2i_window_s = v2i_window_s
         self.isolate = isolate
         self.runtime: Runtime | RemoteRun | None = None
         self._worker: LoopWorker | None = None
@@ -82,7 +84,8 @@ class Session:
         return dict(params=self.params, live=self.live, runs_dir=self.runs_dir, replay_log=self.replay_log,
                     log_path=self._first_log_path, rerun=self.rerun,
                     rerun_connect=self.rerun_connect, rerun_save=self._first_rrd_path,
-                    v2i_allow=self.v2i_allow, v2i_key=self.v2i_key)
+                    v2i_allow=self.v2i_allow, v2i_key=self.v2i_key,
+                    v2i_window_s=self.v2i_window_s)
 
     def _live_worker(self) -> "LoopWorker":
         w = self._worker
@@ -113,7 +116,8 @@ class Session:
             run_params = params
         source = make_source(run_params, live=live, replay_log=self.replay_log,
                              scenario=scenario if params.mode == "sim" else None,
-                             v2i_allow=self.v2i_allow, v2i_key=self.v2i_key)
+                             v2i_allow=self.v2i_allow, v2i_key=self.v2i_key,
+                             v2i_window_s=self.v2i_window_s)
         log_path = Path(self._first_log_path or default_log_path(self.runs_dir, params.mode))
         try:  # over CAN (sim through the codec, live): the drive's bus log beside its tick log
             log_path.parent.mkdir(parents=True, exist_ok=True)

@@ -72,6 +72,9 @@ class Settings(BaseSettings):
         None, description="live V2I feed: shared HMAC-SHA256 key of the datagrams (environment, "
                           "`.env` or `serve --v2i-key-file`, never the command line); unset: "
                           "no authentication")
+    v2i_window_s: float = Field(2.0, gt=0, le=3600, description="live V2I feed with a key: a "
+                                "datagram sent more than this before its sender's newest is "
+                                "refused as stale, s")
 
     @field_validator("token", mode="before")
     @classmethod
@@ -115,7 +118,7 @@ class Settings(BaseSettings):
             return [h.strip() for h in text.split(",") if h.strip()]
         return v
 
-    @field_validator("send_timeout_s", "ws_connects_per_s", "ws_idle_timeout_s")
+    @field_validator("send_timeout_s", "ws_connects_per_s", "ws_idle_timeout_s", "v2i_window_s")
     @classmethod
     def _finite(cls, v: float) -> float:
         if not math.isfinite(v):

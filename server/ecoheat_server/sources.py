@@ -19,12 +19,13 @@ class LiveSource(Source):
     then falls back); an invalid HVAC command releases the override, so the car's own HVAC
     setting is in force. V2I comes from a UDP feed (``v2i_feed``, ``ecoheat_server.v2i_feed``)
     when one is configured; a tick without news carries ``v2i=None`` (the planner keeps the last
-    SPaT and judges its age). ``v2i_allow`` (CIDRs) and ``v2i_key`` (the HMAC key) go to the
-    feed; ``None``: its defaults (``ECOHEAT_V2I_ALLOW`` / ``ECOHEAT_V2I_KEY``, else loopback, no
+    SPaT and judges its age). ``v2i_allow`` (CIDRs), ``v2i_key`` (the HMAC key) and
+    ``v2i_window_s`` (its freshness window) go to the feed; ``None``: its defaults (``ECOHEAT_V2I_ALLOW`` / ``ECOHEAT_V2I_KEY``, else loopback, no
     authentication)."""
 
     def __init__(self, params: RunParams, live: LiveSettings | None = None, *, link=None,
-                 v2i_feed=None, v2i_allow=None, v2i_key: str | bytes | None = None) -> None:
+                 v2i_feed=None, v2i_allow=None, v2i_key: str | bytes | None = None,
+                 v2i_window_s: float | None = None) -> None:
         live = live if live is not None else LiveSettings()
         if link is None:
             try:
@@ -36,7 +37,8 @@ class LiveSource(Source):
         self.send_failures = 0
         if v2i_feed is None and live.v2i_feed:
             try:
-                v2i_feed = UdpV2IFeed(live.v2i_feed, allow=v2i_allow, key=v2i_key)
+                v2i_feed = UdpV2IFeed(live.v2i_feed, allow=v2i_allow, key=v2i_key,
+                                      window_s=v2i_window_s)
             except V2IFeedError as exc:
                 link.close()
                 raise SourceUnavailable(str(exc)) from None

@@ -57,6 +57,11 @@ class V2IStats(BaseModel):
     last_error: str | None = Field(None, description="the last rejection's message")
     allow: list[str] = Field(description="the senders' allow-list (CIDR)")
     authenticated: bool = Field(description="datagrams must carry a valid HMAC")
+    window_s: float = Field(description="freshness window of signed datagrams, s")
+    senders: int = Field(description="signed senders tracked (newest sequence and time each)")
+    rcvbuf_bytes: int = Field(description="the socket's receive buffer as the kernel gives it")
+    counts_kernel_drops: bool = Field(description="the kernel's drops are counted (reason "
+                                      "kernel; Linux)")
 
 
 class Status(BaseModel):
