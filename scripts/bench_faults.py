@@ -383,7 +383,8 @@ def main(argv=None) -> int:
               f"{fl['junk_per_s']:g}/s): {fl['signed_accepted']} of {fl['signed_sent']} "
               f"accepted, {fl['signed_accepted_pct']} % (target >= 99 %); junk refused "
               f"{fl['rejected']}; kernel drops {fl['kernel_drops']} (receive buffer "
-              f"{fl['rcvbuf_bytes']} B); poll p50/max {fl['poll_ms_p50']}/{fl['poll_ms_max']} ms")
+              f"{fl['rcvbuf_bytes']} B); poll p50/max {fl['poll_ms_p50']}/{fl['poll_ms_max']} ms, "
+              f"{fl['polls_cut']} of {fl['polls']} polls cut by the time bound")
         print(f"  V2I kernel drops: {kd['sent']} datagrams into a {kd['rcvbuf_bytes']} B buffer: "
               f"{kd['read']} read, {kd['kernel_drops']} counted as dropped by the kernel, "
               f"{kd['counted']} of {kd['sent']} accounted for")

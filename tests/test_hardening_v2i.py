@@ -313,7 +313,7 @@ def test_junk_does_not_use_the_budget_up(signed):
         polls.append(time.perf_counter() - t0)
     r = f.stats()["rejected"]
     assert f.received == 6 and r["auth"] + r["replay"] == 2000 and r["over_budget"] == 0, r
-    assert max(polls) < 0.25, polls  # ~8 us a datagram, 10 ms a poll at most; loose: CI
+    assert max(polls) < 0.25, polls  # ~8-20 us a datagram, 20 ms a poll at most; loose: CI
 
 
 def test_the_socket_is_read_dry_up_to_a_time_bound():
@@ -329,7 +329,8 @@ def test_the_socket_is_read_dry_up_to_a_time_bound():
             f.poll(1.0)
             assert time.perf_counter() - t0 < 0.1  # 2 ms, and one datagram past it; loose: CI
             polls += 1
-        assert f.stats()["rejected"]["auth"] == 3000 and polls > 1  # more than one poll's bound
+        st = f.stats()  # more than one poll's bound
+        assert st["rejected"]["auth"] == 3000 and polls > 1 and st["polls_cut"] == polls - 1
     finally:
         tx.close()
         f.close()
@@ -498,6 +499,7 @@ def flood_run(seconds: float = 3.0, junk_per_s: float = 5000.0, signed_per_s: fl
             "signed_accepted_pct": round(100.0 * (f.received - base) / max(sent[0], 1), 2),
             "rejected": {r: n for r, n in st["rejected"].items() if n},
             "kernel_drops": st["rejected"]["kernel"], "rcvbuf_bytes": st["rcvbuf_bytes"],
+            "polls": len(polls), "polls_cut": st["polls_cut"],
             "poll_ms_p50": round(1e3 * polls[len(polls) // 2], 2),
             "poll_ms_max": round(1e3 * polls[-1], 2)}
 

@@ -70,7 +70,7 @@ from ecoheat_core.types import Bsm, DetectorEvent, SignalPlan, Spat, V2IFrame
 MAX_DATAGRAM_BYTES = 64 * 1024
 MAX_DATAGRAMS_PER_POLL = 64  # a roadside unit sends a few per 100 ms tick
 MAX_BYTES_PER_POLL = 256 * 1024  # JSON parsed per tick (~1-2 ms)
-MAX_POLL_S = 0.010  # reading the socket dry: at most this per tick (~4 us a junk datagram)
+MAX_POLL_S = 0.020  # reading the socket dry: at most this per tick (8-20 us a junk datagram)
 RCVBUF_BYTES = 4 * 1024 * 1024  # asked for; Linux doubles it, capped at net.core.rmem_max
 MAX_BSMS_PER_POLL = 256
 MAX_DETECTORS_PER_POLL = 256
@@ -375,6 +375,7 @@ class UdpV2IFeed:
             self.counts_kernel_drops = False
         self.addr = self.sock.getsockname()
         self.received = 0
+        self.polls_cut = 0  # polls that reached the time bound before the socket was dry
         self.dropped = 0  # datagrams dropped, all reasons (items cut are in rejected only)
         self.rejected: dict[str, int] = dict.fromkeys(REASONS, 0)
         self.last_error = ""
@@ -517,7 +518,10 @@ class UdpV2IFeed:
         budget = {"bsms": self.max_bsms, "detectors": self.max_detectors}
         now = self.clock()
         deadline = time.perf_counter() + self.max_poll_s
-        while time.perf_counter() < deadline:
+        while True:
+            if time.perf_counter() >= deadline:
+                self.polls_cut += 1
+                break
             try:
                 data, anc, _, src = self.sock.recvmsg(MAX_DATAGRAM_BYTES + 1, _ANC_BYTES)
             except BlockingIOError:
@@ -556,7 +560,7 @@ class UdpV2IFeed:
                 "rejected": dict(self.rejected), "last_error": self.last_error,
                 "allow": [str(n) for n in self.allow], "authenticated": self.key is not None,
                 "window_s": self.window_s, "senders": len(self._senders),
-                "rcvbuf_bytes": self.rcvbuf_bytes,
+                "rcvbuf_bytes": self.rcvbuf_bytes, "polls_cut": self.polls_cut,
                 "counts_kernel_drops": self.counts_kernel_drops}
 
     def close(self) -> None:

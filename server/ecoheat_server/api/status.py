@@ -60,6 +60,8 @@ class V2IStats(BaseModel):
     window_s: float = Field(description="freshness window of signed datagrams, s")
     senders: int = Field(description="signed senders tracked (newest sequence and time each)")
     rcvbuf_bytes: int = Field(description="the socket's receive buffer as the kernel gives it")
+    polls_cut: int = Field(description="polls that reached their time bound before the socket "
+                           "was read dry (the rest waited for the next tick)")
     counts_kernel_drops: bool = Field(description="the kernel's drops are counted (reason "
                                       "kernel; Linux)")
 
