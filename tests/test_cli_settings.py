@@ -18,7 +18,7 @@ from ecoheat_server.settings import MIN_TOKEN_CHARS, Settings, SettingsError
 FIELDS = ("host", "port", "token", "max_body_bytes", "send_timeout_s", "ws_max_message_bytes",
           "max_clients", "runs_dir", "web_dir", "allowed_hosts", "ws_connects_per_s",
           "ws_connect_burst", "max_clients_per_addr", "ws_idle_timeout_s", "loop_process",
-          "v2i_allow", "v2i_key")
+          "v2i_allow", "v2i_key", "v2i_window_s")
 
 
 @pytest.fixture(autouse=True)
@@ -39,7 +39,7 @@ def test_defaults_and_field_descriptions():
         (16 * 1024, 1.0, 1024, 200)
     assert s.runs_dir == Path("runs") and (s.web_dir / "index.html").is_file()
     assert s.allowed_hosts == ["127.0.0.1", "localhost", "::1"]
-    assert (s.ws_connects_per_s, s.ws_connect_burst) == (20.0, 40)
+    assert (s.ws_connects_per_s, s.ws_connect_burst, s.v2i_window_s) == (20.0, 40, 2.0)
     assert tuple(Settings.model_fields) == FIELDS
     for name, f in Settings.model_fields.items():
         assert f.description, f"Settings.{name} has no description"
