@@ -5,8 +5,8 @@ reason, and the tick never raises. Real sockets on loopback throughout."""
 
 from __future__ import annotations
 
+import hmac
 import json
-import os
 import random
 import socket
 import subprocess
@@ -210,7 +210,7 @@ def test_hmac_authentication(signed):
                            good + b"\n" + sign(b"", KEY, sender="x", seq=1, sent_s=1.0)[-64:]])
     other.close()
     assert f.poll(1.0) is None and f.stats()["rejected"]["auth"] == 5
-    old = good + b"\n" + __import__("hmac").new(KEY, good, "sha256").hexdigest().encode()
+    old = good + b"\n" + hmac.digest(KEY, good, "sha256").hex().encode()
     _send_all(tx, f.addr, [old])  # the format before sequence and time: authentic, refused
     assert f.poll(1.5) is None and f.stats()["rejected"]["schema"] == 1
     rsu.send(good)

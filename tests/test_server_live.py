@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 import uuid
 
 import can
@@ -17,6 +18,7 @@ from ecoheat_core.vehicle.plant import Prius
 from ecoheat_server.can import CanVehicleLink
 from ecoheat_server.runtime import make_stack
 from ecoheat_server.sources import LiveSettings, LiveSource, RunParams, SourceUnavailable
+from ecoheat_server.v2i_feed import V2ISender
 from tests.factories import spat, v2i_datagram, v2i_frame
 
 
@@ -182,24 +184,28 @@ def test_live_v2i_feed_over_udp_is_merged_restamped_and_survives_garbage():
 
 
 def test_live_source_hands_the_feed_to_the_stack():
-    import socket
-    import time
-
+    """A signed feed through the live source: the roadside unit's datagram reaches the stack,
+    restamped to the car's clock; the same datagram again is refused (a replay)."""
     channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
     params = RunParams(mode="live")
     live = LiveSettings(can_interface="virtual", can_channel=channel, v2i_feed="127.0.0.1:0")
-    src = LiveSource(params, live)
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    src = LiveSource(params, live, v2i_key="a-key-for-the-live-test", v2i_window_s=1.0)
+    rsu = V2ISender(src.v2i_feed.addr, "a-key-for-the-live-test", sender="rsu-7")
     try:
         frame = v2i_frame(0.0, [spat(0.0, intersection_id="I2", position_m=800.0, state="green",
                                      time_to_change_s=15.0)])
-        tx.sendto(v2i_datagram(frame), src.v2i_feed.addr)
+        sent = rsu.send(frame)
         time.sleep(0.05)
         inp = src.read(0, 3.0, None)
         assert inp.v2i is not None and inp.v2i.spat[0].intersection_id == "I2"
-        assert src.read(1, 3.1, None).v2i is None  # no news this tick
+        assert inp.v2i.spat[0].t_s == 3.0
+        rsu.sock.sendto(sent, rsu.addr)
+        time.sleep(0.05)
+        assert src.read(1, 3.1, None).v2i is None  # no news this tick: the replay refused
+        st = src.v2i_feed.stats()
+        assert st["rejected"]["replay"] == 1 and st["window_s"] == 1.0 and st["senders"] == 1
     finally:
-        tx.close()
+        rsu.close()
         src.close(3.2)
 
 
