@@ -449,13 +449,14 @@ print(n)
 
 
 def flood_run(seconds: float = 3.0, junk_per_s: float = 5000.0, signed_per_s: float = 10.0,
-              tick_s: float = 0.1) -> dict:
+              tick_s: float = 0.1, rcvbuf: int | None = None) -> dict:
     """Signed datagrams at ``signed_per_s`` from the roadside unit (a thread) while another
     process floods the feed with ``junk_per_s`` datagrams without the key (random bytes, wrong
     HMACs, a forged sequence pushed ahead, replays of a captured real datagram); the feed polled
     every ``tick_s`` as the tick loop does. Returns the signed ones sent and accepted, the junk
-    sent, the rejections by reason and the poll times."""
-    f = UdpV2IFeed("127.0.0.1:0", key=KEY)
+    sent, the rejections by reason and the poll times. ``rcvbuf``: the receive buffer asked
+    (default the feed's)."""
+    f = UdpV2IFeed("127.0.0.1:0", key=KEY, **({} if rcvbuf is None else {"rcvbuf": rcvbuf}))
     rsu = V2ISender(f.addr, KEY, sender="rsu-1")
     captured = rsu.send(_frame([_spat()]))
     time.sleep(0.02)
@@ -476,13 +477,15 @@ def flood_run(seconds: float = 3.0, junk_per_s: float = 5000.0, signed_per_s: fl
     time.sleep(0.2)  # the flood is on
     th = threading.Thread(target=roadside, daemon=True)
     th.start()
-    polls, t0, k = [], time.perf_counter(), 0
-    try:
-        while th.is_alive() or flood.poll() is None or k < 3:
-            k = k + 1 if not th.is_alive() and flood.poll() is not None else 0
-            t = time.perf_counter()
+    polls, t0, after, cut = [], time.perf_counter(), 0, f.polls_cut
+    try:  # ticks until both senders are done, then until a poll reads the socket dry
+        while th.is_alive() or flood.poll() is None or after < 2 or cut != f.polls_cut:
+            after += not th.is_alive() and flood.poll() is not None
+            cut, t = f.polls_cut, time.perf_counter()
             f.poll(t - t0)
             polls.append(time.perf_counter() - t)
+            if after > 100:
+                break
             time.sleep(max(0.0, tick_s - (time.perf_counter() - t)))
         junk = int(flood.communicate(timeout=10)[0] or 0)
     finally:

@@ -55,6 +55,7 @@ import dataclasses
 import hmac
 import ipaddress
 import json
+import logging
 import math
 import os
 import re
@@ -100,6 +101,7 @@ _HMAC_HEX = 64
 _SENDER_ID = re.compile(rb"[A-Za-z0-9._:-]{1,64}")
 _SEQ = re.compile(rb"[0-9]{1,19}")
 _ANC_BYTES = socket.CMSG_SPACE(4)
+log = logging.getLogger(__name__)
 
 
 class V2IFeedError(RuntimeError):
@@ -393,7 +395,12 @@ class UdpV2IFeed:
                 break
             except OSError:
                 continue
-        return self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        got = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        if got < want:  # a flood then fills it between two ticks: signed datagrams lost with it
+            log.warning("V2I feed: receive buffer %d bytes, %d asked (capped by "
+                        "net.core.rmem_max; raise it: sysctl -w net.core.rmem_max=%d)",
+                        got, want, want)
+        return got
 
     # -- one datagram
     def _sender_allowed(self, host: str) -> bool:
