@@ -14,7 +14,7 @@ any datagram from any source address, but has no key):
   loopback only, ``127.0.0.0/8`` and ``::1``; ``ECOHEAT_V2I_ALLOW`` = comma-separated CIDRs when
   no list is passed). The feed binds 127.0.0.1 unless told otherwise;
 * **authentication and freshness** (with a shared ``key``, or ``ECOHEAT_V2I_KEY``): a datagram is
-  ``v2i1 SENDER SEQ SENT_S`` + ``b"\n"`` + ``<json>`` + ``b"\n"`` + the 64 hex digits of
+  ``v2i1 SENDER SEQ SENT_S`` + ``b"\\n"`` + ``<json>`` + ``b"\\n"`` + the 64 hex digits of
   HMAC-SHA256(key, everything before the last newline) (``V2ISender`` makes them). The HMAC is
   checked first (a datagram that fails costs one HMAC); then, per sender, the sequence must be
   newer than the newest accepted one (else ``replay``) and the send time, on the sender's clock,
