@@ -19,7 +19,8 @@ FIELDS = ("host", "port", "token", "max_body_bytes", "send_timeout_s", "ws_max_m
           "max_clients", "runs_dir", "web_dir", "allowed_hosts", "ws_connects_per_s",
           "ws_connect_burst", "max_clients_per_addr", "ws_idle_timeout_s", "request_timeout_s",
           "keep_alive_timeout_s", "max_connections_per_addr", "api_requests_per_s", "api_burst",
-          "ws_control_per_s", "max_json_depth", "loop_process", "v2i_allow", "v2i_key")
+          "ws_control_per_s", "max_json_depth", "loop_process", "v2i_allow", "v2i_key",
+          "v2i_window_s")
 
 
 @pytest.fixture(autouse=True)
@@ -45,6 +46,7 @@ def test_defaults_and_field_descriptions():
         (10.0, 5.0, 64)
     assert (s.api_requests_per_s, s.api_burst, s.ws_control_per_s, s.max_json_depth) == \
         (10.0, 40, 10.0, 32)
+    assert s.v2i_window_s == 2.0
     assert tuple(Settings.model_fields) == FIELDS
     for name, f in Settings.model_fields.items():
         assert f.description, f"Settings.{name} has no description"

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 import uuid
 
 import can
@@ -17,6 +18,7 @@ from ecoheat_core.vehicle.plant import Prius
 from ecoheat_server.can import CanVehicleLink
 from ecoheat_server.runtime import make_stack
 from ecoheat_server.sources import LiveSettings, LiveSource, RunParams, SourceUnavailable
+from ecoheat_server.v2i_feed import V2ISender
 from tests.factories import spat, v2i_datagram, v2i_frame
 
 
@@ -182,24 +184,28 @@ def test_live_v2i_feed_over_udp_is_merged_restamped_and_survives_garbage():
 
 
 def test_live_source_hands_the_feed_to_the_stack():
-    import socket
-    import time
-
+    """A signed feed through the live source: the roadside unit's datagram reaches the stack,
+    restamped to the car's clock; the same datagram again is refused (a replay)."""
     channel = f"ecoheat-test-{uuid.uuid4().hex[:8]}"
     params = RunParams(mode="live")
     live = LiveSettings(can_interface="virtual", can_channel=channel, v2i_feed="127.0.0.1:0")
-    src = LiveSource(params, live)
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    src = LiveSource(params, live, v2i_key="a-key-for-the-live-test", v2i_window_s=1.0)
+    rsu = V2ISender(src.v2i_feed.addr, "a-key-for-the-live-test", sender="rsu-7")
     try:
         frame = v2i_frame(0.0, [spat(0.0, intersection_id="I2", position_m=800.0, state="green",
                                      time_to_change_s=15.0)])
-        tx.sendto(v2i_datagram(frame), src.v2i_feed.addr)
+        sent = rsu.send(frame)
         time.sleep(0.05)
         inp = src.read(0, 3.0, None)
         assert inp.v2i is not None and inp.v2i.spat[0].intersection_id == "I2"
-        assert src.read(1, 3.1, None).v2i is None  # no news this tick
+        assert inp.v2i.spat[0].t_s == 3.0
+        rsu.sock.sendto(sent, rsu.addr)
+        time.sleep(0.05)
+        assert src.read(1, 3.1, None).v2i is None  # no news this tick: the replay refused
+        st = src.v2i_feed.stats()
+        assert st["rejected"]["replay"] == 1 and st["window_s"] == 1.0 and st["senders"] == 1
     finally:
-        tx.close()
+        rsu.close()
         src.close(3.2)
 
 
@@ -301,10 +307,13 @@ def test_can_faults_give_a_flagged_fallback_and_the_car_its_own_hvac(fault):
 
 # ---------------------------------------------------------------- serve --v2i-allow / key file
 @pytest.mark.slow
-def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path):
-    """``serve --v2i-allow CIDR`` (repeatable) and ``--v2i-key-file`` reach the live feed in the
-    loop's process; the key is in no status."""
+def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path, monkeypatch):
+    """``serve --v2i-allow CIDR`` (repeatable), ``--v2i-key-file`` and the freshness window
+    (``ECOHEAT_V2I_WINDOW_S``) reach the live feed in the loop's process; the key is in no
+    status."""
     from ecoheat_server.commands import common, serve
+
+    monkeypatch.setenv("ECOHEAT_V2I_WINDOW_S", "0.5")
 
     key = tmp_path / "v2i.key"
     key.write_text("a-shared-key-for-the-feed\n")
@@ -321,12 +330,14 @@ def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path):
         feed = sess.runtime.source.v2i_feed
         st = feed.stats()
         assert st["allow"] == ["10.1.0.0/16", "192.0.2.7/32"] and st["authenticated"] is True
+        assert st["window_s"] == 0.5
         assert "a-shared-key" not in repr(sess.status()) and "a-shared-key" not in repr(st)
     finally:
         sess.close()
 
 
-def test_serve_refuses_a_bad_v2i_cidr_and_a_missing_key_file(tmp_path):
+def test_serve_refuses_a_bad_v2i_cidr_a_missing_key_file_and_a_bad_window(tmp_path,
+                                                                          monkeypatch):
     from ecoheat_server.commands import common, serve
     from ecoheat_server.errors import CliError
 
@@ -337,3 +348,8 @@ def test_serve_refuses_a_bad_v2i_cidr_and_a_missing_key_file(tmp_path):
     args.v2i_allow, args.v2i_key_file = None, str(tmp_path / "nope.key")
     with pytest.raises(CliError, match="v2i-key-file"):
         serve.build(args)
+    args.v2i_key_file = None
+    for bad in ("0", "nan", "-1", "1e9"):
+        monkeypatch.setenv("ECOHEAT_V2I_WINDOW_S", bad)
+        with pytest.raises(CliError, match="v2i_window_s"):
+            serve.build(args)
