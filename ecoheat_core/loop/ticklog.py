@@ -14,10 +14,29 @@ is *truncated* (the run was killed); a line that does not parse or does not matc
 *corrupt*. ``read_ticklog`` keeps every tick read before a fault and reports the fault;
 ``replay`` uses them and then reports the error; ``recover_ticklog`` repairs a cut log in place.
 
+Framing (a gzip log). Each flush (every ``flush_every`` = 10 ticks, 1 s of drive at 10 Hz) is
+one gzip member of its own (RFC 1952: a file of members is one gzip file to ``gzip -d`` and
+Python's ``gzip``), the header a member alone; each member carries the CRC-32 and the length of
+its lines. The reader takes a member's ticks once its CRC has been checked; a member that fails
+(a flipped byte: an inflate error, a CRC or length mismatch, a line that does not parse) is
+dropped, the reader resumes at the next member (the next ``1f 8b 08`` that inflates and checks),
+and the ticks lost are named with why (``TickLog.lost``: at most one member, ~1 s of drive, per
+damaged spot). Logs written before (one gzip stream, ``Z_SYNC_FLUSH`` every 10 ticks) and plain
+JSON lines read as before: the ticks before the first fault are kept.
+
+Bounds (a tick log is untrusted input; beyond one the log is refused, ``TickLogError``, before
+more is read): ``MAX_TICKLOG_BYTES`` = 16 GiB on the file and on its decompressed bytes alike (a
+gzip bomb stops there), ``MAX_HEADER_BYTES`` = 64 MiB for the header line (it carries a
+profile trip's profile: up to 864,000 samples), ``MAX_LINE_BYTES`` = 1 MiB for any other line
+(a corridor tick is ~13 KB), ``MAX_TICKS`` = 864,000 (24 h at 10 Hz). The header's ``tick_hz``
+must be a positive number; tick numbers must increase and the inputs' times be finite, >= 0 and
+increasing (else refused); a jump in tick numbers is reported in ``TickLog.lost`` (``replay``
+exits 2 naming it unless ``--allow-gaps``).
+
 Crash safety. The writer flushes every ``flush_every`` = 10 ticks (1 s of drive at 10 Hz,
-whatever the speedup): the JSON lines go to the OS; a gzip log is sync-flushed
-(``Z_SYNC_FLUSH``), so everything before the flush is a readable deflate stream. A ``kill -9``
-at any moment therefore loses at most the last 10 ticks (the page cache survives the process).
+whatever the speedup): the JSON lines go to the OS (a gzip log: as one complete member). A
+``kill -9`` at any moment therefore loses at most the last 10 ticks (the page cache survives the
+process).
 fsync policy: every ``fsync_every`` = 100 ticks (10 s of drive) the file is ``os.fsync``-ed in a
 background thread on a duplicate of its descriptor, at most one in flight (a slow disk makes the
 writer skip an fsync, never wait: the tick thread never blocks on the disk); and synchronously
@@ -28,7 +47,6 @@ cannot keep up).
 from __future__ import annotations
 
 import dataclasses
-import gzip
 import io
 import json
 import math
@@ -49,6 +67,12 @@ from ecoheat_core.types import HeatingMode, TickInput, TickOutput
 
 FORMAT = "ecoheat-ticklog"
 FORMAT_VERSION = 1
+MAX_TICKLOG_BYTES = 16 << 30  # the file, and its decompressed bytes (a gzip bomb stops here)
+MAX_HEADER_BYTES = 64 << 20  # the header line: a profile trip carries its profile
+MAX_LINE_BYTES = 1 << 20  # any other line (a corridor tick: ~13 KB)
+MAX_TICKS = 864_000  # 24 h at 10 Hz
+GZIP_MAGIC = b"\x1f\x8b\x08"  # a gzip member's first bytes (ID1, ID2, CM = deflate)
+_CHUNK = 1 << 16
 
 
 class TickLogError(ValueError):
@@ -212,13 +236,40 @@ class BackgroundFsync:
             os.close(fd)
 
 
+class GzipMembers:
+    """A text stream written as gzip members: ``write`` holds the text, each ``flush`` writes
+    what it holds as one member (its own CRC-32 and length: the reader checks each member and
+    resumes after a damaged one) to the binary file, and flushes that."""
+
+    # level 1: most of the size gain at a fraction of level 6's CPU (the loop's hot path)
+    LEVEL = 1
+
+    def __init__(self, raw) -> None:
+        self._raw = raw
+        self._parts: list[str] = []
+        self.closed = False
+
+    def write(self, text: str) -> None:
+        self._parts.append(text)
+
+    def flush(self) -> None:
+        if self._parts:
+            data = "".join(self._parts).encode("utf-8")
+            self._parts.clear()
+            self._raw.write(zlib.compress(data, self.LEVEL, 16 + zlib.MAX_WBITS))
+        self._raw.flush()
+
+    def close(self) -> None:
+        if not self.closed:
+            self.flush()
+            self.closed = True
+
+
 def _open_write(path: Path):
     """(text stream, underlying binary file): the caller flushes the first, fsyncs the second."""
     raw = path.open("wb")
     if path.suffix == ".gz":
-        # level 1: most of the size gain at a fraction of level 6's CPU (the loop's hot path)
-        gz = gzip.GzipFile(filename=path.name, mode="wb", compresslevel=1, fileobj=raw)
-        return io.TextIOWrapper(gz, encoding="utf-8"), raw
+        return GzipMembers(raw), raw
     return io.TextIOWrapper(raw, encoding="utf-8"), raw
 
 
@@ -256,7 +307,7 @@ class TickLogWriter(Sink):
         self._write(rec)
         self.ticks += 1
         if self.ticks % self._flush_every == 0:
-            self._f.flush()  # TextIOWrapper -> GzipFile.flush (Z_SYNC_FLUSH) -> the raw file
+            self._f.flush()  # a gzip member / TextIOWrapper -> the raw file
             if self._fsync_every is not None and self.ticks % self._fsync_every == 0:
                 self._fsync.request(self._raw.fileno())
 
@@ -291,10 +342,7 @@ class TickLogWriter(Sink):
         if self._f.closed:
             return
         self._write({"kind": "end", "ticks": self.ticks, "reason": reason})
-        if self._f.buffer is not self._raw:
-            self._f.close()  # gzip: writes its trailer (the raw file, its fileobj, stays open)
-        else:
-            self._f.flush()
+        self._f.flush()  # gzip: the last member, the end record in it
         self._raw.flush()
         self._fsync.wait()
         if self._fsync_every is not None:
@@ -312,6 +360,26 @@ class TickRecord:
     extra: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class Lost:
+    """Ticks a log lacks: ``first_k`` to ``last_k`` (``None``: to the end of the log), and why
+    (a damaged gzip member, or a jump in the tick numbers)."""
+
+    first_k: int
+    last_k: int | None
+    reason: str
+
+    @property
+    def count(self) -> int | None:
+        return None if self.last_k is None else self.last_k - self.first_k + 1
+
+    def __str__(self) -> str:
+        span = (f"ticks {self.first_k} on" if self.last_k is None
+                else f"tick {self.first_k}" if self.last_k == self.first_k
+                else f"ticks {self.first_k}-{self.last_k}")
+        return f"{span} lost ({self.reason})"
+
+
 @dataclass
 class TickLog:
     path: Path
@@ -319,76 +387,214 @@ class TickLog:
     ticks: list[TickRecord]
     end: dict | None = None
     error: str | None = None  # set when the log is truncated or corrupt after the header
+    lost: list[Lost] = field(default_factory=list)  # gaps: damaged members, jumps in k
 
     @property
     def complete(self) -> bool:
-        return self.error is None and self.end is not None
+        return self.error is None and self.end is not None and not self.lost
+
+    def lost_summary(self, limit: int = 3) -> str:
+        """The gaps in one line (the first ``limit`` named, then how many more)."""
+        parts = [str(x) for x in self.lost[:limit]]
+        if len(self.lost) > limit:
+            parts.append(f"and {len(self.lost) - limit} more gaps")
+        return "; ".join(parts)
 
 
-class _GzipLines(io.RawIOBase):
-    """Decompressed bytes of a gzip file that may have been cut off (a killed run): everything
-    up to the last complete deflate block is returned, then EOF; no exception at the cut."""
+class _Bounded:
+    """A binary file read with a bound on the bytes read (``MAX_TICKLOG_BYTES``)."""
 
-    def __init__(self, raw) -> None:
-        self._raw = raw
-        self._z = zlib.decompressobj(16 + zlib.MAX_WBITS)
-        self._buf = b""
-        self._eof = False
+    def __init__(self, raw, path: Path) -> None:
+        self.raw, self.path, self.total = raw, path, 0
 
-    def readable(self) -> bool:
-        return True
+    def read(self, n: int = _CHUNK) -> bytes:
+        chunk = self.raw.read(n)
+        self.total += len(chunk)
+        if self.total > MAX_TICKLOG_BYTES:
+            raise TickLogError(f"{self.path}: more than {MAX_TICKLOG_BYTES} bytes read: larger "
+                               "than a tick log may be")
+        return chunk
 
-    def readinto(self, b) -> int:
-        while not self._buf and not self._eof:
-            chunk = self._raw.read(1 << 16)
-            if not chunk:
-                self._eof = True
-                self._buf = self._z.flush()
-                break
-            try:
-                self._buf = self._z.decompress(chunk)
-            except zlib.error:
-                self._eof = True  # corrupt past here: what came before stands
-        n = min(len(b), len(self._buf))
-        b[:n] = self._buf[:n]
-        self._buf = self._buf[n:]
-        return n
-
-    def close(self) -> None:
-        self._raw.close()
-        super().close()
-
-
-def _open_read(path: Path):
-    raw = path.open("rb")
-    if raw.read(2) == b"\x1f\x8b":
-        raw.seek(0)
-        return io.TextIOWrapper(io.BufferedReader(_GzipLines(raw)), encoding="utf-8")
-    raw.seek(0)
-    return io.TextIOWrapper(raw, encoding="utf-8")
-
-
-def read_ticklog(path: str | Path) -> TickLog:
-    """Read a tick log. Raises ``TickLogError`` when nothing usable can be read (missing file, bad
-    header); otherwise returns the ticks read so far with ``error`` naming a later fault."""
-    path = Path(path)
-    if not path.exists():
-        raise TickLogError(f"{path}: tick log not found")
-    if path.is_dir():
-        raise TickLogError(f"{path}: is a directory, not a tick log")
-    try:
-        fh = _open_read(path)
-    except OSError as exc:
-        raise TickLogError(f"{path}: cannot open: {exc.strerror}") from None
-    with fh:
+    def find_member(self, after: int) -> int | None:
+        """The offset of the next gzip member's magic at or after ``after`` (the file left
+        there), or ``None`` (none, or a file that cannot seek: a pipe)."""
         try:
-            first = fh.readline()
+            self.raw.seek(after)
+        except (OSError, ValueError):
+            return None
+        off, tail = after, b""
+        while chunk := self.read():
+            data = tail + chunk
+            i = data.find(GZIP_MAGIC)
+            if i >= 0:
+                at = off - len(tail) + i
+                self.raw.seek(at)
+                return at
+            tail = data[-(len(GZIP_MAGIC) - 1):]
+            off += len(chunk)
+        return None
+
+
+def _plain_events(raw: _Bounded):
+    while chunk := raw.read():
+        yield "data", chunk
+    yield "eof", None
+
+
+def _gzip_events(raw: _Bounded):
+    """A gzip file's members as events: ``("data", bytes)`` (decompressed, at most ``_CHUNK`` at
+    a time), ``("end", offset)`` (the member at ``offset`` ended and its CRC-32 and length
+    checked), ``("bad", (offset, why, next))`` (the member at ``offset`` failed; inflating
+    resumes at the member at ``next``, or stops: ``None``), ``("cut", offset)`` (the file ends
+    inside the member at ``offset``, no member after it: a killed run), ``("eof", None)``. The
+    consumer may answer a ``data`` event with a reason to give the member up (a bound)."""
+    start = off = 0  # the member's offset; the offset of ``pending``'s first byte
+    pending = b""
+    z = zlib.decompressobj(16 + zlib.MAX_WBITS)
+    fed = more = False
+    while True:
+        why = None
+        if not pending and not more:
+            pending = raw.read()
+            if not pending:
+                if not fed:
+                    yield "eof", None
+                    return
+                if raw.find_member(start + 1) is None:
+                    yield "cut", start
+                    yield "eof", None
+                    return
+                why = "the block does not end before the next one"
+        if why is None:
+            try:
+                data = z.decompress(pending, _CHUNK)
+            except zlib.error as exc:
+                why = str(exc).split(": ", 1)[-1]
+            else:
+                fed, more = True, len(data) == _CHUNK
+                rest = z.unused_data if z.eof else z.unconsumed_tail
+                off += len(pending) - len(rest)
+                pending = rest
+                if data:
+                    why = yield "data", data
+                if why is None and z.eof:
+                    yield "end", start
+                    start, z, fed, more = off, zlib.decompressobj(16 + zlib.MAX_WBITS), False, False
+                if why is None:
+                    continue
+        nxt = raw.find_member(start + 1)
+        yield "bad", (start, why, nxt)
+        if nxt is None:
+            yield "eof", None
+            return
+        start = off = nxt
+        pending, z, fed, more = b"", zlib.decompressobj(16 + zlib.MAX_WBITS), False, False
+
+
+class _Stop(Exception):
+    """A fault after the header: the log's ``error``; the ticks before it are kept."""
+
+
+class _Reader:
+    """Lines out of the events, records out of the lines, with the bounds and checks of the
+    module doc. Until a gzip member has ended (a plain log, a gzip log of one stream, a new
+    log's header member) lines are read as they come; after that (a log in members) each
+    member's bytes are held until its CRC is checked, and a member that fails is dropped and
+    counted lost."""
+
+    def __init__(self, path: Path, keep_lines: bool = False) -> None:
+        self.path = path
+        self.log: TickLog | None = None
+        self.lines: list[bytes] | None = [] if keep_lines else None
+        self.buf = bytearray()
+        self.lineno = 0
+        self.inflated = 0
+        self.framed = False  # a member has ended: the log is in members, each checked
+        self.member = bytearray()  # a framed member's bytes until its check
+        self.lost_why: str | None = None  # a member dropped since the last tick read
+        self.last_k, self.last_t = -1, -math.inf
+
+    def run(self, events) -> None:
+        answer = None
+        try:
+            while True:
+                kind, arg = events.send(answer)
+                answer = None
+                if kind == "data":
+                    self.inflated += len(arg)
+                    if self.inflated > MAX_TICKLOG_BYTES:
+                        raise TickLogError(f"{self.path}: more than {MAX_TICKLOG_BYTES} bytes "
+                                           "decompressed: larger than a tick log may be")
+                    if not self.framed:
+                        self._feed(arg)
+                    elif len(self.member) + len(arg) > MAX_HEADER_BYTES:
+                        answer = f"a block of more than {MAX_HEADER_BYTES} bytes"
+                    else:
+                        self.member += arg
+                elif kind == "end":
+                    if self.framed:
+                        self._feed(bytes(self.member))
+                        self.member.clear()
+                    self.framed = True
+                elif kind == "bad":
+                    self._bad(*arg)
+                    if self.log is not None and not self.framed:
+                        raise _Stop(f"corrupt: gzip data at byte {arg[0]} ({arg[1]}), after "
+                                    f"line {self.lineno}")
+                elif kind == "cut":  # a killed run: the unchecked rest, as it comes
+                    self._feed(bytes(self.member))
+                    self.member.clear()
+                else:
+                    self._eof()
+                    return
+        except _Stop as exc:
+            self.log.error = str(exc)
+
+    def _bad(self, offset: int, why: str, nxt: int | None) -> None:
+        if self.log is None:
+            raise TickLogError(f"{self.path}: corrupt gzip data at byte {offset} ({why}) "
+                               "before the header was read: not a readable tick log")
+        self.member.clear()
+        self.buf.clear()
+        if self.lost_why is None:
+            self.lost_why = f"damaged gzip block at byte {offset}: {why}"
+
+    def _feed(self, data: bytes) -> None:
+        buf = self.buf
+        buf += data
+        if self.log is None and self.lineno == 0:
+            self._sniff()
+        start = 0
+        while (i := buf.find(b"\n", start)) >= 0:
+            self._line(bytes(buf[start:i + 1]))
+            start = i + 1
+        del buf[:start]
+        limit = MAX_HEADER_BYTES if self.log is None else MAX_LINE_BYTES
+        if len(buf) > limit:
+            raise TickLogError(f"{self.path}: line {self.lineno + 1} is longer than {limit} "
+                               "bytes: not a tick log line")
+
+    def _sniff(self) -> None:
+        """A file that does not begin as JSON is refused at its first bytes (``/dev/zero``)."""
+        head = bytes(self.buf[:64]).lstrip(b" \t\r\n")
+        if not head or head[:1] == b"{":
+            return
+        try:
+            text = head.decode("utf-8")
         except UnicodeDecodeError:
-            raise TickLogError(f"{path}: not a tick log (binary data)") from None
-        if not first.strip():
+            text = "\0"
+        if any(c < " " and c not in "\t\r\n" for c in text):
+            raise TickLogError(f"{self.path}: not a tick log (binary data)")
+        raise TickLogError(f"{self.path}: line 1 is not JSON: not a tick log")
+
+    def _header(self, line: bytes) -> None:
+        path = self.path
+        if not line.strip():
             raise TickLogError(f"{path}: empty file, not a tick log")
         try:
-            header = json.loads(first)
+            header = json.loads(line)
+        except UnicodeDecodeError:
+            raise TickLogError(f"{path}: not a tick log (binary data)") from None
         except json.JSONDecodeError:
             raise TickLogError(f"{path}: line 1 is not JSON: not a tick log") from None
         if not isinstance(header, dict) or header.get("kind") != "header" \
@@ -400,82 +606,155 @@ def read_ticklog(path: str | Path) -> TickLog:
         for key in ("mode", "tick_hz", "params"):
             if key not in header:
                 raise TickLogError(f"{path}: header lacks {key!r}")
-        log = TickLog(path=path, header=header, ticks=[])
-        lineno = 1
+        hz = header["tick_hz"]
+        if isinstance(hz, bool) or not isinstance(hz, (int, float)) or not math.isfinite(hz) \
+                or hz <= 0:
+            raise TickLogError(f"{path}: tick log header: tick_hz must be a positive number, "
+                               f"got {hz!r}")
+        self.log = TickLog(path=path, header=header, ticks=[])
+
+    def _line(self, line: bytes) -> None:
+        self.lineno += 1
+        lineno = self.lineno
+        if self.log is None:
+            self._header(line)
+            self._keep(line)
+            return
+        log = self.log
+        if log.end is not None:
+            if line.strip():
+                raise _Stop(f"line {lineno}: data after the end record")
+            return
         try:
-            for line in fh:
-                lineno += 1
-                if log.end is not None:
-                    if line.strip():
-                        log.error = f"line {lineno}: data after the end record"
-                        break
-                    continue
-                if not line.endswith("\n"):
-                    log.error = (f"truncated: line {lineno} is incomplete "
-                                 f"(run killed while writing?)")
-                    break
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError as exc:
-                    log.error = f"corrupt: line {lineno} is not JSON ({exc.msg})"
-                    break
-                kind = rec.get("kind") if isinstance(rec, dict) else None
-                if kind == "end":
-                    log.end = rec
-                    continue
-                if kind != "tick":
-                    log.error = f"corrupt: line {lineno} has unknown record kind {kind!r}"
-                    break
-                try:
-                    inp = from_jsonable(TickInput, rec.get("input"), "input")
-                    out = from_jsonable(TickOutput, rec.get("output"), "output")
-                    k = rec.get("k")
-                    if not isinstance(k, int) or isinstance(k, bool):
-                        raise TickLogError("k: expected an integer")
-                except (TickLogError, TypeError) as exc:
-                    log.error = f"corrupt: line {lineno}: {exc}"
-                    break
-                log.ticks.append(TickRecord(k=k, input=inp, output=out,
-                                            extra=rec.get("extra") or {}))
+            rec = json.loads(line)
         except UnicodeDecodeError:
-            log.error = f"corrupt: binary data after line {lineno}"
-        if log.error is None and log.end is None:
-            log.error = f"truncated: no end record after {len(log.ticks)} ticks (run killed?)"
-    return log
+            raise _Stop(f"corrupt: binary data at line {lineno}") from None
+        except json.JSONDecodeError as exc:
+            raise _Stop(f"corrupt: line {lineno} is not JSON ({exc.msg})") from None
+        kind = rec.get("kind") if isinstance(rec, dict) else None
+        if kind == "end":
+            log.end = rec
+            self._keep(line)
+            return
+        if kind != "tick":
+            raise _Stop(f"corrupt: line {lineno} has unknown record kind {kind!r}")
+        try:
+            inp = from_jsonable(TickInput, rec.get("input"), "input")
+            out = from_jsonable(TickOutput, rec.get("output"), "output")
+            k = rec.get("k")
+            if not isinstance(k, int) or isinstance(k, bool):
+                raise TickLogError("k: expected an integer")
+        except (TickLogError, TypeError) as exc:
+            raise _Stop(f"corrupt: line {lineno}: {exc}") from None
+        self._order(k, inp.t_s, lineno)
+        log.ticks.append(TickRecord(k=k, input=inp, output=out, extra=rec.get("extra") or {}))
+        self._keep(line)
+
+    def _order(self, k: int, t: float, lineno: int) -> None:
+        """Tick numbers increase (a jump is a gap, counted lost), times are finite, >= 0 and
+        increase; at most ``MAX_TICKS`` ticks."""
+        where = f"{self.path}: line {lineno}"
+        if k <= self.last_k:
+            raise TickLogError(f"{where}: tick number {k} after {self.last_k}: tick numbers "
+                               "must increase")
+        if not math.isfinite(t) or t < 0:
+            raise TickLogError(f"{where}: tick {k}: time t_s = {t!r}: times must be finite "
+                               "and >= 0")
+        if t <= self.last_t:
+            raise TickLogError(f"{where}: tick {k}: time t_s = {t!r} does not increase "
+                               f"(the tick before: {self.last_t!r})")
+        if len(self.log.ticks) >= MAX_TICKS:
+            raise TickLogError(f"{self.path}: more than {MAX_TICKS} ticks (24 h at 10 Hz): "
+                               "larger than a tick log may be")
+        if k > self.last_k + 1:
+            why = self.lost_why or f"tick numbers jump from {self.last_k} to {k}"
+            self.log.lost.append(Lost(self.last_k + 1, k - 1, why))
+        self.lost_why = None
+        self.last_k, self.last_t = k, t
+
+    def _keep(self, line: bytes) -> None:
+        if self.lines is not None:
+            self.lines.append(line)
+
+    def _eof(self) -> None:
+        if self.log is None:
+            if self.buf:
+                self._header(bytes(self.buf))  # refused: a header always ends its line
+            raise TickLogError(f"{self.path}: empty file, not a tick log")
+        log = self.log
+        if self.lost_why is not None and log.end is None:
+            log.lost.append(Lost(self.last_k + 1, None, self.lost_why))
+            raise _Stop(f"corrupt: {self.lost_why}; nothing readable after tick {self.last_k}")
+        if self.buf.strip():
+            raise _Stop(f"truncated: line {self.lineno + 1} is incomplete "
+                        f"(run killed while writing?)")
+        if log.end is None:
+            raise _Stop(f"truncated: no end record after {len(log.ticks)} ticks (run killed?)")
+
+
+def _read(path: str | Path, keep_lines: bool = False) -> _Reader:
+    path = Path(path)
+    if not path.exists():
+        raise TickLogError(f"{path}: tick log not found")
+    if path.is_dir():
+        raise TickLogError(f"{path}: is a directory, not a tick log")
+    try:
+        fh = path.open("rb")
+    except OSError as exc:
+        raise TickLogError(f"{path}: cannot open: {exc.strerror}") from None
+    with fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size > MAX_TICKLOG_BYTES:
+            raise TickLogError(f"{path}: {size} bytes, more than the {MAX_TICKLOG_BYTES} a "
+                               "tick log may have")
+        raw = _Bounded(fh, path)
+        try:
+            gz = fh.peek(2)[:2] == b"\x1f\x8b"
+            reader = _Reader(path, keep_lines)
+            reader.run(_gzip_events(raw) if gz else _plain_events(raw))
+        except OSError as exc:
+            raise TickLogError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    return reader
+
+
+def read_ticklog(path: str | Path) -> TickLog:
+    """Read a tick log within the bounds (module doc). Raises ``TickLogError`` when nothing
+    usable can be read (missing file, bad header, a bound passed, times or tick numbers out of
+    order); otherwise returns the ticks read, with ``error`` naming a later fault (the ticks
+    before it kept) and ``lost`` the gaps (a damaged gzip member dropped, a jump in k)."""
+    return _read(path).log
 
 
 def recover_ticklog(path: str | Path) -> dict:
     """Repair a tick log that a crash cut, in place: the header and the ticks read before the
     fault are kept verbatim, an end record ``{"reason": "recovered: <fault>"}`` is appended, and
-    the rest (a half-written line, garbage) is dropped; a gzip log stays gzip. Returns a report
-    ``{"path", "ticks", "error", "repaired"}``; a complete log is left as it is. Raises
-    ``TickLogError`` when the file is not a tick log at all."""
+    the rest (a half-written line, garbage) is dropped; a gzip log stays gzip (in members of 10
+    ticks). Returns a report ``{"path", "ticks", "error", "repaired"}``; a complete log is left
+    as it is. Raises ``TickLogError`` when the file is not a tick log at all."""
     path = Path(path)
-    log = read_ticklog(path)
+    reader = _read(path, keep_lines=True)
+    log = reader.log
     report = {"path": str(path), "ticks": len(log.ticks), "error": log.error, "repaired": False}
-    if log.complete:
+    if log.complete or (log.error is None and log.end is not None):
         return report
-    keep = 1 + len(log.ticks) + (log.end is not None)  # header, ticks (and a read end record)
     with path.open("rb") as fh:
         gz = fh.read(2) == b"\x1f\x8b"
     tmp = path.with_name(path.name + ".recovering")
-    with _open_read(path) as src:
-        raw = tmp.open("wb")
-        out = io.TextIOWrapper(gzip.GzipFile(filename=path.name, mode="wb", compresslevel=1,
-                                             fileobj=raw) if gz else raw, encoding="utf-8")
-        for _ in range(keep):
-            out.write(src.readline())
-        if log.end is None:
-            out.write(json.dumps({"kind": "end", "ticks": len(log.ticks),
-                                  "reason": f"recovered: {log.error}"}, separators=(",", ":"))
-                      + "\n")
-        out.flush()
-        if gz:
-            out.close()
-        raw.flush()
-        os.fsync(raw.fileno())
-        out.close()
-        raw.close()
+    raw = tmp.open("wb")
+    out = GzipMembers(raw) if gz else io.TextIOWrapper(raw, encoding="utf-8")
+    for i, line in enumerate(reader.lines):
+        out.write(line.decode("utf-8"))
+        if i % 10 == 0:  # the header alone, then 10 ticks a member
+            out.flush()
+    if log.end is None:
+        out.write(json.dumps({"kind": "end", "ticks": len(log.ticks),
+                              "reason": f"recovered: {log.error}"}, separators=(",", ":"))
+                  + "\n")
+    out.flush()
+    raw.flush()
+    os.fsync(raw.fileno())
+    out.close()
+    raw.close()
     os.replace(tmp, path)
     report["repaired"] = True
     return report

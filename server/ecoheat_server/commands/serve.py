@@ -210,7 +210,10 @@ def build(args):
                         can_channel=args.can_channel, v2i_feed=args.v2i_feed)
     try:
         if args.replay:
-            replay_log = read_ticklog(args.replay)
+            replay_log = read_ticklog(args.replay)  # bounded; tick_hz, times, k checked
+            if replay_log.lost:
+                log.warning("%s: %s; serving the ticks present", args.replay,
+                            replay_log.lost_summary())
             if replay_log.error:
                 log.warning("%s: %s; serving the %d ticks read", args.replay, replay_log.error,
                             len(replay_log.ticks))
