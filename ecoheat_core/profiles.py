@@ -3,7 +3,8 @@
 Limits (a profile is untrusted input; beyond them it is refused at once with a clear error,
 before anything runs): at most ``MAX_PROFILE_ROWS`` = 864,000 samples (24 h at 10 Hz, the loop's
 rate), at most ``MAX_PROFILE_DURATION_S`` = 24 h, and a file of at most ``MAX_PROFILE_BYTES`` =
-32 MiB (the rows, at up to ~38 characters each). The file is read streaming: a file whose size
+32 MiB (the rows, at up to ~38 characters each), of lines of at most ``MAX_PROFILE_LINE_BYTES``
+= 1 KiB. Times are >= 0 and increase. The file is read streaming: a file whose size
 is over the byte limit is refused without being read, one of too many lines after a count of its
 line ends (1 MiB at a time: a 10^6-row file is refused in milliseconds); then the lines are
 parsed as they are read, and the reading stops at the first line past the row limit or the first
@@ -33,6 +34,7 @@ MAX_SPEED_MPS = 60.0
 MAX_PROFILE_DURATION_S = 24 * 3600.0  # a day's driving; a longer "trip" is a mistake or abuse
 MAX_PROFILE_ROWS = 864_000  # 24 h at 10 Hz (the tick rate): finer samples add nothing
 MAX_PROFILE_BYTES = 32 * 1024 * 1024
+MAX_PROFILE_LINE_BYTES = 1024  # a row is two numbers: ~38 characters at most
 _LIMITS = "24 h at 10 Hz"
 
 
@@ -59,6 +61,8 @@ def _check_line(t, v, i: int, source: str, first_line: int) -> None:
     line = first_line + i
     if not (math.isfinite(t[i]) and math.isfinite(v[i])):
         raise ProfileError(f"{source}:{line}: value is not a finite number")
+    if t[i] < 0:
+        raise ProfileError(f"{source}:{line}: negative time {t[i]}")
     if v[i] < 0:
         raise ProfileError(f"{source}:{line}: negative speed {v[i]}")
     if v[i] > MAX_SPEED_MPS:
@@ -82,7 +86,7 @@ def validate(t_s, v_mps, *, source: str = "profile", first_line: int = 2) -> Pro
     # the rules at once over the arrays; the first failing sample is then named by the scalar
     # checks (the same message as a sample-by-sample walk)
     with np.errstate(all="ignore"):
-        bad = ~(np.isfinite(t) & np.isfinite(v)) | (v < 0) | (v > MAX_SPEED_MPS)
+        bad = ~(np.isfinite(t) & np.isfinite(v)) | (t < 0) | (v < 0) | (v > MAX_SPEED_MPS)
         dt, dv = np.diff(t), np.diff(v)
         a = dv / dt
         bad[1:] |= ~(dt > 0) | (a > MAX_ACCEL_MPS2) | (a < -MAX_DECEL_MPS2)
@@ -122,11 +126,15 @@ def _lines(fh, path: Path) -> Iterator[str]:
     """The file's lines, decoded, read one at a time; refused as soon as more than
     ``MAX_PROFILE_BYTES`` have been read (a file growing meanwhile, or a pipe, stays bounded:
     at most the limit plus one byte is ever asked for, a line without end included)."""
-    left = MAX_PROFILE_BYTES + 1
-    while line := fh.readline(left):
+    left, n = MAX_PROFILE_BYTES + 1, 0
+    while line := fh.readline(min(left, MAX_PROFILE_LINE_BYTES + 1)):
         left -= len(line)
+        n += 1
         if not left:
             raise _too_many_bytes(path)
+        if len(line) > MAX_PROFILE_LINE_BYTES:
+            raise ProfileError(f"{path}:{n}: line longer than {MAX_PROFILE_LINE_BYTES} bytes: "
+                               "not a t_s,v_mps row")
         try:
             yield line.decode("utf-8")  # a "\n" never falls inside a UTF-8 character
         except UnicodeDecodeError as exc:

@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from ecoheat_core.profiles import (MAX_PROFILE_BYTES, MAX_PROFILE_ROWS, ProfileError,
-                                   read_profile, validate)
+from ecoheat_core.profiles import (MAX_PROFILE_BYTES, MAX_PROFILE_LINE_BYTES, MAX_PROFILE_ROWS,
+                                   ProfileError, read_profile, validate)
 
 
 def _csv(path, n: int, dt: float = 0.1) -> None:
@@ -61,6 +61,8 @@ def test_a_profile_at_the_row_limit_is_read(tmp_path):
 @pytest.mark.parametrize("body, line, word", [
     ("0,1\n1,nan\n", 3, "finite"),
     ("0,1\n1,-2\n", 3, "negative"),
+    ("-1,0\n1,2\n", 2, "negative time -1.0"),
+    ("0,0\n-1,0\n", 3, "negative time"),
     ("0,1\n1,2\n1,2\n", 4, "does not increase"),
     ("0,0\n1,0\n2,9\n", 4, "impossible acceleration 9.00"),
     ("0,0\n1,61\n", 3, "above 60"),
@@ -112,7 +114,7 @@ def test_an_endless_profile_is_refused_having_read_only_about_the_limit(tmp_path
     head, unit, match = {  # rows: 5 bytes a line, the row limit first; bytes: 200 a line
         "rows": (b"t_s,v_mps\n", b"0,10\n", r"lines or more, more than the header and the 864000 "),
         "bytes": (b"t_s,v_mps\n", b"0,10" + b" " * 195 + b"\n", f"more than the {MAX_PROFILE_BYTES} bytes"),
-        "one_line": (b"t_s,v_mps\n0,", b"1" * 100, "bytes allowed"),  # no line end
+        "one_line": (b"t_s,v_mps\n0,", b"1" * 100, "line longer than 1024 bytes"),  # no end
     }[case]
     path = tmp_path / "endless.csv"
     sent = {"bytes": 0}
@@ -122,7 +124,8 @@ def test_an_endless_profile_is_refused_having_read_only_about_the_limit(tmp_path
     feeder.join(timeout=10)
     assert not feeder.is_alive()
     slack = 1 << 20  # the pipe's buffer, the reader's, the last chunk written
-    limit = len(head) + len(unit) * (MAX_PROFILE_ROWS + 1) if case == "rows" else MAX_PROFILE_BYTES
+    limit = {"rows": len(head) + len(unit) * (MAX_PROFILE_ROWS + 1), "bytes": MAX_PROFILE_BYTES,
+             "one_line": MAX_PROFILE_LINE_BYTES}[case]  # one line: refused at its length bound
     # read just past the limit, no further (before: the first 32 MiB whatever the rows); what
     # is held meanwhile is the samples parsed, 16 bytes each (<= 14 MB), or the one line
     assert limit < sent["bytes"] <= limit + slack

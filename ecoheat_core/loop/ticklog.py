@@ -633,6 +633,13 @@ class _Reader:
             raise _Stop(f"corrupt: line {lineno} is not JSON ({exc.msg})") from None
         kind = rec.get("kind") if isinstance(rec, dict) else None
         if kind == "end":
+            if self.lost_why is not None:  # the last ticks' member lost: the end counts them
+                n = rec.get("ticks")
+                if not isinstance(n, int) or isinstance(n, bool):
+                    log.lost.append(Lost(self.last_k + 1, None, self.lost_why))
+                elif n - 1 > self.last_k:
+                    log.lost.append(Lost(self.last_k + 1, n - 1, self.lost_why))
+                self.lost_why = None
             log.end = rec
             self._keep(line)
             return

@@ -22,7 +22,15 @@ trips default to 60 s). Values are checked against their registries and ranges (
 run parameters against ``loop.params.RunParams``'s fields: their types, ranges and defaults are
 declared there, once; ``trip_seed`` is a seed as ``seed`` is); errors name the TOML line, as do a range whose start, stop or step is not an integer or whose step is 0, a
 ``file:`` trip whose file does not exist, a ``profile:NAME`` that names no built-in nor a file,
-and a metric that is no row column (``known_metrics``). ``driving = "optimal"`` is the eco trip's
+and a metric that is no row column (``known_metrics``).
+
+Bounds (a grid is untrusted input; beyond one it is refused with ``GridError``, before anything
+is expanded or run): a file of at most ``MAX_GRID_BYTES`` = 1 MiB of UTF-8 text, lines of at
+most ``MAX_GRID_LINE_BYTES`` = 64 KiB, at most ``MAX_GRID_TASKS`` = 100,000 tasks (the product of
+the axes' lengths, a range's length counted before it is expanded; the named grids have at most
+~500). A ``file:`` trip or a profile file that a grid file names is confined to that file's
+folder (``..``, an absolute path or a symlink that leaves it is refused); paths given by a
+command's flags (``with_axes``) are the user's own. ``driving = "optimal"`` is the eco trip's
 drivable DP optimum, ``"optimal_unconstrained"`` the unconstrained one
 (``experiments.trips.dp_optimum``); ``"eco_followed"`` / ``"normal_followed"`` the eco / normal
 trip's speed trace driven again as a fixed profile by the advice-following person (the paper's
@@ -43,6 +51,8 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,6 +75,9 @@ AXES = (*PARAM_AXES, *GRID_AXES)
 # them stay valid): the grid's own
 KEY_OPTIONAL = tuple(GRID_AXES)
 EXTEND_STOP_MAX_S = 3600.0
+MAX_GRID_BYTES = 1 << 20
+MAX_GRID_LINE_BYTES = 64 << 10
+MAX_GRID_TASKS = 100_000
 DEFAULTS = {**{a: default(RunParams, a) for a in PARAM_AXES}, **GRID_AXES}
 
 
@@ -166,7 +179,9 @@ class Grid:
             vals = list(vals) if isinstance(vals, (list, tuple, range)) else [vals]
             if not vals:
                 raise GridError(f"{self.name}: axis {name!r} is empty")
+            _check_count(len(vals), self.name, f"axis {name!r}")
             new[name] = [_check_value(name, v, self.name, self.trips) for v in vals]
+        _check_count(math.prod(len(v) for v in new.values()), self.name)
         return dataclasses.replace(self, axes=new)
 
     def single(self, axis: str):
@@ -204,7 +219,8 @@ def _line_of(text: str, needle: str) -> int:
     return 0
 
 
-def _check_value(axis: str, v, where: str, trips: LoopTrips = LOOP_TRIPS):
+def _check_value(axis: str, v, where: str, trips: LoopTrips = LOOP_TRIPS,
+                 folder: Path | None = None):
     def bad(msg):
         raise GridError(f"{where}: {axis} = {v!r}: {msg}")
 
@@ -227,25 +243,39 @@ def _check_value(axis: str, v, where: str, trips: LoopTrips = LOOP_TRIPS):
             bad(f"seconds within 0..{EXTEND_STOP_MAX_S:.0f}")
         v = float(v)
     elif axis == "profile":
-        why = _profile_problem(v)
+        why = _profile_problem(v, folder)
         if why:
             bad(why)
     return v
 
 
-def _profile_problem(v) -> str | None:
+def _profile_problem(v, folder: Path | None = None) -> str | None:
     """Why ``v`` names no profile (``profiles.profile_by_name_or_path``: a built-in, a
-    ``city-family-N``, a CSV file), else ``None``."""
-    if is_profile_name(v) or (isinstance(v, str) and Path(v).is_file()):
+    ``city-family-N``, a CSV file, within ``folder`` when given), else ``None``."""
+    if is_profile_name(v):
         return None
+    if isinstance(v, str) and Path(v).is_file():
+        return _outside(Path(v), folder)
     return (f"unknown built-in profile (known: {', '.join(BUILTIN_PROFILES)}, city-family-N) "
             "and no such file")
+
+
+def _outside(p: Path, folder: Path | None) -> str | None:
+    """Why the file ``p`` (as given) is not within ``folder`` (the grid file's; ``None``: no
+    confinement), else ``None``."""
+    if folder is None:
+        return None
+    real, root = p.resolve(), folder.resolve()
+    if real != root and root not in real.parents:
+        return f"outside the grid's folder {root} (a grid names files beside it only)"
+    return None
 
 
 def parse_grid(text: str, *, path: Path | None = None, trips: LoopTrips = LOOP_TRIPS) -> Grid:
     """The grid of a TOML text, its values checked (``GridError`` naming the line); ``trips``:
     what its trips may be (the loop's own, or ``experiments.tasks.TRIPS``)."""
     where0 = str(path) if path else "grid"
+    folder = path.parent if path is not None else None  # a grid file's paths stay beside it
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -259,7 +289,7 @@ def parse_grid(text: str, *, path: Path | None = None, trips: LoopTrips = LOOP_T
         if k not in known_sw:
             raise GridError(f"{where0}:{_line_of(text, k)}: unknown key {k!r} in [sweep]")
     trip = _check_trip(sw.get("trip", "corridor"), f"{where0}:{_line_of(text, 'trip')}", path,
-                       trips)
+                       trips, folder)
     kind = trip.split(":", 1)[0]
     axes_doc = doc.get("axes")
     if not isinstance(axes_doc, dict) or not axes_doc:
@@ -268,7 +298,7 @@ def parse_grid(text: str, *, path: Path | None = None, trips: LoopTrips = LOOP_T
     for name, vals in axes_doc.items():
         where = f"{where0}:{_line_of(text, name)}"
         if name == "cases":
-            axes[name] = _check_cases(vals, where, path, trips)
+            axes[name] = _check_cases(vals, where, path, trips, folder)
             continue
         if name not in AXES:
             raise GridError(f"{where}: unknown axis {name!r} (known: {', '.join(AXES)})")
@@ -278,10 +308,12 @@ def parse_grid(text: str, *, path: Path | None = None, trips: LoopTrips = LOOP_T
             vals = [vals]
         if not vals:
             raise GridError(f"{where}: axis {name!r} is empty")
-        checked = [_check_value(name, v, where, trips) for v in vals]
+        _check_count(math.prod(len(v) for v in axes.values()) * len(vals), where)
+        checked = [_check_value(name, v, where, trips, folder) for v in vals]
         if len(set(map(repr, checked))) != len(checked):
             raise GridError(f"{where}: axis {name!r} repeats a value")
         axes[name] = checked
+    _check_count(math.prod(len(v) for v in axes.values()), where0)
     if kind == "profile" and trip != "profile:" and "profile" in axes:
         raise GridError(f"{where0}: give the profile either in trip or as an axis, not both")
     in_cases = {a for c in axes.get("cases", ()) for a in c}
@@ -292,13 +324,13 @@ def parse_grid(text: str, *, path: Path | None = None, trips: LoopTrips = LOOP_T
     for k, v in baseline.items():
         if k not in AXES:
             raise GridError(f"{where0}:{_line_of(text, 'baseline')}: baseline axis {k!r} unknown")
-        _check_value(k, v, f"{where0}:{_line_of(text, 'baseline')}", trips)
+        _check_value(k, v, f"{where0}:{_line_of(text, 'baseline')}", trips, folder)
     depends_on = sw.get("depends_on") or {}
     for k, v in depends_on.items():
         where = f"{where0}:{_line_of(text, 'depends_on')}"
         if k not in AXES:
             raise GridError(f"{where}: depends_on axis {k!r} unknown")
-        _check_value(k, v, where, trips)
+        _check_value(k, v, where, trips, folder)
     beta = sw.get("beta")
     if beta is not None:
         _check_beta(beta, f"{where0}:{_line_of(text, 'beta')}")
@@ -313,7 +345,7 @@ def parse_grid(text: str, *, path: Path | None = None, trips: LoopTrips = LOOP_T
 
 
 def _check_trip(trip, where: str, path: Path | None = None,
-                trips: LoopTrips = LOOP_TRIPS) -> str:
+                trips: LoopTrips = LOOP_TRIPS, folder: Path | None = None) -> str:
     kind = trip.split(":", 1)[0] if isinstance(trip, str) else None
     if kind not in trips.kinds or (kind in ("profile", "file") and ":" not in trip):
         names = [{"profile": "profile:NAME", "file": "file:PATH.csv"}.get(k, k) for k in trips.kinds]
@@ -326,8 +358,11 @@ def _check_trip(trip, where: str, path: Path | None = None,
             trip = f"file:{p}"
         if not p.is_file():
             raise GridError(f"{where}: trip {'file:' + arg!r}: no such file ({p})")
+        why = _outside(p, folder)
+        if why:
+            raise GridError(f"{where}: trip {'file:' + arg!r}: {why}")
     elif kind == "profile" and arg:
-        why = _profile_problem(arg)
+        why = _profile_problem(arg, folder)
         if why:
             raise GridError(f"{where}: trip {trip!r}: {why}")
     return trip
@@ -345,7 +380,16 @@ def _range(axis: str, r: dict, where: str) -> list[int]:
                             "other values)")
     if ends["step"] == 0:
         raise GridError(f"{where}: {axis}: range step = 0: a step is a non-zero integer")
-    return list(range(ends["start"], ends["stop"], ends["step"]))
+    r = range(ends["start"], ends["stop"], ends["step"])
+    _check_count(len(r), where, f"the range of {axis}")
+    return list(r)
+
+
+def _check_count(n: int, where: str, what: str = "the grid") -> None:
+    """``GridError`` when ``n`` tasks (``what`` expands to them) pass ``MAX_GRID_TASKS``."""
+    if n > MAX_GRID_TASKS:
+        raise GridError(f"{where}: {what} expands to {n} tasks, more than the {MAX_GRID_TASKS} "
+                        "a grid may have")
 
 
 def known_metrics() -> tuple[str, ...]:
@@ -380,18 +424,19 @@ def _check_beta(beta, where: str) -> None:
 
 
 def _check_cases(vals, where: str, path: Path | None = None,
-                 trips: LoopTrips = LOOP_TRIPS) -> list[dict]:
+                 trips: LoopTrips = LOOP_TRIPS, folder: Path | None = None) -> list[dict]:
     if not isinstance(vals, list) or not vals or not all(isinstance(c, dict) and c for c in vals):
         raise GridError(f"{where}: cases is a non-empty list of tables, e.g. "
                         '[{ driving = "eco", heating = "eco" }]')
+    _check_count(len(vals), where, "cases")
     out = []
     for c in vals:
         for k in c:
             if k not in AXES and k != "trip":
                 raise GridError(f"{where}: cases: unknown axis {k!r} (known: {', '.join(AXES)}; "
                                 "and trip)")
-        out.append({k: _check_trip(v, where, path, trips) if k == "trip"
-                    else _check_value(k, v, where, trips) for k, v in sorted(c.items())})
+        out.append({k: _check_trip(v, where, path, trips, folder) if k == "trip"
+                    else _check_value(k, v, where, trips, folder) for k, v in sorted(c.items())})
     if len({json.dumps(c, sort_keys=True) for c in out}) != len(out):
         raise GridError(f"{where}: cases repeats a case")
     return out
@@ -401,9 +446,31 @@ def load_grid(path: str | Path, trips: LoopTrips = LOOP_TRIPS) -> Grid:
     """A grid file, or a named grid of ``sweep/grids/`` (see ``parse_grid``)."""
     path = Path(path)
     if path.is_file():
-        return parse_grid(path.read_text(), path=path, trips=trips)
+        return parse_grid(read_grid_text(path), path=path, trips=trips)
     named = Path(__file__).resolve().parent / "grids" / f"{path}.toml"
     if not path.suffix and named.is_file():
-        return parse_grid(named.read_text(), path=named, trips=trips)
+        return parse_grid(read_grid_text(named), path=named, trips=trips)
     raise GridError(f"{path}: no such grid file (named grids: "
                     f"{', '.join(sorted(p.stem for p in named.parent.glob('*.toml')))})")
+
+
+def read_grid_text(path: Path) -> str:
+    """A grid file's text within the bounds (module doc): at most ``MAX_GRID_BYTES`` read (a
+    larger file is refused by its size, or at the first byte past the bound), UTF-8, lines of at
+    most ``MAX_GRID_LINE_BYTES``; else ``GridError``."""
+    try:
+        with path.open("rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            data = fh.read(MAX_GRID_BYTES + 1) if size <= MAX_GRID_BYTES else b""
+    except OSError as exc:
+        raise GridError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if size > MAX_GRID_BYTES or len(data) > MAX_GRID_BYTES:
+        raise GridError(f"{path}: more than the {MAX_GRID_BYTES} bytes a grid may have")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise GridError(f"{path}: not UTF-8 text (byte {exc.start}): not a TOML grid") from None
+    for i, line in enumerate(text.split("\n"), start=1):
+        if len(line) > MAX_GRID_LINE_BYTES:
+            raise GridError(f"{path}:{i}: line longer than {MAX_GRID_LINE_BYTES} characters")
+    return text
