@@ -71,6 +71,7 @@ MAX_TICKLOG_BYTES = 16 << 30  # the file, and its decompressed bytes (a gzip bom
 MAX_HEADER_BYTES = 64 << 20  # the header line: a profile trip carries its profile
 MAX_LINE_BYTES = 1 << 20  # any other line (a corridor tick: ~13 KB)
 MAX_TICKS = 864_000  # 24 h at 10 Hz
+MAX_MEMBER_BYTES = 16 << 20  # a gzip member's lines (the writer's: 10 ticks, ~30-130 KB)
 GZIP_MAGIC = b"\x1f\x8b\x08"  # a gzip member's first bytes (ID1, ID2, CM = deflate)
 _CHUNK = 1 << 16
 
@@ -446,8 +447,7 @@ def _gzip_events(raw: _Bounded):
     a time), ``("end", offset)`` (the member at ``offset`` ended and its CRC-32 and length
     checked), ``("bad", (offset, why, next))`` (the member at ``offset`` failed; inflating
     resumes at the member at ``next``, or stops: ``None``), ``("cut", offset)`` (the file ends
-    inside the member at ``offset``, no member after it: a killed run), ``("eof", None)``. The
-    consumer may answer a ``data`` event with a reason to give the member up (a bound)."""
+    inside the member at ``offset``, no member after it: a killed run), ``("eof", None)``."""
     start = off = 0  # the member's offset; the offset of ``pending``'s first byte
     pending = b""
     z = zlib.decompressobj(16 + zlib.MAX_WBITS)
@@ -476,12 +476,11 @@ def _gzip_events(raw: _Bounded):
                 off += len(pending) - len(rest)
                 pending = rest
                 if data:
-                    why = yield "data", data
-                if why is None and z.eof:
+                    yield "data", data
+                if z.eof:
                     yield "end", start
                     start, z, fed, more = off, zlib.decompressobj(16 + zlib.MAX_WBITS), False, False
-                if why is None:
-                    continue
+                continue
         nxt = raw.find_member(start + 1)
         yield "bad", (start, why, nxt)
         if nxt is None:
@@ -515,11 +514,8 @@ class _Reader:
         self.last_k, self.last_t = -1, -math.inf
 
     def run(self, events) -> None:
-        answer = None
         try:
-            while True:
-                kind, arg = events.send(answer)
-                answer = None
+            for kind, arg in events:
                 if kind == "data":
                     self.inflated += len(arg)
                     if self.inflated > MAX_TICKLOG_BYTES:
@@ -527,8 +523,10 @@ class _Reader:
                                            "decompressed: larger than a tick log may be")
                     if not self.framed:
                         self._feed(arg)
-                    elif len(self.member) + len(arg) > MAX_HEADER_BYTES:
-                        answer = f"a block of more than {MAX_HEADER_BYTES} bytes"
+                    elif len(self.member) + len(arg) > MAX_MEMBER_BYTES:
+                        raise TickLogError(f"{self.path}: a gzip block of more than "
+                                           f"{MAX_MEMBER_BYTES} bytes decompressed, after line "
+                                           f"{self.lineno}: larger than a tick log writes")
                     else:
                         self.member += arg
                 elif kind == "end":
@@ -566,11 +564,15 @@ class _Reader:
             self._sniff()
         start = 0
         while (i := buf.find(b"\n", start)) >= 0:
+            self._bound(i + 1 - start)
             self._line(bytes(buf[start:i + 1]))
             start = i + 1
         del buf[:start]
+        self._bound(len(buf))
+
+    def _bound(self, n: int) -> None:
         limit = MAX_HEADER_BYTES if self.log is None else MAX_LINE_BYTES
-        if len(buf) > limit:
+        if n > limit:
             raise TickLogError(f"{self.path}: line {self.lineno + 1} is longer than {limit} "
                                "bytes: not a tick log line")
 
