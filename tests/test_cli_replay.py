@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import gzip
 import json
+import time
+import zlib
 
 import pytest
 
@@ -69,3 +71,100 @@ def test_missing_log_is_a_user_error(tmp_path, capsys):
     assert main(["replay", str(tmp_path / "none.jsonl")]) == 2
     err = capsys.readouterr().err
     assert "not found" in err and err.count("\n") == 1
+
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("ecoheat: error: ") and "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize("tol", ["nan", "inf", "-1", "-inf"])
+def test_a_tolerance_that_is_not_a_finite_number_ge_0_exits_2(log_lines, tmp_path, capsys, tol):
+    assert main(["replay", str(_write(tmp_path, log_lines)), "--tolerance", tol]) == 2
+    assert "--tolerance" in _one_line(capsys)  # was: nan said "identical", then exited 1
+
+
+def test_a_gap_exits_2_naming_it_unless_allow_gaps(log_lines, tmp_path, capsys):
+    lines = [*log_lines[:11], *log_lines[14:]]  # ticks 10, 11, 12 removed
+    path = _write(tmp_path, lines)
+    capsys.readouterr()
+    assert main(["replay", str(path)]) == 2
+    err = _one_line(capsys)
+    assert "ticks 10-12 lost" in err and "tick numbers jump from 9 to 13" in err
+    assert "--allow-gaps" in err
+    assert main(["replay", str(path), "--allow-gaps", "--json"]) in (0, 1)
+    res = json.loads(capsys.readouterr().out.splitlines()[0])["replay"]
+    assert res["ticks"] == len(lines) - 2 and res["lost"][0]["first_k"] == 10
+    assert res["lost"][0]["last_k"] == 12
+
+
+def test_a_flipped_byte_in_a_gzip_log_loses_one_member_and_replays_with_allow_gaps(
+        log_lines, tmp_path, capsys):
+    """The log in members of 10 ticks, as the writer frames it."""
+    from tests.test_ticklog_framing import _members
+
+    src = tmp_path / "src.jsonl.gz"
+    members = [zlib.compress((log_lines[0] + "\n").encode(), 1, 31)]
+    body = log_lines[1:]
+    members += [zlib.compress("".join(x + "\n" for x in body[i:i + 10]).encode(), 1, 31)
+                for i in range(0, len(body), 10)]
+    data = bytearray(b"".join(members))
+    offs = _members(bytes(data))
+    data[(offs[3] + offs[4]) // 2] ^= 0x08  # ticks 20-29
+    src.write_bytes(bytes(data))
+    capsys.readouterr()
+    assert main(["replay", str(src)]) == 2
+    assert "ticks 20-29 lost (damaged gzip block at byte" in _one_line(capsys)
+    assert main(["replay", str(src), "--allow-gaps"]) == 0
+    out = capsys.readouterr().out
+    assert "ticks lost (10): ticks 20-29 lost" in out and "identical" in out
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda r: r["input"].__setitem__("t_s", -1.0), "times must be finite and >= 0"),
+    (lambda r: r["input"].__setitem__("t_s", 0.0), "does not increase"),
+    (lambda r: r.__setitem__("k", 0), "tick numbers must increase"),
+])
+def test_times_and_tick_numbers_out_of_order_exit_2(log_lines, tmp_path, capsys, edit, needle):
+    lines = list(log_lines)
+    rec = json.loads(lines[5])
+    edit(rec)
+    lines[5] = json.dumps(rec)
+    capsys.readouterr()
+    assert main(["replay", str(_write(tmp_path, lines))]) == 2
+    assert needle in _one_line(capsys)
+
+
+def test_dev_zero_exits_2_at_once(capsys):
+    t0 = time.perf_counter()
+    assert main(["replay", "/dev/zero"]) == 2
+    assert time.perf_counter() - t0 < 1.0  # was: 24 GB of RSS
+    assert "binary data" in _one_line(capsys)
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda h: h.__setitem__("tick_hz", 0), "tick_hz must be a positive number"),
+    (lambda h: h.__setitem__("tick_hz", "abc"), "tick_hz must be a positive number"),
+    ("negative", "times must be finite and >= 0"),
+    ("backwards", "does not increase"),
+])
+def test_serve_replay_refuses_a_bad_tick_hz_and_times_out_of_order(log_lines, tmp_path, edit,
+                                                                  needle):
+    from ecoheat_server.commands import common, serve
+    from ecoheat_server.errors import CliError
+
+    lines = list(log_lines)
+    if callable(edit):
+        header = json.loads(lines[0])
+        edit(header)
+        lines[0] = json.dumps(header)
+    else:
+        rec = json.loads(lines[4])
+        rec["input"]["t_s"] = -2.0 if edit == "negative" else 0.0
+        lines[4] = json.dumps(rec)
+    path = _write(tmp_path, lines)
+    args = common.parse_args(serve.command, ["--replay", str(path), "--no-rerun", "--no-start",
+                                             "--runs-dir", str(tmp_path / "runs")])
+    with pytest.raises(CliError, match=needle):
+        serve.build(args)

@@ -226,3 +226,45 @@ def test_cli_bad_grid_and_unreachable_scheduler_exit_2(tmp_path, capsys):
                  "--scheduler", "tcp://127.0.0.1:9"]) == 2
     assert "tcp://127.0.0.1:9" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()  # checked before anything is written
+
+
+@pytest.mark.parametrize("write, needle", [
+    (lambda d: "[axes]\nseed = { start = 0, stop = 1000000000 }\n",
+     ":2: the range of seed expands to 1000000000 tasks, more than the 100000"),
+    (lambda d: "[axes]\nseed = { start = 0, stop = 1000 }\nambient_c = "
+               + str([float(x % 80 - 39) + x / 1e4 for x in range(200)]) + "\n",
+     ":3: the grid expands to 200000 tasks"),
+    (lambda d: b"\x80\xffTOML\x00", "not UTF-8 text (byte 0)"),
+    (lambda d: "# " + "x" * (1 << 20) + "\n[axes]\nseed = [0]\n", "more than the 1048576 bytes"),
+    (lambda d: "# " + "x" * (70 << 10) + "\n[axes]\nseed = [0]\n", ":1: line longer than 65536"),
+    (lambda d: '[sweep]\ntrip = "file:../../etc/passwd"\n[axes]\nseed = [0]\n',
+     ":2: trip 'file:../../etc/passwd': "),
+    (lambda d: '[sweep]\ntrip = "file:/etc/passwd"\n[axes]\nseed = [0]\n',
+     "outside the grid's folder"),
+    (lambda d: f'[sweep]\ntrip = "file:{d.parent.parent}/out.csv"\n[axes]\nseed = [0]\n',
+     "outside the grid's folder"),
+    (lambda d: f'[sweep]\ntrip = "profile:{d.parent.parent}/out.csv"\n[axes]\nseed = [0]\n',
+     "outside the grid's folder"),
+    (lambda d: f'[sweep]\ntrip = "profile:"\n[axes]\nprofile = ["{d.parent.parent}/out.csv"]\n',
+     "outside the grid's folder"),
+    (lambda d: '[sweep]\ntrip = "file:link.csv"\n[axes]\nseed = [0]\n', "outside the grid's"),
+])
+def test_grid_files_are_bounded_and_their_paths_confined_to_their_folder(tmp_path, write,
+                                                                        needle):
+    from ecoheat_core.sweep.grid import load_grid
+
+    d = tmp_path / "grids"
+    d.mkdir()
+    (tmp_path / "out.csv").write_text("t_s,v_mps\n0,0\n10,5\n20,0\n")
+    (d / "link.csv").symlink_to(tmp_path / "out.csv")  # a symlink out of the folder
+    (d / "in.csv").write_text("t_s,v_mps\n0,0\n10,5\n20,0\n")
+    g = d / "g.toml"
+    text = write(g)
+    g.write_bytes(text if isinstance(text, bytes) else text.encode())
+    t0 = time.perf_counter()
+    with pytest.raises(GridError) as e:
+        load_grid(g)
+    assert needle in str(e.value) and str(g) in str(e.value)
+    assert time.perf_counter() - t0 < 1.0  # was: MemoryError (10^9 seeds)
+    g.write_text('[sweep]\ntrip = "file:in.csv"\n[axes]\nseed = [0]\n')
+    assert load_grid(g).trip == f"file:{(d / 'in.csv').resolve()}"  # beside it: fine
