@@ -15,10 +15,19 @@ the figures).
 - V2I garbage (``test_hardening_v2i`` helpers): datagrams sent, rejections by reason;
 - the churn benchmark (``test_hardening_churn.churn_benchmark``): 200 clients connecting and
   disconnecting, 2 that never read, one healthy tablet; with caps that admit every client (the
-  loop's isolation) and at the default limits (how the per-address cap and the rate limit act).
+  loop's isolation) and at the default limits (how the per-address cap and the rate limit act);
+- bad CLI input (``cli``, issue 29): each bad file or value given to ``ecoheat`` in a process of
+  its own (a tick log that is ``/dev/zero``, random bytes, a gzip bomb, out of order or with a
+  gap; a bad ``tick_hz`` to ``replay`` and ``serve --replay``; ``--tolerance nan``; a profile with
+  negative times or of ``/dev/zero``; a grid of 10^9 seeds, binary, escaping its folder): the exit
+  code (target 2), the lines on stderr (target 1), the wall time (target < 2 s; the command's
+  start, ``ecoheat --help``, measured alongside: most of it on a loaded 2-core box) and the peak
+  RSS (target < 500 MB); and a flipped byte in a gzip tick log (``--flips`` random positions,
+  each in a copy of a 120 s trip's log): the drive lost (target <= 1.5 s), for the log in
+  members as written now and in one gzip stream as written before.
 
-Usage: ``.venv/bin/python scripts/bench_faults.py [--only kill,can,canfuzz,v2i,churn]
-[--churn-seconds 60] [--json]``. The machine's load average is printed with each part: on a
+Usage: ``.venv/bin/python scripts/bench_faults.py [--only kill,can,canfuzz,v2i,churn,cli]
+[--churn-seconds 60] [--flips 200] [--json]``. The machine's load average is printed with each part: on a
 shared 2-core box it moves the timing figures.
 """
 
@@ -37,9 +46,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "server")]
 
-PARTS = ("kill", "can", "canfuzz", "v2i", "churn")
+PARTS = ("kill", "can", "canfuzz", "v2i", "churn", "cli")
 TARGETS = {"kill_lost_s": 1.0, "jitter_p99_ms": 20.0, "healthy_gap_ms": 250.0,
-           "healthy_skipped": 0, "can_ticks_after_timeout": 2, "canfuzz_exceptions": 0}
+           "healthy_skipped": 0, "can_ticks_after_timeout": 2, "canfuzz_exceptions": 0,
+           "cli_exit": 2, "cli_lines": 1, "cli_s": 2.0, "cli_rss_mb": 500.0,
+           "flip_lost_s": 1.5}
 
 
 def load() -> float:
@@ -305,6 +316,185 @@ def churn_figures(seconds: float) -> dict:
     return out
 
 
+def _ecoheat(argv: list[str], cwd: Path) -> dict:
+    """``ecoheat ARGV`` in a process of its own: exit code, stderr lines, wall s, peak RSS (a
+    command still running after 60 s is killed: it accepted what it should have refused)."""
+    import subprocess
+    import threading
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "server")])}
+    t0 = time.perf_counter()
+    p = subprocess.Popen([sys.executable, "-m", "ecoheat_server.cli", *argv], cwd=cwd, env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    timer = threading.Timer(60.0, p.kill)
+    timer.start()
+    err = p.stderr.read()
+    _, status, ru = os.wait4(p.pid, 0)
+    timer.cancel()
+    p.returncode = os.waitstatus_to_exitcode(status)
+    return {"exit": p.returncode, "lines": err.decode(errors="replace").count("\n"),
+            "s": round(time.perf_counter() - t0, 2), "rss_mb": round(ru.ru_maxrss / 1024, 1),
+            "stderr": err.decode(errors="replace").strip()[:160]}
+
+
+def _profile_log(d: Path, seconds: int = 120) -> Path:
+    """A profile trip's gzip tick log (``simulate``), ``seconds`` long."""
+    import contextlib
+    import io
+    import math
+
+    from ecoheat_server.cli import main
+
+    csv = d / "trip.csv"
+    rows = [f"{t},{max(0.0, 12.0 * math.sin(math.pi * t / seconds)):.3f}"
+            for t in range(seconds + 1)]
+    csv.write_text("t_s,v_mps\n" + "\n".join(rows) + "\n")
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["simulate", "--profile", str(csv), "--out", str(d / "trip"), "--quiet",
+                     "--json"]) == 0
+    return d / "trip" / "ticks.jsonl.gz"
+
+
+def _bad_inputs(d: Path, log: Path) -> dict[str, list[str]]:
+    """Each bad input: the ``ecoheat`` command line that reads it."""
+    import gzip
+    import zlib
+
+    lines = gzip.open(log, "rt").read().splitlines()
+
+    def plain(name: str, edit) -> str:
+        out = list(lines)
+        edit(out)
+        (d / name).write_text("\n".join(out) + "\n")
+        return str(d / name)
+
+    def header(key, value):
+        def edit(out):
+            h = json.loads(out[0])
+            h[key] = value
+            out[0] = json.dumps(h)
+        return edit
+
+    def tick(i, path, value):
+        def edit(out):
+            r = json.loads(out[1 + i])
+            r["input"][path] = value
+            out[1 + i] = json.dumps(r)
+        return edit
+
+    z = zlib.compressobj(9, zlib.DEFLATED, 31)
+    (d / "bomb.jsonl.gz").write_bytes(b"".join(z.compress(b"\0" * (1 << 20)) for _ in range(1000))
+                                      + z.flush())  # 1 GB of zeros in ~1 MB
+    hdr = zlib.compress((lines[0] + "\n").encode(), 1, 31)
+    z = zlib.compressobj(9, zlib.DEFLATED, 31)
+    (d / "bomb2.jsonl.gz").write_bytes(hdr + b"".join(z.compress(b"\n" * (1 << 20))
+                                                      for _ in range(1000)) + z.flush())
+    (d / "random.jsonl.gz").write_bytes(b"\x1f\x8b\x08" + random.Random(29).randbytes(1 << 20))
+    (d / "neg.csv").write_text("t_s,v_mps\n-5,0\n0,1\n5,0\n")
+    (d / "g").mkdir()
+    (d / "g" / "seeds.toml").write_text("[axes]\nseed = { start = 0, stop = 1000000000 }\n")
+    (d / "g" / "binary.toml").write_bytes(random.Random(3).randbytes(4096))
+    (d / "g" / "passwd.toml").write_text(
+        '[sweep]\ntrip = "file:../../../../../../etc/passwd"\n[axes]\nseed = [0]\n')
+    (d / "g" / "abs.toml").write_text('[sweep]\ntrip = "file:/etc/passwd"\n[axes]\nseed = [0]\n')
+    serve = ["--no-rerun", "--no-start", "--runs-dir", str(d / "runs"), "--port", "18429"]
+    return {
+        "replay /dev/zero": ["replay", "/dev/zero"],
+        "replay gzip bomb (1 GB of zeros in 1 MB)": ["replay", str(d / "bomb.jsonl.gz")],
+        "replay gzip bomb after a header (1 GB of newlines)": ["replay", str(d / "bomb2.jsonl.gz")],
+        "replay random bytes (gzip magic)": ["replay", str(d / "random.jsonl.gz")],
+        "replay --tolerance nan": ["replay", str(log), "--tolerance", "nan"],
+        "replay a gap in tick numbers": ["replay", plain("gap.jsonl", lambda o: o.__delitem__(
+            slice(50, 53)))],
+        "replay a negative time": ["replay", plain("neg.jsonl", tick(0, "t_s", -1.0))],
+        "replay a time that does not increase": ["replay", plain("back.jsonl", tick(9, "t_s",
+                                                                                     0.3))],
+        "replay tick_hz 0": ["replay", plain("hz0.jsonl", header("tick_hz", 0))],
+        "replay tick_hz abc": ["replay", plain("hzabc.jsonl", header("tick_hz", "abc"))],
+        "serve --replay tick_hz 0": ["serve", "--replay", str(d / "hz0.jsonl"), *serve],
+        "serve --replay tick_hz abc": ["serve", "--replay", str(d / "hzabc.jsonl"), *serve],
+        "serve --replay a negative time": ["serve", "--replay", str(d / "neg.jsonl"), *serve],
+        "simulate --profile with a negative time": ["simulate", "--profile", str(d / "neg.csv"),
+                                                    "--out", str(d / "o1")],
+        "simulate --profile /dev/zero": ["simulate", "--profile", "/dev/zero", "--out",
+                                         str(d / "o2")],
+        "sweep a grid of 10^9 seeds": ["sweep", str(d / "g" / "seeds.toml"), "--out",
+                                       str(d / "o3")],
+        "sweep a binary grid": ["sweep", str(d / "g" / "binary.toml"), "--out", str(d / "o4")],
+        "sweep file:../../etc/passwd": ["sweep", str(d / "g" / "passwd.toml"), "--out",
+                                        str(d / "o5")],
+        "sweep file:/etc/passwd": ["sweep", str(d / "g" / "abs.toml"), "--out", str(d / "o6")],
+    }
+
+
+def _old_framing(log: Path, dest: Path) -> Path:
+    """The same log as the writer wrote it before: one gzip stream, Z_SYNC_FLUSH every 10 ticks."""
+    import gzip
+    import io
+
+    lines = gzip.open(log, "rb").read().splitlines(keepends=True)
+    raw = io.BytesIO()
+    gz = gzip.GzipFile(filename=dest.name, mode="wb", compresslevel=1, fileobj=raw)
+    for i, line in enumerate(lines):
+        gz.write(line)
+        if i % 10 == 0:
+            gz.flush()
+    gz.close()
+    dest.write_bytes(raw.getvalue())
+    return dest
+
+
+def _flip_figures(log: Path, flips: int, seed: int = 29) -> dict:
+    """``flips`` random bytes, each flipped in a copy of ``log``: the drive lost (the ticks not
+    read, at the log's rate), what the reader says."""
+    from ecoheat_core.loop.ticklog import TickLogError, read_ticklog
+
+    good = read_ticklog(log)
+    n, hz = len(good.ticks), float(good.header["tick_hz"])
+    data = log.read_bytes()
+    rng = random.Random(seed)
+    lost, refused, named = [], 0, 0
+    copy = log.with_name("flipped" + "".join(log.suffixes))
+    for _ in range(flips):
+        b = bytearray(data)
+        b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+        copy.write_bytes(bytes(b))
+        try:
+            got = read_ticklog(copy)
+        except TickLogError:
+            refused += 1  # the header's member: nothing to replay without it
+            continue
+        lost.append((n - len(got.ticks)) / hz)
+        named += bool(got.lost or got.error) or len(got.ticks) == n
+    lost.sort()
+    return {"bytes": len(data), "ticks": n, "flips": flips, "refused_header_hit": refused,
+            "lost_s_max": max(lost, default=None), "lost_s_mean": round(sum(lost) / len(lost), 3)
+            if lost else None, "lost_s_p50": lost[len(lost) // 2] if lost else None,
+            "losses_named": named, "read": len(lost)}
+
+
+def cli_figures(flips: int) -> dict:
+    with tempfile.TemporaryDirectory(prefix="ecoheat-cli-") as td:
+        d = Path(td)
+        log = _profile_log(d)
+        startup = _ecoheat(["--help"], d)
+        startup.pop("stderr")
+        table = {name: _ecoheat(argv, d) for name, argv in _bad_inputs(d, log).items()}
+        flip = {"members": _flip_figures(log, flips),
+                "one_stream_before": _flip_figures(_old_framing(log, d / "old.jsonl.gz"), flips)}
+    for r in table.values():  # the time past the command's start (imports: most of it here)
+        r["past_start_s"] = round(max(0.0, r["s"] - startup["s"]), 2)
+    ok = all(r["exit"] == 2 and r["lines"] == 1 and r["s"] < TARGETS["cli_s"]
+             and r["rss_mb"] < TARGETS["cli_rss_mb"] for r in table.values())
+    return {"startup": startup, "bad_inputs": table, "all_within_targets": ok,
+            "all_but_time": all(r["exit"] == 2 and r["lines"] == 1
+                                and r["rss_mb"] < TARGETS["cli_rss_mb"] for r in table.values()),
+            "worst_s": max(r["s"] for r in table.values()),
+            "worst_past_start_s": max(r["past_start_s"] for r in table.values()),
+            "worst_rss_mb": max(r["rss_mb"] for r in table.values()), "flip": flip,
+            "load": load()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", default=",".join(PARTS),
@@ -312,6 +502,8 @@ def main(argv=None) -> int:
     ap.add_argument("--churn-seconds", type=float, default=60.0,
                     help="churn duration with every client admitted (>= 60: the server's "
                          "jitter window then holds the churn only)")
+    ap.add_argument("--flips", type=int, default=200,
+                    help="cli: random bytes flipped, one at a time, in a gzip tick log")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     parts = [p.strip() for p in args.only.split(",") if p.strip()]
@@ -322,7 +514,8 @@ def main(argv=None) -> int:
     for part in parts:
         res[part] = {"kill": kill_figures, "can": can_figures, "canfuzz": canfuzz_figures,
                      "v2i": v2i_figures,
-                     "churn": lambda: churn_figures(args.churn_seconds)}[part]()
+                     "churn": lambda: churn_figures(args.churn_seconds),
+                     "cli": lambda: cli_figures(args.flips)}[part]()
         if not args.json:
             print(f"{part} (load {res[part].get('load', load())}):", flush=True)
             print("  " + json.dumps(res[part]), flush=True)
@@ -351,6 +544,25 @@ def main(argv=None) -> int:
         v = res["v2i"]
         print(f"  V2I: sent {v['sent']}, received {v['received']}, dropped {v['dropped']}, "
               f"rejected {v['rejected']}, poll ms {v['poll_ms']}; HMAC: {v['hmac']}")
+    if "cli" in res:
+        c = res["cli"]
+        st = c["startup"]
+        print(f"  bad CLI input (targets: exit 2, 1 line, < {TARGETS['cli_s']} s, "
+              f"< {TARGETS['cli_rss_mb']:.0f} MB; the command's start alone, ecoheat --help: "
+              f"{st['s']} s, {st['rss_mb']} MB):")
+        for name, r in c["bad_inputs"].items():
+            print(f"    {name:52s} exit {r['exit']}  lines {r['lines']}  {r['s']:5.2f} s "
+                  f"({r['past_start_s']:4.2f} past the start)  {r['rss_mb']:6.1f} MB  | "
+                  f"{r['stderr'][16:100]}")
+        print(f"    all within the targets: {c['all_within_targets']}; exit, lines and RSS: "
+              f"{c['all_but_time']} (worst {c['worst_s']} s, {c['worst_past_start_s']} s past "
+              f"the start, {c['worst_rss_mb']} MB)")
+        for name, f in c["flip"].items():
+            print(f"  flipped byte, {name} ({f['bytes']} bytes, {f['ticks']} ticks, {f['flips']} "
+                  f"flips): drive lost max {f['lost_s_max']} s, mean {f['lost_s_mean']} s, "
+                  f"median {f['lost_s_p50']} s (target <= {TARGETS['flip_lost_s']} s); "
+                  f"refused (the header hit) {f['refused_header_hit']}; losses named "
+                  f"{f['losses_named']} of {f['read']}")
     if "churn" in res:
         for name, r in res["churn"].items():
             print(f"  churn {name} ({r['duration_s']} s, load {r['load_before']}->"

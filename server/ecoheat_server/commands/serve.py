@@ -160,10 +160,6 @@ def read_key_file(path: str) -> str:
 def build(args):
     """Validate the options and build the app (raises ``CliError`` on user errors). Returns
     ``(app, settings)``; the settings hold the address to listen on."""
-    from ecoheat_server.app import (
-        create_app,  # lazy: fastapi loads for serve, not every command
-    )
-
     v2i_allow = list(args.v2i_allow) if args.v2i_allow else None
     key_file = args.v2i_key_file
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port),
@@ -244,6 +240,10 @@ def build(args):
                            else runs_dir / "check.rrd")
         except (RerunError, OSError) as exc:
             raise CliError(f"--rerun: {exc}") from None
+    from ecoheat_server.app import (  # after the checks: a bad input is refused before it loads
+        create_app,  # lazy: fastapi loads for serve, not every command
+    )
+
     app = create_app(settings, params=params, live=live, replay_log=replay_log,
                      autostart=not args.no_start, log_path=args.log, rerun=args.rerun,
                      rerun_connect=args.rerun_connect,
