@@ -126,7 +126,7 @@ uvicorn.Server(serve.uvicorn_config(app, settings, level="error")).run(sockets=[
             s.close()
     finally:
         srv.terminate()
-        srv.wait(10)
+        srv.wait(30)  # a loaded machine: the loop worker child stops first
     mine = [(t, q) for t, q in seen if t >= t0]
     gaps = [b[0] - a[0] for a, b in zip(mine, mine[1:])]
     run = st["run"]

@@ -18,7 +18,7 @@ import pytest
 
 from ecoheat_core.types import Bsm, SignalPlan
 from ecoheat_server.v2i_feed import (MAX_BSMS_PER_POLL, MAX_DATAGRAMS_PER_POLL, UdpV2IFeed,
-                                     V2IFeedError, V2ISender, frame_json, sign)
+                                     V2IFeedError, V2ISender, sign)
 from tests.factories import spat, v2i_datagram, v2i_frame
 
 
