@@ -25,6 +25,8 @@ from websockets.sync.client import connect as ws_connect
 
 from tests.factories import TOKEN, real_server
 
+pytestmark = pytest.mark.slow  # real uvicorn servers and sockets: ~9 s (make test-fast skips them)
+
 SLACK_S = 0.5  # a close observed this late after its deadline still counts as on time (a loaded box)
 WS_KEY = "dGhlIHNhbXBsZSBub25jZQ=="
 

@@ -70,6 +70,7 @@ def test_a_flipped_byte_loses_one_member_and_the_ticks_are_named(tmp_path, membe
     assert log.end is not None and not log.complete and log.error is None
 
 
+@pytest.mark.slow
 def test_every_flipped_byte_loses_at_most_one_member(tmp_path):
     """Every 7th byte of a 30-tick log flipped in turn: never more than 10 ticks lost; the header's
     member refuses the log (it has nothing to replay without it), never silently."""
@@ -167,6 +168,7 @@ def _bomb(path, unit: bytes, total: int, header: str):
     return path
 
 
+@pytest.mark.slow  # each reads up to its bound: ~1 s a case
 @pytest.mark.parametrize("unit, header, match", [
     (b"\0", "none", "binary data"),
     (b"\0", "stream", "longer than"),

@@ -27,7 +27,6 @@ from ecoheat_core.heating.constant import (
     BASELINE_W_BL_PCT,
     ConstantHeating,
 )
-from ecoheat_core.heating.mpc import EcoHeatingMPC
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -49,6 +48,10 @@ def _constant(beta=None):
 
 def _mpc(mode: str) -> Callable[..., object]:
     def factory(beta=None):
+        # lazy: the MPC loads OSQP and SciPy (about 0.8 s); the CLI, the codec, the API and the
+        # tick log read the modes' names without it
+        from ecoheat_core.heating.mpc import EcoHeatingMPC
+
         return EcoHeatingMPC(mode=mode, beta=beta)
 
     return factory

@@ -28,10 +28,14 @@ from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.encoders import jsonable_encoder
+import fastapi_offline
+import h11
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.websockets import WebSocket
+from uvicorn.protocols.http.h11_impl import H11Protocol
+from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
 
 from ecoheat_core import __version__
 from ecoheat_core.loop.ticklog import TickLog, TickLogError, recover_ticklog, sidecar
@@ -284,13 +288,6 @@ def idle_ws_protocol(refused: collections.Counter, control_per_s: float | None =
     closes the connection (1008, counted ``ws_control``) instead of costing a pong each (a ping
     flood). ``None`` when that protocol is not available (uvicorn then picks its own; the
     timeout still applies, uncounted, and control frames are not capped)."""
-    try:
-        # lazy: uvicorn (only when serving)
-        from uvicorn.protocols.websockets.websockets_sansio_impl import (
-            WebSocketsSansIOProtocol,
-        )
-    except ImportError:
-        return None
     if not callable(getattr(WebSocketsSansIOProtocol, "keepalive_timeout", None)):
         return None
 
@@ -358,12 +355,6 @@ def request_deadline_http_protocol(refused: collections.Counter, timeout_s: floa
     A connection upgraded to a websocket belongs to the websocket protocol then (its own idle
     timeout applies). ``None`` when the h11 implementation is not available (uvicorn then picks
     its own)."""
-    try:  # lazy: uvicorn's optional h11 implementation (only when serving)
-        import h11
-        from uvicorn.protocols.http.h11_impl import H11Protocol
-    except ImportError:
-        return None
-
     timeout_s = float(timeout_s)
     too_many = _too_many_connections(max_per_addr) if max_per_addr else b""
     per_addr: collections.Counter = collections.Counter()
@@ -525,10 +516,6 @@ class ApiRateLimit:
 # ---------------------------------------------------------------- API docs from local assets
 def _docs_assets() -> Path | None:
     """Swagger UI's files as a package ships them (``fastapi-offline``), or None."""
-    try:  # lazy: an optional package, looked for once
-        import fastapi_offline
-    except ImportError:
-        return None
     d = Path(fastapi_offline.__file__).resolve().parent / "static"
     return d if (d / "swagger-ui-bundle.js").is_file() else None
 

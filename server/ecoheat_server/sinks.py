@@ -9,7 +9,6 @@ from pathlib import Path
 
 from ecoheat_core.loop.contracts import Sink
 from ecoheat_core.types import TickInput, TickOutput
-from ecoheat_server.rerun_log import RerunError, RerunRecorder, vehicle_state_row
 
 
 class SinkUnavailable(RuntimeError):
@@ -22,6 +21,10 @@ class RerunSink(Sink):
 
     def __init__(self, save_path: str | Path | None = None, connect_addr: str | None = None,
                  app_id: str = "ecoheat") -> None:
+        # lazy: rerun-sdk (about 1 s to import): loaded only when a record is asked for
+        from ecoheat_server.rerun_log import RerunError, RerunRecorder, vehicle_state_row
+
+        self._row = vehicle_state_row
         try:
             self.recorder = RerunRecorder(save_path, connect_addr, app_id)
         except (RerunError, ValueError) as exc:
@@ -31,7 +34,7 @@ class RerunSink(Sink):
 
     def tick(self, k: int, inp: TickInput, out: TickOutput, extra: dict) -> None:
         try:
-            row = vehicle_state_row(inp.vehicle)
+            row = self._row(inp.vehicle)
             row["v_target_mps"] = out.preview.speed_at(inp.t_s)
             row["fallback"] = not out.hvac.valid
             timing = out.diagnostics.get("timing_s") if isinstance(out.diagnostics, dict) else None

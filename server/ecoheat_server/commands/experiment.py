@@ -9,7 +9,6 @@ from typing import Annotated, Literal
 
 import typer
 
-from ecoheat_core.identify.calibrate import calibrate_beta
 from ecoheat_core.loop.params import RunParams
 from ecoheat_core.sweep.run import (  # result_json: the one writer (as sweep's)
     jsonable,
@@ -111,6 +110,9 @@ def _call(name: str, args) -> dict:
             prof = common.load_profile(args.profile)  # the same choices and errors as simulate's
             kw["profile"] = args.profile  # the grid's trip: the name, or the file
             # the paper's rule on any trip: beta calibrated to E_DAHE parity on that trip
+            # lazy: the calibration loads the MPC (OSQP, SciPy: about 0.8 s), only for --profile
+            from ecoheat_core.identify.calibrate import calibrate_beta
+
             kw["beta"] = calibrate_beta(profile=(prof.t_s, prof.v_mps), progress=progress,
                                         save=False)
             # (the grid carries this beta, its trips in their parameters: their logs replay)

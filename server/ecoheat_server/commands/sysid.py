@@ -10,7 +10,6 @@ import typer
 
 from ecoheat_core.experiments.trips import eco_trajectory_profile
 from ecoheat_core.heating.models import TAIN_MODEL_PATH, save_hvac_models
-from ecoheat_core.identify.calibrate import calibrate_all
 from ecoheat_core.identify.sysid import identify
 from ecoheat_server.commands import common
 
@@ -46,6 +45,9 @@ def run(args) -> int:
         if args.calibrate:
             if bar is not None:
                 bar.set_description("sysid: coolant model, beta (minutes)")
+            # lazy: the calibration loads the MPC (OSQP, SciPy: about 0.8 s), only for --calibrate
+            from ecoheat_core.identify.calibrate import calibrate_all
+
             profile, source = eco_trajectory_profile()
             cal = calibrate_all(profile, profile_source=source, progress=progress, save=True)
             if bar is not None:
