@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 import uuid
@@ -13,6 +14,8 @@ import can
 import pytest
 
 from ecoheat_core.heating.constant import ConstantHeating
+from ecoheat_core.loop.params import params_from_header
+from ecoheat_core.loop.ticklog import read_ticklog
 from ecoheat_core.types import HvacCommand
 from ecoheat_core.vehicle.plant import Prius
 from ecoheat_server.can import CanVehicleLink
@@ -334,6 +337,12 @@ def test_serve_v2i_allow_and_key_file_reach_the_feed(tmp_path, monkeypatch):
         assert "a-shared-key" not in repr(sess.status()) and "a-shared-key" not in repr(st)
     finally:
         sess.close()
+    # the log says how the session ran the trip (which bus, which feed), never the key
+    header = read_ticklog(sess.runtime.log_path).header
+    assert header["live"]["can_interface"] == "virtual" and header["live"]["v2i_feed"] == "127.0.0.1:0"
+    assert "a-shared-key" not in json.dumps(header)
+    assert "can_interface" not in header["params"]  # not part of the trip's key
+    assert params_from_header(header, mode="live").mode == "live"  # which still reads strictly
 
 
 def test_serve_refuses_a_bad_v2i_cidr_a_missing_key_file_and_a_bad_window(tmp_path,

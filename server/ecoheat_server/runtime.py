@@ -124,9 +124,11 @@ class Runtime(TickLoop):
     def __init__(self, *, params: RunParams, stack: AdvisoryStack, source, clock,
                  log_path: str | Path | None, on_frame: Callable[[dict], None] | None = None,
                  tick_hz: float = TICK_HZ, max_ticks: int | None = None,
-                 frame_hz: float = FRAME_HZ, sinks: tuple = ()) -> None:
+                 frame_hz: float = FRAME_HZ, sinks: tuple = (),
+                 header_extra: dict | None = None) -> None:
         super().__init__(params=params, stack=stack, source=source, log_path=log_path,
-                         tick_hz=tick_hz, max_ticks=max_ticks, sinks=sinks)
+                         tick_hz=tick_hz, max_ticks=max_ticks, sinks=sinks,
+                         header_extra=header_extra)
         self.clock = clock
         self.on_frame = on_frame
         if stack.timer is None:  # the server's loop times its planner and MPC by the wall clock

@@ -137,7 +137,10 @@ class Session:
         self._first_rrd_path = None
         return Runtime(params=run_params, stack=stack, source=source,
                        clock=PacedClock(live.speedup), log_path=log_path,
-                       on_frame=self.broadcaster.publish, tick_hz=TICK_HZ, sinks=tuple(sinks))
+                       on_frame=self.broadcaster.publish, tick_hz=TICK_HZ, sinks=tuple(sinks),
+                       # how the session ran the trip (not its key: replay ignores it), so that
+                       # a live log says which bus and V2I feed it came from
+                       header_extra={"live": dataclasses.asdict(live)})
 
     def start(self, **changes) -> dict:
         if self.isolate:
