@@ -330,9 +330,50 @@ def eco_driving_savings(result: dict, out_dir) -> list[Path]:
     return save(fig, out_dir, "eco_driving_savings")
 
 
+def eco_driving_front(result: dict, out_dir) -> list[Path]:
+    """The energy-time front: per cruise-speed setting of the planner, the mean saving against
+    the mean trip time (95 % CIs: of the saving, and of the trip-time difference to the human,
+    drawn about the setting's mean time), the human's point (no saving, its trip time), the
+    trip times a driver accepts (<= 3 % over the human's) shaded, the paper's measured saving
+    as a line."""
+    pts = result["front"]
+    human = result["front_human"]
+    t_h = float(human["trip_time_s_mean"])
+    fig, ax = new_figure(1, 1, figsize=(8.0, 5.2))
+    a = ax[0, 0]
+    t = np.array([p["trip_time_s_mean"] for p in pts])
+    y = np.array([p["saving_pct_mean"] for p in pts])
+    y_err = np.array([[m - p["saving_pct_ci95"][0], p["saving_pct_ci95"][1] - m]
+                      for p, m in zip(pts, y)]).T
+    dt = np.array([p["trip_time_diff_s_mean"] for p in pts])
+    x_err = np.array([[d - p["trip_time_diff_s_ci95"][0], p["trip_time_diff_s_ci95"][1] - d]
+                      for p, d in zip(pts, dt)]).T
+    a.axvspan(t_h, t_h * 1.03, color="#2ca02c", alpha=0.12, label="<= 3 % over the human's time")
+    a.errorbar(t, y, xerr=np.clip(x_err, 0, None), yerr=np.clip(y_err, 0, None), fmt="o-",
+               color=DRIVING_STYLE["eco"][0], capsize=3, label="eco planner, by cruise preference")
+    for p, ti, yi in zip(pts, t, y):
+        a.annotate(f"{p['eco_cruise_mps'] * MPS_TO_MPH:.0f} mph" + (" (default)" if p["default"]
+                                                                   else ""),
+                   (ti, yi), textcoords="offset points", xytext=(6, 6), fontsize=8)
+    a.plot([t_h], [0.0], "s", color=DRIVING_STYLE["normal"][0], label="the human (normal)")
+    a.axhline(float(result.get("paper_saving_pct", 14.5)), color="k", ls="--", lw=0.9,
+              label="paper, measured (14.5 %)")
+    a.axhline(0.0, color="0.5", lw=0.6)
+    a.set_xlabel("mean trip time (s)")
+    a.set_ylabel("mean E_eq saving vs the human (%)")
+    a.grid(alpha=0.3)
+    n = max(int(p["pairs"]) for p in pts)
+    a.set_title(f"Energy-time front over {plural(n, 'trip pair')}", fontsize=10)
+    legend_outside(fig, *unique_handles([a]), ncols=2)
+    fig.supxlabel(CI_NOTE, fontsize=8, color="0.3")
+    return save(fig, out_dir, "eco_driving_front")
+
+
 def eco_driving(result: dict, out_dir) -> list[Path]:
     """Every eco-driving figure of a result (``eco_driving.run``)."""
     paths = []
+    if result.get("front"):
+        paths += eco_driving_front(result, out_dir)
     fd = result.get("figure_data")
     if fd and _driving_traces(fd):
         paths += eco_driving_speed_time(fd, out_dir)

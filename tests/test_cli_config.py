@@ -43,7 +43,9 @@ NOT_OPTIONS = {"constant_tsp_c", "constant_w_bl_pct"}
 
 def test_the_models_declare_the_ranges_the_issue_names():
     assert set(MODEL_BOUNDS) == {"ambient_c", "seed", "soak_min", "penetration", "speedup",
-                                 *NOT_OPTIONS}
+                                 "eco_cruise_mps", *NOT_OPTIONS}
+    # the planner's cruise preference: its own EadParams range (a cruise of 3..40 m/s)
+    assert MODEL_BOUNDS["eco_cruise_mps"] == Bounds(3.0, 40.0, True, True, "m/s")
     assert MODEL_BOUNDS["ambient_c"] == Bounds(-40.0, 45.0, True, True, "C")  # the plant's range
     # the HVAC's accepted inputs (the Prius's setpoint LO .. HI, the blower's PWM)
     assert MODEL_BOUNDS["constant_tsp_c"] == Bounds(15.0, 32.0, True, True, "C")

@@ -39,7 +39,8 @@ def test_named_grids_hold_the_experiments_settings():
     assert set(g.axes["driving"]) == {"normal", "eco", "optimal", "optimal_unconstrained",
                                       "eco_followed", "normal_followed", "aa_eco_in_normal",
                                       "aa_normal_in_eco", "normal_wiedemann", "normal_w99",
-                                      "normal_krauss", "normal_idm"}
+                                      "normal_krauss", "normal_idm", "eco_cruise_12.5",
+                                      "eco_cruise_16", "eco_cruise_17", "eco_cruise_17.88"}
     c = load_grid("combined")
     assert c.axes["seed"] == list(range(10)) and c.single("ambient_c") == -8.0
     assert {(s["driving"], s["heating"]) for s in c.settings()} == {
@@ -50,8 +51,8 @@ def test_eco_driving_flags_become_axis_overrides_and_the_dp_waits_for_its_eco_tr
     g = ed.grid(runs=2, seed=3, penetration=0.5, soak_min=30.0)
     tasks = g.tasks()
     # 2 seeds x (normal, eco, two DP optima, two followed trajectories, the two A/A trips, four
-    # sensitivity rows)
-    assert len(tasks) == 24
+    # sensitivity rows, four more settings of the energy-time front)
+    assert len(tasks) == 32
     by_key = {t.key: t for t in tasks}
     for t in tasks:
         s = t.as_dict()
@@ -103,11 +104,12 @@ def test_an_experiment_grid_needs_its_spec(tmp_path):
 
 
 # ------------------------------------------------------------------ eco-driving's aggregation
-def _ed_row(seed, driving, e, dist=3540.0, status="ok", error=None, windows="truth-queue windows"):
+def _ed_row(seed, driving, e, dist=3540.0, status="ok", error=None, windows="truth-queue windows",
+            time_s=300.0):
     rec = None
     if status == "ok":
         row = {"driving": driving, "seed": seed, "e_eq_mj": e, "distance_m": dist,
-               "travel_time_s": 300.0, "stops": 1, "v_max_mps": 17.0,
+               "travel_time_s": time_s, "stops": 1, "v_max_mps": 17.0,
                "speed_error_mean_abs_mph": 1.0, "speed_error_std_mph": 0.5}
         fig = {"t_s": [0.0, 1.0], "v_mps": [0.0, 1.0]}
         if driving.startswith("optimal"):
@@ -159,6 +161,34 @@ def test_eco_driving_aggregate_savings_failures_and_infeasible_optima():
     assert pp["worst_pair_saving_pct"] == pytest.approx(0.0, abs=1e-12)
     assert r["figure_data"]["seed"] == 0 and set(r["figure_data"]) >= {"normal", "eco", "optimal"}
     assert (r["ambient_c"], r["heating"], r["penetration"]) == (20.0, "constant", 0.3)
+
+
+def test_eco_driving_front_places_each_setting_against_the_human_and_checks_the_targets():
+    """The energy-time front from hand-made rows: per setting the saving over the same seeds'
+    human trips and the trip time over theirs; a setting is accepted only within 3 % of the
+    human's mean time, and the slowest considered within 12 %."""
+    g = ed.grid(runs=2).with_axes(driving=["normal", "eco", "eco_cruise_12.5", "eco_cruise_17.88"])
+    rows = []
+    for seed in (0, 1):
+        rows += [_ed_row(seed, "normal", 10.0, time_s=300.0),
+                 _ed_row(seed, "eco", 9.0 - seed, time_s=312.0),          # +4 %: too slow
+                 _ed_row(seed, "eco_cruise_12.5", 8.0, time_s=330.0),     # +10 %
+                 _ed_row(seed, "eco_cruise_17.88", 9.5, time_s=306.0)]    # +2 %
+    r = ed.aggregate(g, rows, {})
+    pts = {p["setting"]: p for p in r["front"]}
+    assert [p["eco_cruise_mps"] for p in r["front"]] == [12.5, 15.0, 17.88]  # slowest first
+    assert pts["eco"]["default"] and not pts["eco_cruise_12.5"]["default"]
+    assert pts["eco"]["saving_pct_mean"] == pytest.approx((10.0 + 20.0) / 2)
+    assert pts["eco_cruise_12.5"]["saving_pct_mean"] == pytest.approx(20.0)
+    assert pts["eco_cruise_17.88"]["time_over_human_pct"] == pytest.approx(2.0)
+    assert pts["eco"]["trip_time_diff_s_mean"] == pytest.approx(12.0)
+    assert r["front_human"]["trip_time_s_mean"] == pytest.approx(300.0)
+    t = r["front_targets"]
+    assert t["settings_within_time"] == ["eco_cruise_17.88"]
+    assert not t["default_within_time"] and t["default_time_over_human_pct"] == pytest.approx(4.0)
+    assert t["slowest_setting_within_12pct"] == "eco_cruise_12.5"
+    assert t["slowest_saving_pct"] == pytest.approx(20.0) and t["slowest_saving_ge_18pct"]
+    assert t["default_saving_ge_12pct"] and t["default_worst_pair_ge_0"]
 
 
 # ------------------------------------------------------------------ the machinery, end to end

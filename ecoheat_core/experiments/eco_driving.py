@@ -32,11 +32,12 @@ from ecoheat_core import figures
 from ecoheat_core.experiments import rde
 from ecoheat_core.experiments.dp import drivability
 from ecoheat_core.experiments.spec import ExperimentSpec
-from ecoheat_core.experiments.tasks import TRIPS
+from ecoheat_core.experiments.tasks import FRONT_DRIVING, TRIPS
 from ecoheat_core.experiments.trips import check_seed_range, end_state_credit, trace_1hz
 from ecoheat_core.loop.corridor import count_stops, trip_intersections
 from ecoheat_core.loop.run import TickLoop, make_sim_source, make_stack
-from ecoheat_core.stats import pair_statistics
+from ecoheat_core.planner.ead import EadParams
+from ecoheat_core.stats import mean_ci, pair_statistics
 from ecoheat_core.sweep.grid import load_grid
 from ecoheat_core.sweep.run import run_experiment
 from ecoheat_core.sweep.tasks import record_of
@@ -50,8 +51,14 @@ DP_DRIVINGS = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima
 FOLLOWED = ("eco_followed", "normal_followed")  # the paper's protocol (experiments.tasks.FOLLOWED_DRIVING)
 AA = ("aa_eco_in_normal", "aa_normal_in_eco")  # each arm's recorded brain in the other arm
 SENSITIVITY = ("normal_wiedemann", "normal_w99", "normal_krauss", "normal_idm")  # other humans
-LIVE = ("normal", "eco", *AA, *SENSITIVITY)  # corridor trips of the live loop
-DRIVINGS = ("normal", "eco", *DP_DRIVINGS, *FOLLOWED, *AA, *SENSITIVITY)  # one seed's trips
+FRONT = tuple(FRONT_DRIVING)  # the eco arm at the other cruise-speed preferences
+LIVE = ("normal", "eco", *FRONT, *AA, *SENSITIVITY)  # corridor trips of the live loop
+DRIVINGS = ("normal", "eco", *DP_DRIVINGS, *FOLLOWED, *AA, *SENSITIVITY, *FRONT)  # a seed's trips
+# The paper's measured eco-driving saving (SAE 2021-01-0435, the road tests: 14.5 %), the front
+# figure's reference line; and the issue-30 targets the result is checked against
+PAPER_SAVING_PCT = 14.5
+ACCEPTED_TIME_OVER_HUMAN = 0.03   # a trip time a driver accepts: <= 3 % over the human's
+SLOW_TIME_OVER_HUMAN = 0.12       # the front's slowest setting considered: <= 12 % over
 
 
 def _trip_fields(driving: str, seed: int, s: dict, run) -> dict:
@@ -263,6 +270,7 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
         "aa_check": _aa_check(by),
         "rde": _rde(by),
         "sensitivity": _sensitivity(by),
+        **_front(by),
         "j1711_outside": [{"seed": b[d]["seed"], "driving": d,
                            "nec_pct_of_fuel": b[d]["nec_pct_of_fuel"]}
                           for b in by for d in b if not b[d].get("within_j1711", True)],
@@ -280,6 +288,57 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
         "wall_s": meta.get("wall_s"),
         "figure_data": _figure_data(first) if first is not None else None,
     }
+
+
+def _front_point(by: list[dict], d: str, cruise_mps: float, default: bool) -> dict | None:
+    """One setting of the energy-time front: the eco arm ``d``'s saving over the same seeds'
+    normal trips (mean, CI, worst) and its trip time against theirs (means, the per-pair
+    difference with its CI, and the ratio of the means - 1)."""
+    both = [b for b in by if d in b]
+    if not both:
+        return None
+    st = pair_statistics(np.array([_saving(b, d) for b in both]))
+    t_e = np.array([b[d]["travel_time_s"] for b in both])
+    t_n = np.array([b["normal"]["travel_time_s"] for b in both])
+    dt = mean_ci(t_e - t_n)
+    return {"setting": d, "eco_cruise_mps": cruise_mps, "default": default, "pairs": st["n"],
+            "saving_pct_mean": st["mean"], "saving_pct_ci95": st["ci95"],
+            "worst_pair_saving_pct": st["worst"], "pairs_worse_than_normal": st["worse_than_normal"],
+            "trip_time_s_mean": float(t_e.mean()), "normal_trip_time_s_mean": float(t_n.mean()),
+            "trip_time_diff_s_mean": dt["mean"], "trip_time_diff_s_ci95": list(dt["ci95"]),
+            "time_over_human_pct": 100.0 * (float(t_e.mean()) / float(t_n.mean()) - 1.0),
+            "stops_mean": float(np.mean([b[d]["stops"] for b in both]))}
+
+
+def _front(by: list[dict]) -> dict:
+    """The energy-time front (issue 30): the eco arm at each cruise-speed preference of the
+    grid (the default's own trips and ``FRONT``'s), slowest first, with the human's point
+    (its trip time, no saving) and the paper's measured saving as the reference; ``targets``:
+    the default's and the slowest accepted setting's figures against issue 30's targets."""
+    v_default = float(EadParams().eco_speed_mps)
+    pts = [_front_point(by, "eco", v_default, True)]
+    pts += [_front_point(by, d, float(FRONT_DRIVING[d][1]["eco_cruise_mps"]), False) for d in FRONT]
+    pts = sorted((p for p in pts if p is not None), key=lambda p: p["eco_cruise_mps"])
+    t_h = mean_ci([b["normal"]["travel_time_s"] for b in by])
+    human = {"trip_time_s_mean": t_h["mean"], "trip_time_s_ci95": list(t_h["ci95"]),
+             "saving_pct_mean": 0.0}
+    accepted = [p for p in pts if p["time_over_human_pct"] <= 100 * ACCEPTED_TIME_OVER_HUMAN]
+    slow = [p for p in pts if p["time_over_human_pct"] <= 100 * SLOW_TIME_OVER_HUMAN]
+    d = next(p for p in pts if p["default"]) if any(p["default"] for p in pts) else None
+    slowest = min(slow, key=lambda p: p["eco_cruise_mps"]) if slow else None
+    targets = {
+        "default_setting": d["setting"] if d else None,
+        "default_time_over_human_pct": d["time_over_human_pct"] if d else math.nan,
+        "default_within_time": bool(d and d in accepted),
+        "default_saving_ge_12pct": bool(d and d["saving_pct_mean"] >= 12.0),
+        "default_ci_low_ge_9pct": bool(d and d["saving_pct_ci95"][0] >= 9.0),
+        "default_worst_pair_ge_0": bool(d and d["worst_pair_saving_pct"] >= 0.0),
+        "settings_within_time": [p["setting"] for p in accepted],
+        "slowest_setting_within_12pct": slowest["setting"] if slowest else None,
+        "slowest_saving_pct": slowest["saving_pct_mean"] if slowest else math.nan,
+        "slowest_saving_ge_18pct": bool(slowest and slowest["saving_pct_mean"] >= 18.0)}
+    return {"front": pts, "front_human": human, "paper_saving_pct": PAPER_SAVING_PCT,
+            "front_targets": targets}
 
 
 def _paper_protocol(by: list[dict]) -> dict | None:

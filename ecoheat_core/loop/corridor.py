@@ -67,7 +67,7 @@ import numpy as np
 from ecoheat_core.loop.contracts import GroundTruth
 from ecoheat_core.loop.params import RunParams, SourceUnavailable
 from ecoheat_core.loop.sources import SimSource
-from ecoheat_core.planner.ead import EadPlanner
+from ecoheat_core.planner.ead import EadParams, EadPlanner
 from ecoheat_core.preview import FALLBACK_PREVIEW_S
 from ecoheat_core.traffic.corridor import HUMAN_MODELS, planner_intersections
 from ecoheat_core.traffic.sumo_sim import EGO_ID, CorridorSim
@@ -198,9 +198,11 @@ def trip_intersections(traffic: CorridorTraffic) -> tuple:
                  for i in planner_intersections(traffic.corridor, traffic.files))
 
 
-def make_planner(traffic: CorridorTraffic):
-    """The queue-aware EAD planner of the corridor, on the trip clock."""
-    return EadPlanner.for_corridor(traffic.corridor, trip_intersections(traffic))
+def make_planner(traffic: CorridorTraffic, *, eco_speed_mps: float | None = None):
+    """The queue-aware EAD planner of the corridor, on the trip clock; ``eco_speed_mps``: its
+    cruise-speed preference (``RunParams.eco_cruise_mps``; ``None``: the planner's default)."""
+    params = None if eco_speed_mps is None else EadParams(eco_speed_mps=float(eco_speed_mps))
+    return EadPlanner.for_corridor(traffic.corridor, trip_intersections(traffic), params=params)
 
 
 class HeldSpeedPlanner:

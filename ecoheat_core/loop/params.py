@@ -23,6 +23,7 @@ import annotated_types
 from pydantic import ConfigDict, Field, TypeAdapter, ValidationError
 from pydantic.dataclasses import dataclass
 
+from ecoheat_core.planner.ead import EadParams
 from ecoheat_core.types import HVAC_TSP_RANGE_C, HVAC_W_BL_RANGE_PCT
 from ecoheat_core.vehicle.plant import AMBIENT_RANGE_C, SOAK_MAX_MIN
 
@@ -32,6 +33,8 @@ SPEEDUP_MIN = 0.01  # slower, a tick takes > 10 s of wall time; 1e-300 overflowe
 # the configuration's own pydantic config: attribute docstrings are the field descriptions (the
 # server's OpenAPI schema, the CLI's help); an unknown keyword is refused by name
 _CONFIG = ConfigDict(use_attribute_docstrings=True, extra="forbid")
+# the planner's own range of its cruise-speed preference (``EadParams.eco_speed_mps``)
+_CRUISE = {f.name: f.metadata for f in dataclasses.fields(EadParams)}["eco_speed_mps"]
 
 
 class SourceUnavailable(RuntimeError):
@@ -81,6 +84,11 @@ class RunParams:
     """start after this long parked from warm (Newton cooling), min; a week is a cold start"""
     penetration: Annotated[float, _quantity("1", gt=0.0, le=1.0)] = 0.3
     """corridor: connected share of the background traffic, 0-1"""
+    eco_cruise_mps: Annotated[float | None, _quantity("m/s", ge=_CRUISE["lo"],
+                                                      le=_CRUISE["hi"])] = None
+    """corridor, driving "eco": the planner's cruise-speed preference, the one setting by which
+    it trades trip time for energy (the energy-time front of ``experiment eco-driving``), m/s,
+    capped at the speed limit; null = the planner's default (``EadParams.eco_speed_mps``)"""
     human_model: str = "idm_city"
     """corridor: SUMO's car-following model that is the human brain of driving "normal" (and the
     type of the ego car in traffic): idm_city (IDM at Treiber & Kesting's city parameters: the

@@ -66,7 +66,8 @@ def _corridor(params: RunParams) -> Scenario:
                     for i in cs.trip_intersections(traffic))  # plans on the trip clock
     # a recorded brain (the A/A check) replaces the arm's own: no planner then
     live_eco = params.driving == "eco" and params.profile_t_s is None
-    factory = (lambda: cs.make_planner(traffic)) if live_eco else cs.HeldSpeedPlanner
+    factory = ((lambda: cs.make_planner(traffic, eco_speed_mps=params.eco_cruise_mps))
+               if live_eco else cs.HeldSpeedPlanner)
     return Scenario(name="corridor", profile=None, signals=signals, end_s=cs.MAX_TRIP_S,
                     end_position_m=float(corr.length_m), planner_factory=factory,
                     traffic=traffic)

@@ -55,6 +55,7 @@ class SessionRequest(BaseModel):
     driving: from_config(RunParams, "driving", type_=DrivingName, description=_listing(
         DRIVING_MODES, DRIVING_MODES.get)) = None
     seed: from_config(RunParams, "seed", note="the trip's key with the rest") = None
+    eco_cruise_mps: from_config(RunParams, "eco_cruise_mps", note="corridor eco") = None
     speedup: from_config(LiveSettings, "speedup") = None
     cold_start: from_config(RunParams, "cold_start", note="sim; clears soak_min") = None
     soak_min: from_config(RunParams, "soak_min", note="sim; clears cold_start") = None

@@ -148,6 +148,21 @@ def _aa_lines(aa: dict | None) -> list[str]:
             f"({'within' if aa['within_1pct'] else 'NOT within'} 1 %)"]
 
 
+def _front_lines(r: dict) -> list[str]:
+    """The energy-time front: per cruise setting its saving and trip time over the human's."""
+    pts = r.get("front") or []
+    if not pts:
+        return []
+    out = [f"  energy-time front (cruise preference; the human's trip "
+           f"{r['front_human']['trip_time_s_mean']:.0f} s):"]
+    for p in pts:
+        lo, hi = p["saving_pct_ci95"]
+        out.append(f"    {p['eco_cruise_mps']:5.2f} m/s{' (default)' if p['default'] else '':10}: "
+                   f"saving {p['saving_pct_mean']:5.1f} % (CI {lo:.1f}-{hi:.1f}), trip "
+                   f"{p['trip_time_s_mean']:.0f} s ({p['time_over_human_pct']:+.1f} % over the human)")
+    return out
+
+
 def _summary_lines(name: str, r: dict) -> list[str]:
     if name == "eco-driving":
         return [f"eco-driving over {len([x for x in r['runs'] if x['driving'] == 'eco'])} seeded trip pairs "
@@ -157,6 +172,7 @@ def _summary_lines(name: str, r: dict) -> list[str]:
                 f"  trip time normal {r['trip_time_s']['normal']['mean']:.0f} s, eco {r['trip_time_s']['eco']['mean']:.0f} s",
                 f"  optimal (DP) saving {r['optimal_saving_pct']:.1f} %; planner reaches {r['share_of_optimal']:.2f} of it"] \
             + _aa_lines(r.get("aa_check")) \
+            + _front_lines(r) \
             + _paper_protocol_lines(r.get("paper_protocol"))
     if name == "eco-heating":
         lines = [f"eco-heating over {len(r['pairs'])} pairs (constant vs eco vs eco-predictive), eco-trajectory with a stop extended:"]

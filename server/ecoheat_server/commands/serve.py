@@ -63,6 +63,8 @@ def command(
     driving: Annotated[Driving, typer.Option(
         "--driving", help="driving: " + _listing(DRIVING_MODES, DRIVING_MODES.get))] = "eco",
     seed: common.config_option(RunParams, "seed") = 0,
+    eco_cruise_mps: common.config_option(
+        RunParams, "eco_cruise_mps", optional=True, show_default=False) = None,
     cold_start: common.ColdStart = False,
     soak_min: common.SoakMin = None,
     scenario: Annotated[Scenario | None, typer.Option(
@@ -181,6 +183,7 @@ def build(args):
     common.check_option(LiveSettings, "speedup", args.speedup, "--speedup")
     common.check_option(RunParams, "ambient_c", args.ambient_c, "--ambient-c")
     common.check_option(RunParams, "seed", args.seed, "--seed")
+    common.check_option(RunParams, "eco_cruise_mps", args.eco_cruise_mps, "--eco-cruise-mps")
     start = common.start_conditions(args.cold_start, args.soak_min)
     if mode != "sim" and (start["cold_start"] or start["soak_min"] is not None):
         raise CliError("--cold-start/--soak-min apply to --mode sim (a replay starts where its "
@@ -201,7 +204,8 @@ def build(args):
                                           label=str(spec)), k)
                 for k in ("scenario", "profile", "profile_t_s", "profile_v_mps")}
     params = RunParams(mode=mode, ambient_c=args.ambient_c, heating=args.heating,
-                       driving=args.driving, seed=args.seed, can_sim=args.can_sim, **trip, **start)
+                       driving=args.driving, seed=args.seed, can_sim=args.can_sim,
+                       eco_cruise_mps=args.eco_cruise_mps, **trip, **start)
     live = LiveSettings(speedup=args.speedup, can_interface=args.can_interface,
                         can_channel=args.can_channel, v2i_feed=args.v2i_feed)
     try:

@@ -56,6 +56,8 @@ def command(
             f"{n}: {STRATEGIES[n].description}" for n in HEATING_MODES))] = "constant",
     ambient_c: common.config_option(RunParams, "ambient_c") = -8.0,
     seed: common.config_option(RunParams, "seed") = 0,
+    eco_cruise_mps: common.config_option(
+        RunParams, "eco_cruise_mps", optional=True, show_default=False) = None,
     cold_start: common.ColdStart = False,
     soak_min: common.SoakMin = None,
     json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
@@ -81,6 +83,9 @@ def build_params(args):
     """The run's parameters (its key) from the options; ``CliError`` on bad input."""
     common.check_option(RunParams, "ambient_c", args.ambient_c, "--ambient-c")
     common.check_option(RunParams, "seed", args.seed, "--seed")
+    common.check_option(RunParams, "eco_cruise_mps", args.eco_cruise_mps, "--eco-cruise-mps")
+    if args.eco_cruise_mps is not None and args.driving != "eco":
+        raise CliError("--eco-cruise-mps is the planner's: it applies to --driving eco")
     start = common.start_conditions(getattr(args, "cold_start", False),
                                     getattr(args, "soak_min", None))
     if args.driving is not None and args.profile is not None:
@@ -88,7 +93,8 @@ def build_params(args):
                        "trip)")
     if args.driving is not None:
         return RunParams(scenario="corridor", driving=args.driving, ambient_c=args.ambient_c,
-                         heating=args.heating, seed=args.seed, can_sim=args.can, **start), None
+                         heating=args.heating, seed=args.seed, can_sim=args.can,
+                         eco_cruise_mps=args.eco_cruise_mps, **start), None
     spec = args.profile or "city"
     prof = common.load_profile(spec)
     return _profile_params(args, prof, str(spec), start), prof
