@@ -30,6 +30,7 @@ import numpy as np
 
 from ecoheat_core import figures
 from ecoheat_core.experiments import rde
+from ecoheat_core.experiments.breakdown import BREAKDOWN_KEYS, plant_breakdown
 from ecoheat_core.experiments.dp import drivability
 from ecoheat_core.experiments.spec import ExperimentSpec
 from ecoheat_core.experiments.tasks import FRONT_DRIVING, TRIPS
@@ -83,6 +84,8 @@ def _row(driving: str, seed: int, run) -> dict:
            "stops": int(s["stops"]), "completed": bool(getattr(run.source, "arrived", True)),
            "v_max_mps": float(v.max())}
     _, v1, _ = trace_1hz(run.trace)
+    row["breakdown"] = plant_breakdown(
+        run, stop_lines_m=tuple(float(it.position_m) for it in trip_intersections(run.source.traffic)))
     row["rde"] = rde.indicators(v1, v_limit_mps=float(run.source.traffic.corridor.speed_limit_mps),
                                 e_eq_j=float(s["e_eq_mj"]) * 1e6)
     stats = getattr(run.source, "stats", None)
@@ -99,7 +102,8 @@ def _row(driving: str, seed: int, run) -> dict:
 def _profile_row(driving: str, seed: int, dp, note: str, opt) -> dict:
     return {**_trip_fields(driving, seed, opt.summary, opt), "travel_time_s": dp.travel_time_s,
             "stops": count_stops(dp.v_mps), "windows": note, "dp_energy_mj": dp.energy_j * 1e-6,
-            "v_max_mps": float(np.max(dp.v_mps)), "drivability": drivability(dp.t_s, dp.v_mps)}
+            "v_max_mps": float(np.max(dp.v_mps)), "drivability": drivability(dp.t_s, dp.v_mps),
+            "breakdown": plant_breakdown(opt)}
 
 
 def _followed_row(driving: str, seed: int, run) -> dict:
@@ -271,6 +275,7 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
         "rde": _rde(by),
         "sensitivity": _sensitivity(by),
         **_front(by),
+        "energy_breakdown": _breakdown(by),
         "j1711_outside": [{"seed": b[d]["seed"], "driving": d,
                            "nec_pct_of_fuel": b[d]["nec_pct_of_fuel"]}
                           for b in by for d in b if not b[d].get("within_j1711", True)],
@@ -339,6 +344,27 @@ def _front(by: list[dict]) -> dict:
         "slowest_saving_ge_18pct": bool(slowest and slowest["saving_pct_mean"] >= 18.0)}
     return {"front": pts, "front_human": human, "paper_saving_pct": PAPER_SAVING_PCT,
             "front_targets": targets}
+
+
+def _breakdown(by: list[dict]) -> dict:
+    """Where the energy goes (``experiments.breakdown``): per trip kind the mean of each part,
+    and per seed the eco trip's parts less those of each optimum of the same seed and of the
+    normal trip (positive: the eco trip spends more there)."""
+    kinds = [d for d in ("normal", "eco", *DP_DRIVINGS) if any(d in b for b in by)]
+    parts = {d: [b[d]["breakdown"] for b in by if d in b and b[d].get("breakdown")] for d in kinds}
+    mean = {d: {k: float(np.mean([x[k] for x in xs])) for k in BREAKDOWN_KEYS}
+            for d, xs in parts.items() if xs}
+    per_seed = []
+    for b in by:
+        e = b["eco"].get("breakdown")
+        if not e:
+            continue
+        row = {"seed": b["eco"]["seed"]}
+        for d in kinds:
+            if d != "eco" and d in b and b[d].get("breakdown"):
+                row[f"eco_minus_{d}"] = {k: e[k] - b[d]["breakdown"][k] for k in BREAKDOWN_KEYS}
+        per_seed.append(row)
+    return {"mean": mean, "per_seed": per_seed}
 
 
 def _paper_protocol(by: list[dict]) -> dict | None:
