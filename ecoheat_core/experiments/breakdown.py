@@ -11,7 +11,7 @@ side (the plant's own mass and road-load coefficients, never the controllers').
 - **At the wheel while moving**, MJ: the road load's aerodynamic part (the C term of the
   coastdown curve, ``C v^3``) and its rolling part (``(A + B v) v``), the kinetic energy
   braked away (``max(0, -(m a + F_rl)) v``: regenerated or lost in the friction brakes) and the
-  work of speeding up (``max(0, m a) v``), that work again on the speed the driver was
+  work of speeding up (the kinetic energy gained, at 1 s), that work again on the speed the driver was
   following (``v_target_mps``: the advice in force, or SUMO's human model's car), whose
   difference is what the person's tracking adds (``tracking_excess_accel_mj``).
 """
@@ -23,13 +23,20 @@ import numpy as np
 from ecoheat_core import energy
 
 STANDING_MPS = 0.3   # below this the car stands (the corridor's stop count uses the same)
+TRACKING_DT_S = 1.0  # the resolution of the speeding-up work (``_accel_work_j``)
 QUEUE_GAP_M = 8.0    # standing farther than this before the next stop line: in a queue
 # (a car's length plus its standstill gap: SUMO's passenger car, 5 m + 2.5 m)
 
 
 def _accel_work_j(t: np.ndarray, v: np.ndarray, mass_kg: float) -> float:
-    """The work of speeding up along a speed trace: sum of the kinetic energy gained per step."""
-    dke = 0.5 * mass_kg * np.diff(v ** 2)
+    """The work of speeding up along a speed trace, at 1 s (``TRACKING_DT_S``): the kinetic
+    energy gained per second, summed. At the loop's 10 Hz the target the driver follows (the
+    car-following speed of SUMO's ego) jitters by a few cm/s per tick, which a sum of gains
+    counts as speeding up (3.6 MJ of target "work" against 0.9 MJ driven, eco seed 1); a person
+    follows it at 1 s, at which it gives 0.87 MJ."""
+    g = np.arange(float(t[0]), float(t[-1]) + 1e-9, TRACKING_DT_S)
+    vg = np.interp(g, t, v)
+    dke = 0.5 * mass_kg * np.diff(vg ** 2)
     return float(np.sum(np.clip(dke, 0.0, None)))
 
 
