@@ -36,9 +36,10 @@ DRIVING_STYLE = {
     "eco": ("#1f77b4", "-", 1.6, "eco (EAD planner)"),
     "optimal": ("#9467bd", "--", 1.2, "DP optimum, drivable"),
     "optimal_unconstrained": ("#8c564b", ":", 1.0, "DP optimum, unconstrained"),
+    "optimal_equal_time": ("#e377c2", "-.", 1.2, "DP optimum, drivable, at the normal trip's time"),
 }
 DRIVING_SHORT = {"normal": "normal", "eco": "eco", "optimal": "DP drivable",
-                 "optimal_unconstrained": "DP unconstr."}
+                 "optimal_unconstrained": "DP unconstr.", "optimal_equal_time": "DP equal time"}
 HEATING_STYLE = {"constant": ("k", "constant 23 C / 40 %"), "eco": ("tab:blue", "eco (paper MPC)"),
                  "eco-predictive": ("tab:red", "eco-predictive")}
 CI_NOTE = "error bars: 95 % bootstrap CI of the mean (none for one sample or no spread)"

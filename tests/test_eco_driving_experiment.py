@@ -35,7 +35,8 @@ def test_pair_physics_and_every_trip_replays(one_pair):
         # the whole corridor is driven, and no faster than the limit allows on average
         assert x["distance_m"] == pytest.approx(3540.0, abs=40.0)
         assert x["travel_time_s"] > x["distance_m"] / SPEED_LIMIT_MPS
-    for d in ("optimal", "optimal_unconstrained", "eco_followed", "normal_followed"):
+    for d in ("optimal", "optimal_unconstrained", "optimal_equal_time", "eco_followed",
+              "normal_followed"):
         # driven as profiles: the route within 1 %
         assert rows[d]["distance_m"] == pytest.approx(3540.0, rel=0.01)
     # followed again as a fixed line, the eco trajectory shows the person's offset, which the
@@ -50,8 +51,20 @@ def test_pair_physics_and_every_trip_replays(one_pair):
     assert max(fd["eco"]["v_mps"]) <= SPEED_LIMIT_MPS + 4.0
     # the drivable optimum neither pulses and glides nor leaves the planner's limits
     assert rows["optimal"]["drivability"]["quick_reversals"] == 0
-    assert rows["optimal_unconstrained"]["drivability"]["quick_reversals"] > 0
     assert max(fd["optimal"]["v_mps"]) <= SPEED_LIMIT_MPS + 1e-9
+    # the unconstrained benchmark: the plant-best of the unconstrained DP's pulse-and-glide and
+    # the drivable optimum (an unconstrained trajectory too), never worse than the drivable one
+    unc = rows["optimal_unconstrained"]
+    cands = {c["name"]: c["e_eq_mj"] for c in unc["candidates"]}
+    assert set(cands) == {"unconstrained DP", "drivable DP"}
+    assert cands["drivable DP"] == pytest.approx(rows["optimal"]["e_eq_mj"], abs=1e-9)
+    assert unc["e_eq_mj"] == pytest.approx(min(cands.values()), abs=1e-9)
+    assert unc["e_eq_mj"] <= rows["optimal"]["e_eq_mj"]
+    # the drivable optimum at the human's arrival time arrives no later than the human
+    assert rows["optimal_equal_time"]["travel_time_s"] <= rows["normal"]["travel_time_s"] + 1e-6
+    assert rows["optimal_equal_time"]["drivability"]["quick_reversals"] == 0
+    assert r["share_of_optimum_equal_time"] == pytest.approx(
+        r["saving_pct_mean"] / r["optimal_saving_equal_time_pct"])
     # in the DP's own model the drivable rule only removes trajectories
     assert rows["optimal"]["dp_energy_mj"] >= rows["optimal_unconstrained"]["dp_energy_mj"] - 1e-9
     # the DP optima know everything in advance: they cannot need more energy than the planner
@@ -61,7 +74,8 @@ def test_pair_physics_and_every_trip_replays(one_pair):
         assert k in r
     # every reported trip replays to the same outputs and the same E_eq (the followed
     # trajectories are profile trips like the DP optima: those stand for them here)
-    for x in (rows[d] for d in ("normal", "eco", "optimal", "optimal_unconstrained")):
+    for x in (rows[d] for d in ("normal", "eco", "optimal", "optimal_unconstrained",
+                                "optimal_equal_time")):
         res = replay_ticklog(read_ticklog(x["tick_log"]))
         assert res.max_diff == 0.0 and res.log_error is None
         assert res.summary["e_eq_mj"] == x["e_eq_raw_mj"]

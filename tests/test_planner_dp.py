@@ -136,3 +136,112 @@ def test_dp_benchmark_ends_as_fast_as_the_trip_it_bounds():
         assert dp.travel_time_s <= t[-1] + 1e-6
     free = optimal_profile(length, 0.0, wins, float(t[-1]), ds_m=20.0, dt_bin_s=1.0)
     assert free.v_mps[-1] < 8.0  # left free, the optimum brakes at the end
+
+
+# ------------------------------------------------------------------ the unconstrained benchmark
+def _short_payload(length_m=600.0, t_trip_s=55.0, v_end=13.0, wins=None):
+    """A trip payload (``trips.corridor_trip_payload``'s fields) of a short trip ending at speed."""
+    t = np.arange(0.0, t_trip_s + 1.0)
+    v = np.minimum(t * 1.0, v_end)
+    wins = wins if wins is not None else [(0.6 * length_m, [(0.0, 1000.0)])]
+    return {"t_s": t.tolist(), "v_mps": v.tolist(), "travel_time_s": float(t_trip_s),
+            "length_m": float(length_m), "v_lim_mps": V_LIM, "windows_truth": wins,
+            "windows_signal": wins}
+
+
+def test_unconstrained_benchmark_is_never_worse_than_the_drivable_one():
+    # The DP's stage-wise model rewards a dither between grid speeds that the same quasi-static
+    # model, on the 1 s trace the car is then asked to drive, does not (the plant neither): judged
+    # on the driven trace, the unconstrained DP's optimum is worse than the drivable one's,
+    # although the drivable rule only removes trajectories. The benchmark is the best of both.
+    from ecoheat_core.experiments.dp import drivability
+    from ecoheat_core.experiments.trips import dp_optimum, unconstrained_benchmark
+
+    pay = _short_payload()
+
+    def on_trace(dp):  # the 1 s trace's energy (MJ): a judge other than the DP's own sum
+        return profile_energy_j(dp.t_s, dp.v_mps) * 1e-6
+
+    unc, _ = dp_optimum(pay, drivable=False)
+    drv, _ = dp_optimum(pay, drivable=True)
+    assert unc.energy_j < drv.energy_j  # in the DP's own model the superset wins ...
+    assert on_trace(unc) > on_trace(drv)  # ... on the trace it does not (the issue-30 paradox)
+    best, note, cands = unconstrained_benchmark(pay, on_trace)
+    assert on_trace(best) <= on_trace(drv)
+    assert drivability(best.t_s, best.v_mps)["quick_reversals"] == 0  # it is the drivable trace
+    assert note.endswith("plant-best: drivable DP")
+    assert [c["name"] for c in cands if c["chosen"]] == ["drivable DP"]
+    assert {c["name"]: c["e_eq_mj"] for c in cands} == \
+        pytest.approx({"unconstrained DP": on_trace(unc), "drivable DP": on_trace(drv)})
+    # judged by the DP's own model it keeps the pulse-and-glide: it takes the best, not a side
+    best2, note2, _ = unconstrained_benchmark(pay, lambda dp: dp.energy_j)
+    assert best2.energy_j == pytest.approx(unc.energy_j) and note2.endswith("unconstrained DP")
+    assert drivability(best2.t_s, best2.v_mps)["quick_reversals"] > 0
+
+
+def test_the_unconstrained_task_drives_the_best_candidate(monkeypatch):
+    # The grid's unconstrained-optimum task drives a trajectory no worse than the drivable task's,
+    # by the judge that scores its candidates (here the 1 s trace's energy instead of a plant trip,
+    # so that the test stays fast; on main the task drove the DP's pulse-and-glide regardless).
+    from ecoheat_core.experiments import eco_driving as ed
+    from ecoheat_core.experiments.tasks import TRIPS
+
+    def on_trace(t, v):
+        return profile_energy_j(np.asarray(t), np.asarray(v)) * 1e-6
+
+    monkeypatch.setattr(type(TRIPS), "_plant_e_eq", lambda self, s, dp, d: on_trace(dp.t_s, dp.v_mps),
+                        raising=False)
+    pay = _short_payload()
+    tasks = {t.get("driving"): t for t in ed.grid(runs=1, seed=0).tasks()}
+    e = {d: on_trace(*(lambda p: (p.profile_t_s, p.profile_v_mps))(TRIPS.params(tasks[d], pay)[0]))
+         for d in ("optimal", "optimal_unconstrained")}
+    assert e["optimal_unconstrained"] <= e["optimal"]
+
+
+def test_equal_time_optimum_keeps_the_normal_trips_time_end_speed_and_windows():
+    # The drivable optimum at the human's arrival time: a task on the normal trip's payload (its
+    # time, end speed and windows), not the eco trip's.
+    from ecoheat_core.experiments import eco_driving as ed
+    from ecoheat_core.experiments.tasks import TRIPS
+
+    pos, wins = 600.0, [(600.0, [(40.0, 70.0), (130.0, 160.0)])]
+    normal = _short_payload(length_m=1000.0, t_trip_s=85.0, v_end=14.2, wins=wins)
+    task = next(t for t in ed.grid(runs=1, seed=0).tasks() if t.get("driving") == "optimal_equal_time")
+    params, info = TRIPS.params(task, normal)
+    dp = info["dp"]
+    assert dp.feasible and dp.travel_time_s <= 85.0 + 1e-6
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (dp.v_mps[1:] + dp.v_mps[:-1]) * np.diff(dp.t_s))])
+    t_cross = float(np.interp(pos, x, dp.t_s))
+    assert 40.0 - 1.5 <= t_cross <= 70.0 + 1.5  # the first green: the second is after 85 s
+    # it ends at least as fast as the human (14.2 m/s, on the 0.5 m/s grid 14.0); the 1 s trace's
+    # last sample is less than 1 s before the end, at most 2 m/s^2 x 1 s slower
+    assert dp.v_mps[-1] >= 14.0 - 2.0
+    assert params.profile_t_s == tuple(dp.t_s) and params.profile_v_mps == tuple(dp.v_mps)
+    with pytest.raises(RuntimeError, match="normal trip"):
+        TRIPS.params(task, {k: v for k, v in normal.items() if not k.startswith("windows")})
+
+
+@pytest.mark.slow
+def test_unconstrained_benchmark_on_a_recorded_eco_trip_in_the_plant():
+    # Seed 1's eco trip (its payload as the eco-driving grid records it, windows after 1.25x its
+    # time left out): driven through the plant, the unconstrained DP's optimum needed 2.73 MJ
+    # against the drivable one's 2.55 (main at d9437d0). The benchmark is never worse.
+    import json
+    from pathlib import Path
+
+    from ecoheat_core.experiments import eco_driving as ed
+    from ecoheat_core.experiments.tasks import TRIPS
+    from ecoheat_core.sweep.tasks import record_of, run_task
+
+    pay = json.loads((Path(__file__).parent / "data" / "eco_payload_seed1.json").read_text())
+    tasks = {t.get("driving"): t for t in ed.grid(runs=1, seed=1).tasks()}
+    rows = {d: record_of(run_task(tasks[d], pay, trips=TRIPS, experiment=ed.EXPERIMENT)["row"])["row"]
+            for d in ("optimal", "optimal_unconstrained")}
+    unc, drv = rows["optimal_unconstrained"], rows["optimal"]
+    assert unc["e_eq_mj"] <= drv["e_eq_mj"]
+    cands = {c["name"]: c for c in unc.get("candidates", [])}
+    # the DP's own unconstrained optimum is the worse one in the plant ...
+    assert cands["unconstrained DP"]["e_eq_mj"] > drv["e_eq_mj"]
+    # ... and the drivable candidate is the drivable row's own trip (the same E_eq)
+    assert cands["drivable DP"]["e_eq_mj"] == pytest.approx(drv["e_eq_mj"], abs=1e-9)
+    assert min(c["e_eq_mj"] for c in cands.values()) == pytest.approx(unc["e_eq_mj"], abs=1e-9)

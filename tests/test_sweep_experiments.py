@@ -37,7 +37,7 @@ def test_named_grids_hold_the_experiments_settings():
         (20.0, "constant", 0.3)
     assert (ed.AMBIENT_C, ed.HEATING) == (20.0, "constant")
     assert set(g.axes["driving"]) == {"normal", "eco", "optimal", "optimal_unconstrained",
-                                      "eco_followed", "normal_followed", "aa_eco_in_normal",
+                                      "optimal_equal_time", "eco_followed", "normal_followed", "aa_eco_in_normal",
                                       "aa_normal_in_eco", "normal_wiedemann", "normal_w99",
                                       "normal_krauss", "normal_idm"}
     c = load_grid("combined")
@@ -49,15 +49,17 @@ def test_named_grids_hold_the_experiments_settings():
 def test_eco_driving_flags_become_axis_overrides_and_the_dp_waits_for_its_eco_trip():
     g = ed.grid(runs=2, seed=3, penetration=0.5, soak_min=30.0)
     tasks = g.tasks()
-    # 2 seeds x (normal, eco, two DP optima, two followed trajectories, the two A/A trips, four
+    # 2 seeds x (normal, eco, three DP optima, two followed trajectories, the two A/A trips, four
     # sensitivity rows)
-    assert len(tasks) == 24
+    assert len(tasks) == 26
     by_key = {t.key: t for t in tasks}
     for t in tasks:
         s = t.as_dict()
         assert s["seed"] in (3, 4) and s["penetration"] == 0.5 and s["soak_min"] == 30.0
         assert s["ambient_c"] == 20.0 and s["heating"] == "constant"
-        if s["driving"].startswith("optimal"):
+        if s["driving"] == "optimal_equal_time":  # at the human's time: the normal trip's
+            assert by_key[t.depends_on].as_dict() == {**s, "driving": "normal"}
+        elif s["driving"].startswith("optimal"):
             dep = by_key[t.depends_on].as_dict()
             # the eco trip of the same seed and settings, not of other defaults
             assert dep == {**s, "driving": "eco"}
@@ -123,9 +125,10 @@ def _ed_row(seed, driving, e, dist=3540.0, status="ok", error=None, windows="tru
 
 def test_eco_driving_aggregate_savings_failures_and_infeasible_optima():
     g = ed.grid(runs=3).with_axes(driving=["normal", "eco", "optimal", "optimal_unconstrained",
-                                           "eco_followed", "normal_followed"])
+                                           "optimal_equal_time", "eco_followed", "normal_followed"])
     rows = [_ed_row(0, "normal", 10.0), _ed_row(0, "eco", 8.0), _ed_row(0, "optimal", 7.0),
-            _ed_row(0, "optimal_unconstrained", 6.0),
+            _ed_row(0, "optimal_unconstrained", 6.0), _ed_row(0, "optimal_equal_time", 8.5),
+            _ed_row(1, "optimal_equal_time", 7.5, windows="signal-only windows"),
             _ed_row(1, "normal", 10.0, dist=3500.0), _ed_row(1, "eco", 9.0),
             _ed_row(1, "optimal", None, status="failed",
                     error="DpInfeasible: no feasible DP trajectory for the eco trip (infeasible)"),
@@ -147,11 +150,16 @@ def test_eco_driving_aggregate_savings_failures_and_infeasible_optima():
     assert r["share_of_optimal"] == pytest.approx(20.0 / 30.0)
     assert r["unconstrained_saving_pct"] == pytest.approx((40.0 + 50.0) / 2)
     assert r["dp_windows"] == ["truth-queue windows", "infeasible"]
+    # at the human's time: 15 and 25 % over normal; the eco trips save 20 and 10 %
+    assert r["optimal_saving_equal_time_pct"] == pytest.approx(20.0)
+    assert r["share_of_optimum_equal_time"] == pytest.approx(15.0 / 20.0)
+    assert r["dp_windows_equal_time"] == ["truth-queue windows", "signal-only windows"]
+    assert r["trip_time_s"]["optimal_equal_time"]["mean"] == 300.0
     assert [x["driving"] for x in r["runs"]] == ["normal", "eco", "optimal",
-                                                 "optimal_unconstrained", "eco_followed",
-                                                 "normal_followed", "normal", "eco",
-                                                 "optimal_unconstrained", "eco_followed",
-                                                 "normal_followed"]
+                                                 "optimal_unconstrained", "optimal_equal_time",
+                                                 "eco_followed", "normal_followed", "normal", "eco",
+                                                 "optimal_unconstrained", "optimal_equal_time",
+                                                 "eco_followed", "normal_followed"]
     # the paper's protocol: the followed eco trajectory against the followed normal one
     pp = r["paper_protocol"]
     assert pp["pairs"] == 2

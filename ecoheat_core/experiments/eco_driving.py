@@ -4,8 +4,10 @@ eco = the queue-aware EAD planner advising live from SUMO's
 V2I frames, the driver model following the advice), and two DP optima of each eco trip (perfect
 signal and SUMO ground-truth queue knowledge, same window rule, the eco trip's time): the
 *drivable* one (the planner's limits, no pulse-and-glide: ``experiments.dp.drivable_profile``) and
-the *unconstrained* one (``experiments.dp.optimal_profile``), each driven by the same driver model and
-plant as a profile trip; the A/A check (each arm's recorded brain driving the other arm's trip) and
+the *unconstrained* one (the plant-best of ``experiments.dp.optimal_profile``'s optimum and the
+drivable one: ``trips.unconstrained_benchmark``), each driven by the same driver model and
+plant as a profile trip; the drivable optimum at the normal trip's time and windows (the optimum
+at equal arrival time, ``optimal_equal_time``); the A/A check (each arm's recorded brain driving the other arm's trip) and
 the baseline's sensitivity rows (SUMO's human models at their defaults); per trip the EU RDE
 dynamics indicators (``experiments.rde``), both trip times, and E_eq with the kinetic energy at the
 corridor's end credited (docs/yardstick.md). The driving alone is measured: at 20 C (``AMBIENT_C``) with
@@ -14,8 +16,9 @@ the coolant's waste heat and never keeps the engine on. Every trip is a ``loop.r
 with ``out_dir`` each writes its tick log (``ecoheat replay`` reproduces it).
 
 The experiment is a grid (``sweep/grids/eco-driving.toml``), run by the sweep's machinery: per
-seed the normal and the eco corridor trip, and the two DP optima as tasks that depend on the eco
-trip (its payload: the windows and its time; ``trips.dp_optimum``). ``EXPERIMENT`` is its spec:
+seed the normal and the eco corridor trip, and the DP optima as tasks that depend on the eco
+trip (its payload: the windows and its time; ``trips.dp_optimum``), the equal-time one on the
+normal trip. ``EXPERIMENT`` is its spec:
 each trip's record (``_row``/``_profile_row`` and its small traces for the figures) and
 ``aggregate``, the one function from the rows to the result, which ``run()`` and ``ecoheat
 sweep`` both call."""
@@ -46,7 +49,7 @@ from ecoheat_core.traffic.corridor import load_corridor
 AMBIENT_C = 20.0   # the driving alone: no heating load (item 5 of issue 11)
 HEATING = "constant"  # no "off" mode exists; at 20 C it never keeps the engine on for heat
 GRID = "eco-driving"  # its grid (sweep/grids/eco-driving.toml)
-DP_DRIVINGS = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima
+DP_DRIVINGS = ("optimal", "optimal_unconstrained", "optimal_equal_time")  # the DP optima
 FOLLOWED = ("eco_followed", "normal_followed")  # the paper's protocol (experiments.tasks.FOLLOWED_DRIVING)
 AA = ("aa_eco_in_normal", "aa_normal_in_eco")  # each arm's recorded brain in the other arm
 SENSITIVITY = ("normal_wiedemann", "normal_w99", "normal_krauss", "normal_idm")  # other humans
@@ -89,10 +92,13 @@ def _row(driving: str, seed: int, run) -> dict:
     return row
 
 
-def _profile_row(driving: str, seed: int, dp, note: str, opt) -> dict:
-    return {**_trip_fields(driving, seed, opt.summary, opt), "travel_time_s": dp.travel_time_s,
-            "stops": count_stops(dp.v_mps), "windows": note, "dp_energy_mj": dp.energy_j * 1e-6,
-            "v_max_mps": float(np.max(dp.v_mps)), "drivability": drivability(dp.t_s, dp.v_mps)}
+def _profile_row(driving: str, seed: int, dp, note: str, opt, candidates=None) -> dict:
+    row = {**_trip_fields(driving, seed, opt.summary, opt), "travel_time_s": dp.travel_time_s,
+           "stops": count_stops(dp.v_mps), "windows": note, "dp_energy_mj": dp.energy_j * 1e-6,
+           "v_max_mps": float(np.max(dp.v_mps)), "drivability": drivability(dp.t_s, dp.v_mps)}
+    if candidates is not None:  # the unconstrained benchmark's (trips.unconstrained_benchmark)
+        row["candidates"] = candidates
+    return row
 
 
 def _followed_row(driving: str, seed: int, run) -> dict:
@@ -127,7 +133,7 @@ class _Experiment(ExperimentSpec):
         if d in FOLLOWED:
             return {"row": _followed_row(d, seed, run), "figure": {}}
         dp = info["dp"]
-        return {"row": _profile_row(d, seed, dp, info["dp_note"], run),
+        return {"row": _profile_row(d, seed, dp, info["dp_note"], run, info.get("candidates")),
                 "figure": {"t_s": dp.t_s.tolist(), "v_mps": dp.v_mps.tolist()}}
 
 
@@ -186,7 +192,9 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
 
     ``optimal_saving_pct`` is the drivable optimum's (``share_of_optimal`` = mean eco saving /
     mean drivable-optimum saving over the same pairs), ``unconstrained_saving_pct`` the
-    unconstrained DP's (pulse-and-glide allowed)."""
+    unconstrained benchmark's (pulse-and-glide allowed: the plant-best of the DP's candidates,
+    never below the drivable one's), ``optimal_saving_equal_time_pct`` the drivable optimum's
+    at the normal trip's time (``share_of_optimum_equal_time`` likewise)."""
     settings = {a: grid.single(a) for a in ("ambient_c", "heating", "penetration", "cold_start",
                                             "soak_min")}
     if not {"normal", "eco"} <= set(grid.axes.get("driving", ())):
@@ -227,6 +235,7 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
 
     opt_mean, opt_std, share = bound("optimal")
     unc_mean, unc_std, share_unc = bound("optimal_unconstrained")
+    eq_mean, eq_std, share_eq = bound("optimal_equal_time")
     paper = _paper_protocol(by)
     dist = np.array([b[d]["distance_m"] for b in by for d in b])
 
@@ -250,6 +259,7 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
         "unconstrained_saving_pct": unc_mean,
         "unconstrained_saving_pct_std": unc_std,
         "share_of_unconstrained": share_unc,
+        **_equal_time(eq_mean, eq_std, share_eq, [p["notes"]["optimal_equal_time"] for p in good]),
         "speed_error_mph": {d: {"mean_abs": _mean_of(by, d, "speed_error_mean_abs_mph"),
                                 "std": _mean_of(by, d, "speed_error_std_mph")}
                             for d in DRIVINGS},
@@ -280,6 +290,14 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
         "wall_s": meta.get("wall_s"),
         "figure_data": _figure_data(first) if first is not None else None,
     }
+
+
+def _equal_time(mean: float, std: float, share: float, notes: list) -> dict:
+    """The drivable optimum at the human's arrival time (driving ``optimal_equal_time``: the
+    normal trip's time, end speed and windows): its mean saving over normal, the eco trips'
+    share of it over the same pairs, and the windows each used."""
+    return {"optimal_saving_equal_time_pct": mean, "optimal_saving_equal_time_pct_std": std,
+            "share_of_optimum_equal_time": share, "dp_windows_equal_time": notes}
 
 
 def _paper_protocol(by: list[dict]) -> dict | None:
@@ -335,6 +353,7 @@ def _pair_table(by: list[dict]) -> list[dict]:
             if d in b:
                 row[f"{d}_saving_pct"] = _saving(b, d)
                 row[f"{d}_stops"] = b[d]["stops"]
+                row[f"{d}_time_s"] = b[d]["travel_time_s"]
         if all(d in b for d in FOLLOWED):
             row["followed_saving_pct"] = _saving(b, "eco_followed", base="normal_followed")
             for d in FOLLOWED:

@@ -1,8 +1,11 @@
 """The experiments' trips, declared to the sweep (``sweep.trips``): beyond the loop's own
 corridor arms and profiles, the trips that are made from another trip's result.
 
-- ``driving = "optimal"`` / ``"optimal_unconstrained"``: the eco trip's DP optimum (drivable,
-  unconstrained: ``trips.dp_optimum``), driven as a profile; needs the eco trip.
+- ``driving = "optimal"`` / ``"optimal_unconstrained"``: the eco trip's DP optimum (drivable:
+  ``trips.dp_optimum``; unconstrained: the plant-best of the unconstrained and the drivable DP's
+  optima, ``trips.unconstrained_benchmark``), driven as a profile; needs the eco trip.
+- ``"optimal_equal_time"``: the drivable DP optimum at the *normal* trip's time, end speed and
+  true-queue windows (the optimum at the human's arrival time); needs the normal trip.
 - ``"eco_followed"`` / ``"normal_followed"``: a corridor trip's speed trace driven again as a
   fixed profile by the advice-following person (the paper's protocol); needs that trip.
 - ``"normal_wiedemann"``, ...: the baseline's sensitivity rows (another human brain,
@@ -23,13 +26,18 @@ from ecoheat_core.experiments.trips import (
     DpInfeasible,
     corridor_trip_payload,
     dp_optimum,
+    end_state_credit,
+    unconstrained_benchmark,
 )
 from ecoheat_core.loop.params import RunParams
 from ecoheat_core.loop.run import TripRun, profile_params
 from ecoheat_core.profiles import THIRD_STOP_EXTRA_S, eco_heating_profile
-from ecoheat_core.sweep.trips import LoopTrips, corridor_params
+from ecoheat_core.sweep.trips import LoopTrips, corridor_params, run_keyed
 
-DP_DRIVING = ("optimal", "optimal_unconstrained")  # the eco trip's DP optima (drivable, not)
+# the DP optima: the eco trip's (drivable, unconstrained), the drivable one at the normal trip's
+# time (each with the arm whose trip it bounds)
+DP_DRIVING = ("optimal", "optimal_unconstrained", "optimal_equal_time")
+DP_ARM = {"optimal": "eco", "optimal_unconstrained": "eco", "optimal_equal_time": "normal"}
 # a corridor trip's speed trace driven again as a fixed profile by the advice-following person:
 # the paper's test protocol (a recorded trajectory on the tablet), the trip it follows first
 FOLLOWED_DRIVING = {"eco_followed": "eco", "normal_followed": "normal"}
@@ -58,8 +66,8 @@ class ExperimentTrips(LoopTrips):
         return driving in DERIVED_DRIVING
 
     def dependency(self, s: dict, trip: str, defaults: dict) -> tuple[dict, str] | None:
-        """The DP optima need the eco trip of the same settings, a followed trajectory or an
-        A/A trip the arm's trip it follows; an eco-trajectory trip the eco corridor trip of its
+        """The DP optima need the eco trip of the same settings (the equal-time one the normal
+        trip), a followed trajectory or an A/A trip the arm's trip it follows; an eco-trajectory trip the eco corridor trip of its
         ``trip_seed`` (else its seed; warm, constant heating at the default ambient: the
         trajectory, then driven at the task's settings)."""
         if trip == "eco-trajectory":
@@ -69,7 +77,7 @@ class ExperimentTrips(LoopTrips):
                      "driving": "eco", "heating": "constant",
                      "ambient_c": defaults["ambient_c"]}, "corridor")
         if s.get("driving") in DP_DRIVING:
-            return {**s, "driving": "eco"}, "corridor"
+            return {**s, "driving": DP_ARM[s["driving"]]}, "corridor"
         if s.get("driving") in DEPENDENT_DRIVING:
             return {**s, "driving": DEPENDENT_DRIVING[s["driving"]]}, "corridor"
         return None
@@ -112,21 +120,38 @@ class ExperimentTrips(LoopTrips):
             return profile_params(payload["t_s"], payload["v_mps"], ambient_c=float(s["ambient_c"]),
                                   heating=s["heating"], seed=int(s["seed"]), label=label,
                                   **self.start(s)), {"followed": FOLLOWED_DRIVING[driving]}
-        # a DP optimum of the eco trip, driven as a profile
-        if not payload:
-            raise RuntimeError("the DP optimum needs its eco trip's result")
-        dp, note = dp_optimum(payload, drivable=driving == "optimal")
+        # a DP optimum of the eco trip (or of the normal one), driven as a profile
+        arm = DP_ARM[driving]
+        if not payload or "windows_truth" not in payload:
+            raise RuntimeError(f"the DP optimum needs its {arm} trip's result and windows")
+        info = {}
+        if driving == "optimal_unconstrained":  # the plant-best of the DP's candidates
+            dp, note, info["candidates"] = unconstrained_benchmark(
+                payload, lambda c: self._plant_e_eq(s, c, driving))
+        else:
+            dp, note = dp_optimum(payload, drivable=True)
         if not dp.feasible or dp.t_s.size < 2:
-            raise DpInfeasible(f"no feasible DP trajectory for the eco trip ({note})")
+            raise DpInfeasible(f"no feasible DP trajectory for the {arm} trip ({note})")
+        return self._dp_params(s, dp, driving), {"dp": dp, "dp_note": note, **info}
+
+    def _dp_params(self, s: dict, dp, driving: str) -> RunParams:
+        """A DP trajectory as the profile trip of the task's settings ``s``."""
         label = f"dp-{driving.replace('_', '-')}-seed{s['seed']}"
         return profile_params(dp.t_s, dp.v_mps, ambient_c=float(s["ambient_c"]),
                               heating=s["heating"], seed=int(s["seed"]), label=label,
-                              **self.start(s)), {"dp": dp, "dp_note": note}
+                              **self.start(s))
+
+    def _plant_e_eq(self, s: dict, dp, driving: str) -> float:
+        """A DP candidate's score: its E_eq (MJ, the end state credited) driven as the task's
+        profile trip (the trip the task then runs, if chosen: the same E_eq)."""
+        run = run_keyed(self.start_soc(self._dp_params(s, dp, driving)))
+        return end_state_credit(run)["e_eq_mj"]
 
     def payload(self, task, run: TripRun) -> dict | None:
-        """A corridor arm's trip gives its trace (and the eco trip the DP's windows)."""
+        """A corridor arm's trip gives its trace and the DP's windows (the eco trip's for the
+        optima at its time, the normal trip's for the one at the human's)."""
         if task.trip == "corridor" and task.get("driving") in ("eco", "normal"):
-            return corridor_trip_payload(run, windows=task.get("driving") == "eco")
+            return corridor_trip_payload(run, windows=True)
         return None
 
 

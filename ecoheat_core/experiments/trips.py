@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+from typing import Callable
 
 import numpy as np
 
 from ecoheat_core import energy
-from ecoheat_core.experiments.dp import drivable_profile, optimal_profile
+from ecoheat_core.experiments.dp import DpResult, drivable_profile, optimal_profile
 from ecoheat_core.loop.corridor import MAX_TRIP_S, encode_brain, trip_intersections
 from ecoheat_core.loop.params import RunParams
 from ecoheat_core.planner.queue import QueueParams
@@ -108,7 +109,7 @@ def trip_windows(run, *, truth: bool = True, queues: bool = True):
 def corridor_trip_payload(run, *, windows: bool = True) -> dict | None:
     """What the tasks that need a corridor trip take from it (JSON-ready): its 1 Hz speed
     trace (the eco trajectory; the trace a followed-trajectory task drives), its time, the
-    corridor's length and limit, and (``windows``, the eco trip's, for the DP benchmark) the
+    corridor's length and limit, and (``windows``: for the DP optima at the trip's time) the
     windows from SUMO's true queues and the plain signal windows."""
     src = run.source
     if getattr(src, "traffic", None) is None or run.trace is None:
@@ -156,6 +157,39 @@ def dp_optimum(eco: dict, *, drivable: bool = True):
                 (f", trip time +{round(100 * (slack - 1))} %" if slack > 1 else "")
             return res, note
     return res, "infeasible"
+
+
+def unconstrained_benchmark(eco: dict, score: Callable[[DpResult], float]):
+    """The unconstrained benchmark of an eco trip (payload as ``dp_optimum``): the best by
+    ``score`` (the plant's E_eq of the candidate driven as a profile, the end state credited:
+    ``experiments.tasks``) of the trajectories the DP proposes for the unconstrained problem:
+    the unconstrained DP's own optimum and the drivable one's. The drivable rule only removes
+    trajectories (same limits, windows, time and end speed), so the drivable optimum is a
+    trajectory of the unconstrained problem too, and the benchmark is never worse than it in the
+    plant: E_eq(unconstrained) <= E_eq(drivable) by construction. The DP alone does not give
+    that: it optimises in its quasi-static model, which rewards the pulse-and-glide and the
+    dither between grid speeds that the plant, driven through the driver model, does not
+    (docs/eco-driving.md, "The DP benchmark").
+
+    A candidate counts only at the unconstrained DP's rung of the window ladder (``dp_optimum``'s
+    note: a drivable optimum found only with signal-only windows or more time is no trajectory
+    of the stricter problem). Returns ``(DpResult, note, candidates)``: the chosen trajectory,
+    its note ("..., plant-best: <name>"), and per candidate its name, note, E_eq (MJ, ``None``
+    if infeasible or not at the rung) and whether it was chosen."""
+    cands = []
+    rung = None
+    for name, drivable in (("unconstrained DP", False), ("drivable DP", True)):
+        dp, note = dp_optimum(eco, drivable=drivable)
+        ok = dp.feasible and dp.t_s.size >= 2 and (rung is None or note == rung)
+        rung = note if (ok and rung is None) else rung
+        cands.append({"name": name, "note": note, "dp": dp, "e_eq_mj": score(dp) if ok else None})
+    scored = [c for c in cands if c["e_eq_mj"] is not None]
+    best = min(scored, key=lambda c: c["e_eq_mj"]) if scored else cands[0]
+    table = [{"name": c["name"], "note": c["note"], "e_eq_mj": c["e_eq_mj"], "chosen": c is best}
+             for c in cands]
+    if not scored:
+        return best["dp"], "infeasible", table
+    return best["dp"], f"{best['note']}, plant-best: {best['name']}", table
 
 
 def check_seed_range(runs: int | None, seed: int, penetration: float | None = None) -> None:

@@ -73,10 +73,15 @@ class LoopTrips:
         starts at the SOC the plant's supervisor holds on the identified trip at its ambient
         (``energy.BatteryRate.soc_cs_at``), unless its parameters name one."""
         params, info = self._params(task, payload)
+        return self.start_soc(params), info
+
+    @staticmethod
+    def start_soc(params: RunParams) -> RunParams:
+        """``params`` with the start SOC every trip has unless its parameters name one."""
         if params.soc0 is None:
             soc = energy.battery_rate(params.vehicle).soc_cs_at(params.ambient_c)
             params = dataclasses.replace(params, soc0=round(soc, 4))
-        return params, info
+        return params
 
     def _params(self, task, payload: dict | None) -> tuple[RunParams, dict]:
         s = task.as_dict()
