@@ -40,7 +40,12 @@ def eco_driving(r: dict) -> None:
           f"{f(r['stops_mean']['eco'], 2)} |")
     print(f"| drivable DP optimum; share of it | {f(r['optimal_saving_pct'])} %; "
           f"{f(r['share_of_optimal'], 2)} |")
-    print(f"| unconstrained DP optimum | {f(r['unconstrained_saving_pct'])} % |")
+    print(f"| unconstrained DP optimum (plant-best of the DP's candidates) | "
+          f"{f(r['unconstrained_saving_pct'])} % |")
+    if "optimal_saving_equal_time_pct" in r:
+        print(f"| drivable DP optimum at the normal trip's time; share of it; its trip time | "
+              f"{f(r['optimal_saving_equal_time_pct'])} %; {f(r['share_of_optimum_equal_time'], 2)}; "
+              f"{f(tt['optimal_equal_time']['mean'])} s |")
     pp = r.get("paper_protocol") or {}
     if pp:
         c = pp["saving_pct_ci95"]

@@ -149,30 +149,41 @@ def _short_payload(length_m=600.0, t_trip_s=55.0, v_end=13.0, wins=None):
             "windows_signal": wins}
 
 
+def _judge(t, v):
+    """A stand-in for the plant (MJ): the 1 s trace's quasi-static energy, plus 10 kJ for each
+    quick speed reversal, which the person at the wheel cannot follow and the plant does not
+    reward (driven through the plant, seed 1's unconstrained optimum of the DP needed 2.73 MJ
+    against the drivable one's 2.55)."""
+    from ecoheat_core.experiments.dp import drivability
+
+    t, v = np.asarray(t, float), np.asarray(v, float)
+    return profile_energy_j(t, v) * 1e-6 + 0.01 * drivability(t, v)["quick_reversals"]
+
+
 def test_unconstrained_benchmark_is_never_worse_than_the_drivable_one():
-    # The DP's stage-wise model rewards a dither between grid speeds that the same quasi-static
-    # model, on the 1 s trace the car is then asked to drive, does not (the plant neither): judged
-    # on the driven trace, the unconstrained DP's optimum is worse than the drivable one's,
-    # although the drivable rule only removes trajectories. The benchmark is the best of both.
+    # The DP optimises in its own quasi-static model, which rewards the pulse-and-glide and the
+    # dither between grid speeds; the plant does not. Judged by it, the unconstrained DP's
+    # optimum is worse than the drivable one's although the drivable rule only removes
+    # trajectories. The benchmark is the best of both, by the judge.
     from ecoheat_core.experiments.dp import drivability
     from ecoheat_core.experiments.trips import dp_optimum, unconstrained_benchmark
 
     pay = _short_payload()
 
-    def on_trace(dp):  # the 1 s trace's energy (MJ): a judge other than the DP's own sum
-        return profile_energy_j(dp.t_s, dp.v_mps) * 1e-6
+    def judge(dp):
+        return _judge(dp.t_s, dp.v_mps)
 
     unc, _ = dp_optimum(pay, drivable=False)
     drv, _ = dp_optimum(pay, drivable=True)
     assert unc.energy_j < drv.energy_j  # in the DP's own model the superset wins ...
-    assert on_trace(unc) > on_trace(drv)  # ... on the trace it does not (the issue-30 paradox)
-    best, note, cands = unconstrained_benchmark(pay, on_trace)
-    assert on_trace(best) <= on_trace(drv)
+    assert judge(unc) > judge(drv)  # ... judged otherwise it does not (the issue-30 paradox)
+    best, note, cands = unconstrained_benchmark(pay, judge)
+    assert judge(best) <= judge(drv)
     assert drivability(best.t_s, best.v_mps)["quick_reversals"] == 0  # it is the drivable trace
     assert note.endswith("plant-best: drivable DP")
     assert [c["name"] for c in cands if c["chosen"]] == ["drivable DP"]
     assert {c["name"]: c["e_eq_mj"] for c in cands} == \
-        pytest.approx({"unconstrained DP": on_trace(unc), "drivable DP": on_trace(drv)})
+        pytest.approx({"unconstrained DP": judge(unc), "drivable DP": judge(drv)})
     # judged by the DP's own model it keeps the pulse-and-glide: it takes the best, not a side
     best2, note2, _ = unconstrained_benchmark(pay, lambda dp: dp.energy_j)
     assert best2.energy_j == pytest.approx(unc.energy_j) and note2.endswith("unconstrained DP")
@@ -181,19 +192,16 @@ def test_unconstrained_benchmark_is_never_worse_than_the_drivable_one():
 
 def test_the_unconstrained_task_drives_the_best_candidate(monkeypatch):
     # The grid's unconstrained-optimum task drives a trajectory no worse than the drivable task's,
-    # by the judge that scores its candidates (here the 1 s trace's energy instead of a plant trip,
-    # so that the test stays fast; on main the task drove the DP's pulse-and-glide regardless).
+    # by the judge that scores its candidates (here ``_judge`` instead of a plant trip, so that
+    # the test stays fast; on main the task drove the DP's pulse-and-glide regardless).
     from ecoheat_core.experiments import eco_driving as ed
     from ecoheat_core.experiments.tasks import TRIPS
 
-    def on_trace(t, v):
-        return profile_energy_j(np.asarray(t), np.asarray(v)) * 1e-6
-
-    monkeypatch.setattr(type(TRIPS), "_plant_e_eq", lambda self, s, dp, d: on_trace(dp.t_s, dp.v_mps),
+    monkeypatch.setattr(type(TRIPS), "_plant_e_eq", lambda self, s, dp, d: _judge(dp.t_s, dp.v_mps),
                         raising=False)
     pay = _short_payload()
     tasks = {t.get("driving"): t for t in ed.grid(runs=1, seed=0).tasks()}
-    e = {d: on_trace(*(lambda p: (p.profile_t_s, p.profile_v_mps))(TRIPS.params(tasks[d], pay)[0]))
+    e = {d: _judge(*(lambda p: (p.profile_t_s, p.profile_v_mps))(TRIPS.params(tasks[d], pay)[0]))
          for d in ("optimal", "optimal_unconstrained")}
     assert e["optimal_unconstrained"] <= e["optimal"]
 

@@ -159,12 +159,15 @@ def _optimal_profile(length_m: float, v0_mps: float, windows: Sequence[tuple[flo
                      a_max_mps2: float = 2.0, b_max_mps2: float = 3.0, ds_m: float = 10.0,
                      dv_mps: float = 0.5, dt_bin_s: float = 0.5, v_end_free: bool = True,
                      v_end_min_mps: float = 0.0, mu_w: float = 3000.0,
-                     hold_stages: int = 0) -> DpResult:
+                     hold_stages: int = 0, dv_cruise_mps: float | None = None,
+                     v_cruise_from_mps: float = 10.0) -> DpResult:
     """One DP pass with a fixed in-bin time price ``mu_w`` (W). ``v_end_min_mps``: the
     trip ends at least that fast (a benchmark of a trip that ends at speed must not brake
-    to a stop at its end: see ``experiments.trips.dp_optimum``)."""
+    to a stop at its end: see ``experiments.trips.dp_optimum``). ``dv_cruise_mps``: a finer
+    speed step from ``v_cruise_from_mps`` up (the cruise speeds, where the grid's zig-zag shows)."""
     f = energy_fn or _default_energy()
-    g = _make_grid(length_m, t_max_s, v_lim_mps, ds_m, dv_mps, dt_bin_s)
+    g = _make_grid(length_m, t_max_s, v_lim_mps, ds_m, dv_mps, dt_bin_s, dv_cruise_mps,
+                   v_cruise_from_mps)
     mv = _make_moves(g, f, a_max_mps2, b_max_mps2)
     cl = _Classes.make(hold_stages)
     fw = _forward(g, mv, cl, _stage_windows(windows, g), v0_mps, mu_w)
@@ -190,11 +193,16 @@ class _Grid:
 
 
 def _make_grid(length_m: float, t_max_s: float, v_lim_mps: float, ds_m: float, dv_mps: float,
-               dt_bin_s: float) -> _Grid:
+               dt_bin_s: float, dv_cruise_mps: float | None = None,
+               v_cruise_from_mps: float = 10.0) -> _Grid:
     n_st = int(math.ceil(length_m / ds_m))
     nt = int(math.ceil(t_max_s / dt_bin_s)) + 2
-    return _Grid(n_st=n_st, ds_m=length_m / n_st, vg=np.arange(0.0, v_lim_mps + 1e-9, dv_mps),
-                 dt_bin_s=dt_bin_s, bins=np.arange(nt) * dt_bin_s)
+    vg = np.arange(0.0, v_lim_mps + 1e-9, dv_mps)
+    if dv_cruise_mps:  # finer at cruise (the coarse grid's speeds stay in it)
+        fine = np.arange(v_cruise_from_mps, v_lim_mps + 1e-9, dv_cruise_mps)
+        vg = np.unique(np.round(np.concatenate([vg, fine]), 9))
+    return _Grid(n_st=n_st, ds_m=length_m / n_st, vg=vg, dt_bin_s=dt_bin_s,
+                 bins=np.arange(nt) * dt_bin_s)
 
 
 @dataclass(frozen=True)

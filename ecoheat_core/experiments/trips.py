@@ -83,7 +83,10 @@ def eco_trajectory_profile(seed: int = 0) -> tuple[tuple[np.ndarray, np.ndarray]
 # (here, below both the experiments and the sweep, so that each task of a grid and the
 # experiments' aggregation use the one function)
 DP_DS_M = 20.0     # DP distance step (m)
-DP_DV_MPS = 0.5    # DP speed step (m/s)
+DP_DV_MPS = 0.5    # DP speed step (m/s) ...
+DP_DV_CRUISE_MPS = 0.25  # ... and from DP_V_CRUISE_MPS up, where the cruise's zig-zag shows: the
+DP_V_CRUISE_MPS = 12.0   # drivable optimum's plant E_eq 2.3-4.3 % lower (seeds 0, 1, 3) at about
+# the same cost; 0.25 everywhere gave no lower E_eq at 3x the CPU (docs/eco-driving.md)
 DP_BIN_S = 1.0     # DP time bin (s); 0.5 s changed the optimum by < 1 % (seed 4) at 2x the cost
 
 
@@ -151,7 +154,8 @@ def dp_optimum(eco: dict, *, drivable: bool = True):
                 for pos, ws in eco["windows_truth" if queues else "windows_signal"]]
         res = solve(eco["length_m"], 0.0, wins, eco["travel_time_s"] * slack,
                     v_lim_mps=eco["v_lim_mps"], ds_m=DP_DS_M, dv_mps=DP_DV_MPS, dt_bin_s=DP_BIN_S,
-                    v_end_min_mps=v_end_min)
+                    v_end_min_mps=v_end_min, dv_cruise_mps=DP_DV_CRUISE_MPS,
+                    v_cruise_from_mps=DP_V_CRUISE_MPS)
         if res.feasible:
             note = ("truth-queue windows" if queues else "signal-only windows") + \
                 (f", trip time +{round(100 * (slack - 1))} %" if slack > 1 else "")

@@ -32,7 +32,8 @@ the axes' lengths, a range's length counted before it is expanded; the named gri
 folder (``..``, an absolute path or a symlink that leaves it is refused); paths given by a
 command's flags (``with_axes``) are the user's own. ``driving = "optimal"`` is the eco trip's
 drivable DP optimum, ``"optimal_unconstrained"`` the unconstrained one
-(``experiments.trips.dp_optimum``); ``"eco_followed"`` / ``"normal_followed"`` the eco / normal
+(``experiments.trips.dp_optimum``, ``unconstrained_benchmark``), ``"optimal_equal_time"`` the
+drivable one at the normal trip's time; ``"eco_followed"`` / ``"normal_followed"`` the eco / normal
 trip's speed trace driven again as a fixed profile by the advice-following person (the paper's
 protocol: the driver follows a recorded trajectory on the tablet).
 

@@ -148,6 +148,15 @@ def _aa_lines(aa: dict | None) -> list[str]:
             f"({'within' if aa['within_1pct'] else 'NOT within'} 1 %)"]
 
 
+def _equal_time_lines(r: dict) -> list[str]:
+    if r.get("optimal_saving_equal_time_pct") is None:
+        return []
+    t = r["trip_time_s"].get("optimal_equal_time", {}).get("mean", float("nan"))
+    return [f"  at the normal trip's time (DP {t:.0f} s): optimal saving "
+            f"{r['optimal_saving_equal_time_pct']:.1f} %; planner reaches "
+            f"{r['share_of_optimum_equal_time']:.2f} of it"]
+
+
 def _summary_lines(name: str, r: dict) -> list[str]:
     if name == "eco-driving":
         return [f"eco-driving over {len([x for x in r['runs'] if x['driving'] == 'eco'])} seeded trip pairs "
@@ -156,6 +165,7 @@ def _summary_lines(name: str, r: dict) -> list[str]:
                 f"  saving {r['saving_pct_mean']:.1f} +/- {r['saving_pct_std']:.1f} %  (paper: 14.5 % measured, 13-18 % simulated)",
                 f"  trip time normal {r['trip_time_s']['normal']['mean']:.0f} s, eco {r['trip_time_s']['eco']['mean']:.0f} s",
                 f"  optimal (DP) saving {r['optimal_saving_pct']:.1f} %; planner reaches {r['share_of_optimal']:.2f} of it"] \
+            + _equal_time_lines(r) \
             + _aa_lines(r.get("aa_check")) \
             + _paper_protocol_lines(r.get("paper_protocol"))
     if name == "eco-heating":
