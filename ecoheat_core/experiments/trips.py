@@ -85,8 +85,8 @@ def eco_trajectory_profile(seed: int = 0) -> tuple[tuple[np.ndarray, np.ndarray]
 DP_DS_M = 20.0     # DP distance step (m)
 DP_DV_MPS = 0.5    # DP speed step (m/s) ...
 DP_DV_CRUISE_MPS = 0.25  # ... and from DP_V_CRUISE_MPS up, where the cruise's zig-zag shows: the
-DP_V_CRUISE_MPS = 12.0   # drivable optimum's plant E_eq 2.3-4.3 % lower (seeds 0, 1, 3) at about
-# the same cost; 0.25 everywhere gave no lower E_eq at 3x the CPU (docs/eco-driving.md)
+DP_V_CRUISE_MPS = 12.0   # drivable optimum's plant E_eq 2.2-4.3 % lower (seeds 0, 1, 3) at about
+# the same cost; 0.25 everywhere gave no lower E_eq at 2.4-3.2x the CPU (docs/eco-driving.md)
 DP_BIN_S = 1.0     # DP time bin (s); 0.5 s changed the optimum by < 1 % (seed 4) at 2x the cost
 
 
