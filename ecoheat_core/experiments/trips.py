@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+from typing import Callable
 
 import numpy as np
 
 from ecoheat_core import energy
-from ecoheat_core.experiments.dp import drivable_profile, optimal_profile
+from ecoheat_core.experiments.dp import DpResult, drivable_profile, optimal_profile
 from ecoheat_core.loop.corridor import MAX_TRIP_S, encode_brain, trip_intersections
 from ecoheat_core.loop.params import RunParams
 from ecoheat_core.planner.queue import QueueParams
@@ -82,7 +83,10 @@ def eco_trajectory_profile(seed: int = 0) -> tuple[tuple[np.ndarray, np.ndarray]
 # (here, below both the experiments and the sweep, so that each task of a grid and the
 # experiments' aggregation use the one function)
 DP_DS_M = 20.0     # DP distance step (m)
-DP_DV_MPS = 0.5    # DP speed step (m/s)
+DP_DV_MPS = 0.5    # DP speed step (m/s) ...
+DP_DV_CRUISE_MPS = 0.25  # ... and from DP_V_CRUISE_MPS up, where the cruise's zig-zag shows: the
+DP_V_CRUISE_MPS = 12.0   # drivable optimum's plant E_eq 2.2-4.3 % lower (seeds 0, 1, 3) at about
+# the same cost; 0.25 everywhere gave no lower E_eq at 2.4-3.2x the CPU (docs/eco-driving.md)
 DP_BIN_S = 1.0     # DP time bin (s); 0.5 s changed the optimum by < 1 % (seed 4) at 2x the cost
 
 
@@ -108,7 +112,7 @@ def trip_windows(run, *, truth: bool = True, queues: bool = True):
 def corridor_trip_payload(run, *, windows: bool = True) -> dict | None:
     """What the tasks that need a corridor trip take from it (JSON-ready): its 1 Hz speed
     trace (the eco trajectory; the trace a followed-trajectory task drives), its time, the
-    corridor's length and limit, and (``windows``, the eco trip's, for the DP benchmark) the
+    corridor's length and limit, and (``windows``: for the DP optima at the trip's time) the
     windows from SUMO's true queues and the plain signal windows."""
     src = run.source
     if getattr(src, "traffic", None) is None or run.trace is None:
@@ -150,12 +154,46 @@ def dp_optimum(eco: dict, *, drivable: bool = True):
                 for pos, ws in eco["windows_truth" if queues else "windows_signal"]]
         res = solve(eco["length_m"], 0.0, wins, eco["travel_time_s"] * slack,
                     v_lim_mps=eco["v_lim_mps"], ds_m=DP_DS_M, dv_mps=DP_DV_MPS, dt_bin_s=DP_BIN_S,
-                    v_end_min_mps=v_end_min)
+                    v_end_min_mps=v_end_min, dv_cruise_mps=DP_DV_CRUISE_MPS,
+                    v_cruise_from_mps=DP_V_CRUISE_MPS)
         if res.feasible:
             note = ("truth-queue windows" if queues else "signal-only windows") + \
                 (f", trip time +{round(100 * (slack - 1))} %" if slack > 1 else "")
             return res, note
     return res, "infeasible"
+
+
+def unconstrained_benchmark(eco: dict, score: Callable[[DpResult], float]):
+    """The unconstrained benchmark of an eco trip (payload as ``dp_optimum``): the best by
+    ``score`` (the plant's E_eq of the candidate driven as a profile, the end state credited:
+    ``experiments.tasks``) of the trajectories the DP proposes for the unconstrained problem:
+    the unconstrained DP's own optimum and the drivable one's. The drivable rule only removes
+    trajectories (same limits, windows, time and end speed), so the drivable optimum is a
+    trajectory of the unconstrained problem too, and the benchmark is never worse than it in the
+    plant: E_eq(unconstrained) <= E_eq(drivable) by construction. The DP alone does not give
+    that: it optimises in its quasi-static model, which rewards the pulse-and-glide and the
+    dither between grid speeds that the plant, driven through the driver model, does not
+    (docs/eco-driving.md, "The DP benchmark").
+
+    A candidate counts only at the unconstrained DP's rung of the window ladder (``dp_optimum``'s
+    note: a drivable optimum found only with signal-only windows or more time is no trajectory
+    of the stricter problem). Returns ``(DpResult, note, candidates)``: the chosen trajectory,
+    its note ("..., plant-best: <name>"), and per candidate its name, note, E_eq (MJ, ``None``
+    if infeasible or not at the rung) and whether it was chosen."""
+    cands = []
+    rung = None
+    for name, drivable in (("unconstrained DP", False), ("drivable DP", True)):
+        dp, note = dp_optimum(eco, drivable=drivable)
+        ok = dp.feasible and dp.t_s.size >= 2 and (rung is None or note == rung)
+        rung = note if (ok and rung is None) else rung
+        cands.append({"name": name, "note": note, "dp": dp, "e_eq_mj": score(dp) if ok else None})
+    scored = [c for c in cands if c["e_eq_mj"] is not None]
+    best = min(scored, key=lambda c: c["e_eq_mj"]) if scored else cands[0]
+    table = [{"name": c["name"], "note": c["note"], "e_eq_mj": c["e_eq_mj"], "chosen": c is best}
+             for c in cands]
+    if not scored:
+        return best["dp"], "infeasible", table
+    return best["dp"], f"{best['note']}, plant-best: {best['name']}", table
 
 
 def check_seed_range(runs: int | None, seed: int, penetration: float | None = None) -> None:
