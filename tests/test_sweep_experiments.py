@@ -197,6 +197,7 @@ def test_eco_driving_front_places_each_setting_against_the_human_and_checks_the_
     assert t["slowest_setting_within_12pct"] == "eco_cruise_12.5"
     assert t["slowest_saving_pct"] == pytest.approx(20.0) and t["slowest_saving_ge_18pct"]
     assert t["default_saving_ge_12pct"] and t["default_worst_pair_ge_0"]
+    assert not t["default_share_ge_0_8"]  # no optimum at equal time in this grid
 
 
 # ------------------------------------------------------------------ the machinery, end to end

@@ -284,7 +284,7 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
         "aa_check": _aa_check(by),
         "rde": _rde(by),
         "sensitivity": _sensitivity(by),
-        **_front(by),
+        **_front(by, share_equal_time=share_eq),
         "energy_breakdown": _breakdown(by),
         "j1711_outside": [{"seed": b[d]["seed"], "driving": d,
                            "nec_pct_of_fuel": b[d]["nec_pct_of_fuel"]}
@@ -325,11 +325,13 @@ def _front_point(by: list[dict], d: str, cruise_mps: float, default: bool) -> di
             "stops_mean": float(np.mean([b[d]["stops"] for b in both]))}
 
 
-def _front(by: list[dict]) -> dict:
+def _front(by: list[dict], *, share_equal_time: float = math.nan) -> dict:
     """The energy-time front (issue 30): the eco arm at each cruise-speed preference of the
     grid (the default's own trips and ``FRONT``'s), slowest first, with the human's point
     (its trip time, no saving) and the paper's measured saving as the reference; ``targets``:
-    the default's and the slowest accepted setting's figures against issue 30's targets."""
+    the default's (with ``share_equal_time``, the eco arm's share of the drivable optimum at the
+    human's arrival time) and the slowest accepted setting's figures against issue 30's
+    targets."""
     v_default = float(EadParams().eco_speed_mps)
     pts = [_front_point(by, "eco", v_default, True)]
     pts += [_front_point(by, d, float(FRONT_DRIVING[d][1]["eco_cruise_mps"]), False) for d in FRONT]
@@ -348,6 +350,9 @@ def _front(by: list[dict]) -> dict:
         "default_saving_ge_12pct": bool(d and d["saving_pct_mean"] >= 12.0),
         "default_ci_low_ge_9pct": bool(d and d["saving_pct_ci95"][0] >= 9.0),
         "default_worst_pair_ge_0": bool(d and d["worst_pair_saving_pct"] >= 0.0),
+        # the default's share of the drivable optimum at the human's arrival time
+        "default_share_of_optimum_equal_time": share_equal_time,
+        "default_share_ge_0_8": bool(share_equal_time >= 0.8),
         "settings_within_time": [p["setting"] for p in accepted],
         "slowest_setting_within_12pct": slowest["setting"] if slowest else None,
         "slowest_saving_pct": slowest["saving_pct_mean"] if slowest else math.nan,
