@@ -11,7 +11,10 @@ from ecoheat_core.loop.run import replay_ticklog
 from ecoheat_core.loop.ticklog import read_ticklog
 
 SPEED_LIMIT_MPS = 17.88  # 40 mph, the corridor's posted limit (traffic/plymouth.toml)
-DRIVINGS = tuple(d for d in ed.DRIVINGS if d not in ed.SENSITIVITY)
+# the front's settings but the fastest are the same mechanism (a corridor eco trip with another
+# cruise preference): one is driven here
+DRIVINGS = tuple(d for d in ed.DRIVINGS if d not in ed.SENSITIVITY
+                 and (d not in ed.FRONT or d == "eco_cruise_17.88"))
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +38,10 @@ def test_pair_physics_and_every_trip_replays(one_pair):
         # the whole corridor is driven, and no faster than the limit allows on average
         assert x["distance_m"] == pytest.approx(3540.0, abs=40.0)
         assert x["travel_time_s"] > x["distance_m"] / SPEED_LIMIT_MPS
+    # the cruise preference reaches the planner: at the limit the car cruises faster
+    fast = rows["eco_cruise_17.88"]
+    assert fast["completed"] and fast["v_max_mps"] > rows["eco"]["v_max_mps"]
+    assert fast["e_eq_mj"] != rows["eco"]["e_eq_mj"]
     for d in ("optimal", "optimal_unconstrained", "optimal_equal_time", "eco_followed",
               "normal_followed"):
         # driven as profiles: the route within 1 %
