@@ -184,6 +184,12 @@ class SpeedPreview:
     intersections: tuple[IntersectionPlan, ...] = ()
     valid: bool = True
     reason: str = ""
+    # The car stands in the queue of the next signal (behind a car, short of the stop line):
+    # it moves when the queue's discharge wave reaches it, expected at ``move_off_s`` (absolute
+    # s, on the preview's clock), not at the green start; until then the plan stands still.
+    # What a screen says then: "queue ahead: wait for the car in front".
+    queue_wait: bool = False
+    move_off_s: float | None = None
 
     def horizon_s(self) -> float:
         return self.dt_s * max(len(self.v_mps) - 1, 0)

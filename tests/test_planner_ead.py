@@ -96,7 +96,10 @@ class _StubEstimator:
     def current_queue_m(self, iid):
         return 0.0
 
-    def predict(self, iid, n, kind="green"):
+    def advance_m(self, iid):
+        return 120.0
+
+    def predict(self, iid, n, kind="green", until_s=None):
         from ecoheat_core.types import QueueEstimate
         _, t_g, _ = self.plan.cycle_times(n)
         end = t_g + self.p.lost_time_s + self.q / self.p.jam_spacing_m / self.p.q_sat_vps

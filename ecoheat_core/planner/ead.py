@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from ecoheat_core.params import bounded
-from ecoheat_core.planner.queue import QueueParams, ShockwaveQueueEstimator
+from ecoheat_core.planner.queue import QueueParams, ShockwaveQueueEstimator, move_off_s
 from ecoheat_core.planner.windows import green_windows
 from ecoheat_core.preview import PLANNER_HORIZON_S, PLANNER_MIN_HORIZON_S
 from ecoheat_core.types import (
@@ -98,6 +98,26 @@ class EadParams:
                             doc="drawn per second whatever the speed, standing or moving")
     switch_margin_j: float = bounded(30e3, lo=0.0, hi=1e6,
                                      doc="a new cruise speed must save this much to be taken")
+    # Standing in a queue (issue 30, item 4): a car slower than queue_standing_mps more than
+    # queue_front_m short of the stop line stands behind a car (a queue); it moves when the
+    # discharge wave reaches it (``planner.queue.move_off_s``), and the plan stands until then.
+    queue_standing_mps: float = bounded(1.0, lo=0.1, hi=3.0, doc="slower than this: standing")
+    queue_front_m: float = bounded(5.0, lo=1.0, hi=20.0,
+                                   doc="standing farther than this from the line: in a queue")
+    # The person at the wheel, as identified: the ADVICE preset of the driver model
+    # (``ecoheat_core.vehicle.driver.DriverParams``, its wander fitted by
+    # scripts/fit_driver_tracking.py to the paper's tracking table). The planner may not import
+    # the plant's driver (the import contract in pyproject.toml), so the values are repeated
+    # here; tests/test_planner_losses.py checks them against ADVICE.
+    launch_reaction_s: float = bounded(0.7, lo=0.0, hi=5.0, doc="DriverParams.launch_reaction_s: "
+                                       "standing, the foot leaves the brake this long after the "
+                                       "line moves off")
+    person_accel_max_mps2: float = bounded(2.0, lo=0.3, hi=4.0, doc="DriverParams.accel_max_mps2:"
+                                           " the hardest the person speeds up")
+    person_decel_max_mps2: float = bounded(3.5, lo=0.5, hi=8.0, doc="DriverParams.decel_max_mps2:"
+                                           " the hardest the person brakes for the line")
+    person_lag_s: float = bounded(0.6, lo=0.0, hi=3.0, doc="DriverParams.pedal_time_constant_s: "
+                                  "the person's first-order lag behind a change of the line")
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -184,6 +204,9 @@ class EadPlanner:
                             for i in intersections)
         self.v_lim = float(speed_limit_mps)
         self.v_eco = min(self.p.eco_speed_mps, self.v_lim)
+        # the advice asks for no more than the person can do (the ADVICE preset's limits)
+        self.a_max = min(self.p.accel_max_mps2, self.p.person_accel_max_mps2)
+        self.b_max = min(self.p.decel_max_mps2, self.p.person_decel_max_mps2)
         self.trip_end_m = float(trip_end_m)
         self.estimator = estimator or ShockwaveQueueEstimator(self.inters, queue_params)
         self.use_queues = use_queues
@@ -293,13 +316,18 @@ class EadPlanner:
         est = self.estimator
         qp = est.p
         cache: dict = {}
+        # the cars ahead of the ego: those that cross the advance loop before it does (at the
+        # eco speed; now if it is past the loop)
+        t_loop = t + max(cap_m - est.advance_m(it.id), 0.0) / self.v_eco
 
         def q_of(n: int, k: float):
-            """The queue of cycle n shifted by k standard deviations, discharge end to match.
+            """The queue of cycle n shifted by k standard deviations, discharge end to match:
+            the standing queue at green start and the platoon that joins it before the
+            discharge wave reaches its tail, of the cars ahead of the ego (``kind="ahead"``).
             Only the cars ahead of the ego delay it: a queue longer than the ego's distance
             to the stop line is cut there (the ego is part of that queue)."""
             if n not in cache:
-                q = est.predict(it.id, n)
+                q = est.predict(it.id, n, kind="ahead", until_s=t_loop)
                 cache[n] = (q, est.predict_std_m(it.id, n, q.queue_length_m))
             q, sd = cache[n]
             L = min(max(q.queue_length_m + k * sd, 0.0), cap_m)
@@ -334,11 +362,36 @@ class EadPlanner:
         spat, reason = self._check_spat(t, ahead, v2i)
         if reason:
             return self._conservative(t, x, v, reason)
-        segs, plans = self._decide(t, x, v, ahead, spat)
-        v_out = self._synthesize(t, x, v, segs)
+        t_move = self._queue_wait(t, x, v, ahead[0], spat[ahead[0].id]) if ahead else None
+        if t_move is None:
+            segs, plans = self._decide(t, x, v, ahead, spat)
+            v_out = self._synthesize(t, x, v, segs)
+        else:
+            # standing in the queue: the plan stands until the discharge wave reaches the car
+            # (the line moves the person's reaction sooner, so that the foot leaves the brake
+            # then), and is made from there
+            t_go = max(t_move - self.p.launch_reaction_s, t)
+            segs, plans = self._decide(t_go, x, 0.0, ahead, spat)
+            hold = _Seg(x_m=x, v_c=0.0, stop=True, t_dep=t_go, fast=False,
+                        stop_x_m=x + self.p.stop_margin_m)
+            v_out = self._synthesize(t, x, v, [hold, *segs])
         return SpeedPreview(t0_s=t, dt_s=self.p.dt_s, v_mps=v_out,
                             strategy=plans[0].strategy if plans else "cruise",
-                            intersections=tuple(plans), valid=True, reason="")
+                            intersections=tuple(plans), valid=True, reason="",
+                            queue_wait=t_move is not None, move_off_s=t_move)
+
+    def _queue_wait(self, t: float, x: float, v: float, it: PlannedIntersection,
+                    s: Spat) -> float | None:
+        """The car stands in the queue of the next signal (slower than ``queue_standing_mps``,
+        more than ``queue_front_m`` short of its stop line, within the estimator's approach):
+        when the discharge wave reaches it (not before now); else None."""
+        p = self.p
+        d = it.position_m - x
+        plan = s.plan or it.plan
+        if not self.use_queues or plan is None or v >= p.queue_standing_mps \
+                or not p.queue_front_m < d <= self.estimator.p.approach_m:
+            return None
+        return max(move_off_s(plan, self.estimator.p, t, d), t)
 
     def _decide(self, t: float, x: float, v: float, ahead: list, spat: dict
                 ) -> tuple[list[_Seg], list[IntersectionPlan]]:
@@ -456,7 +509,10 @@ class EadPlanner:
         t_cruise = t0 + time_to_cover(D, v0, v_lim, p.accel_comf_mps2 if v_lim > v0 else p.decel_comf_mps2)
         v_eco = self.v_eco if v_ref is None else v_ref
         t_eco = t0 + time_to_cover(D, v0, v_eco, p.accel_comf_mps2 if v_eco > v0 else p.decel_comf_mps2)
-        t_min = t0 + time_to_cover(D, v0, self.v_lim, p.accel_max_mps2)
+        # the earliest the person makes: at the hardest rate, and a first-order lag behind the
+        # line's speed change loses lag x dv of distance, lag x dv / v_lim of time
+        t_min = t0 + time_to_cover(D, v0, self.v_lim, self.a_max) \
+            + p.person_lag_s * max(self.v_lim - v0, 0.0) / self.v_lim
         # Slow to the crawl speed only near the signal; farther out keep a floor, so the
         # car does not creep for minutes ahead of a far window (replanning catches up).
         v_floor = p.crawl_mps if D <= p.approach_range_m else max(p.crawl_mps, p.far_floor_frac * self.v_lim)
@@ -507,7 +563,7 @@ class EadPlanner:
                                     p.decel_comf_mps2, v_eco, self.v_lim)
         elif t_star < r.t_cruise:
             strategy, fast = "speed_up", True
-            v_c = speed_for_arrival(r.d_m, t_star - t0, v0, p.accel_max_mps2,
+            v_c = speed_for_arrival(r.d_m, t_star - t0, v0, self.a_max,
                                     p.decel_comf_mps2, p.crawl_mps, self.v_lim)
         else:
             strategy, fast = "slow_down", False
@@ -534,14 +590,17 @@ class EadPlanner:
         w_dep = next((w for w in wins if w.end_s - p.buffer_s >= t_ready), None)
         t_dep = max(w_dep.start_s, t_ready) if w_dep is not None else math.inf
         # Approach no faster than needed to reach the line by t_dep: the stop is short
-        # and the braking gentle (the last metres are the comfortable stop).
-        v_app = self.v_lim
+        # and the braking gentle (the last metres are the comfortable stop). Never faster
+        # than the plan's cruise: with no window to leave in, speeding up to the limit only
+        # to stand longer behind the queue (seeds 0 and 2, I4) costs and gains nothing.
+        v_app = r.v_ref
         if math.isfinite(t_dep) and v0 > 0.1:
             v_app = speed_for_arrival(D, t_dep - t0, v0, p.accel_comf_mps2,
                                       p.decel_comf_mps2, r.v_floor, self.v_lim)
         stop_x, t_leave = it.position_m, t_dep
-        if queue_aware and math.isfinite(t_dep):
-            stop_x, t_leave, v_app = self._queue_stop(it, r, t0, x0, v0, t_ready, t_dep, v_app)
+        if queue_aware:
+            stop_x, t_leave, v_app = self._queue_stop(it, r, t0, x0, v0, t_ready, t_dep, v_app,
+                                                      w_dep)
         return (_Seg(x_m=it.position_m, v_c=v_app, stop=True, t_dep=t_leave, fast=False,
                      stop_x_m=stop_x),
                 IntersectionPlan(intersection_id=it.id, position_m=it.position_m,
@@ -549,17 +608,28 @@ class EadPlanner:
                 t_dep)
 
     def _queue_stop(self, it: PlannedIntersection, r: _Reach, t0: float, x0: float, v0: float,
-                    t_ready: float, t_dep: float, v_app: float) -> tuple[float, float, float]:
+                    t_ready: float, t_dep: float, v_app: float, w_dep: GreenWindow | None
+                    ) -> tuple[float, float, float]:
         """Queue-aware stop at the next signal: stand behind the estimated standing queue
         rather than plan to the stop line and brake hard at its tail; leave it when the
-        discharge reaches the car (about Q / 5 m/s before the window). Returns (where to
-        stand, when to leave, approach speed); no queue: the stop line, ``t_dep``, ``v_app``."""
+        discharge wave of the departure window's green reaches the car (no later than the
+        window). Returns (where to stand, when to leave, approach speed); no queue: the stop
+        line, ``t_dep``, ``v_app``."""
         p = self.p
         q_m = min(self.estimator.current_queue_m(it.id), max(r.d_m - 5.0, 0.0))
         if q_m <= 1.0:
             return it.position_m, t_dep, v_app
         stop_x = it.position_m - q_m
-        t_leave = max(t_ready, t_dep - q_m / DISCHARGE_SPEED_MPS)
+        if not math.isfinite(t_dep):  # no window to leave in: stand behind the queue
+            return stop_x, t_dep, v_app
+        if it.plan is not None and w_dep is not None:  # (the plan: on the planner's clock)
+            # the discharge wave of the departure window's green reaches the tail (measured,
+            # ``move_off_s``); the person's reaction sooner
+            n = it.plan.cycle_index(w_dep.end_s - p.buffer_s)
+            t_wave = move_off_s(it.plan, self.estimator.p, it.plan.cycle_times(n)[0], q_m)
+            t_leave = max(t_ready, min(t_wave - p.launch_reaction_s, t_dep))
+        else:
+            t_leave = max(t_ready, t_dep - q_m / DISCHARGE_SPEED_MPS)
         if v0 > 0.1:
             v_app = speed_for_arrival(max(stop_x - x0, 0.1), max(t_leave - t0, 0.1), v0,
                                       p.accel_comf_mps2, p.decel_comf_mps2, r.v_floor, self.v_lim)
@@ -630,17 +700,17 @@ class EadPlanner:
                     d_eff = max(d - 0.5 * v * p.decel_comf_mps2 / p.jerk_max_mps3, 0.05)
                     b_need = v * v / (2.0 * d_eff)
                     if d <= 0.3 and v < 0.3:
-                        a_des, v_tgt = -p.decel_max_mps2, 0.0
+                        a_des, v_tgt = -self.b_max, 0.0
                     elif braking or b_need >= p.decel_comf_mps2:
                         braking = True
-                        a_des = -min(b_need, p.decel_max_mps2)
+                        a_des = -min(b_need, self.b_max)
                     else:
                         base = hold if hold is not None else sg.v_c
                         v_tgt = min(base, math.sqrt(2.0 * p.decel_comf_mps2 * d_eff))
                 else:
                     v_tgt = sg.v_c
                     if sg.fast:
-                        rate_up = p.accel_max_mps2
+                        rate_up = self.a_max
             else:
                 v_tgt = self.v_eco if hold is None else hold
             if a_des is None:
@@ -650,7 +720,7 @@ class EadPlanner:
                 a_des = math.copysign(min(lim, math.sqrt(2.0 * p.jerk_max_mps3 * abs(e)),
                                           abs(e) / (2.0 * h)), e)
             a += min(max(a_des - a, -j_step), j_step)
-            a = min(max(a, -p.decel_max_mps2), p.accel_max_mps2)
+            a = min(max(a, -self.b_max), self.a_max)
             v_new = v + a * h
             if v_new <= 0.0:
                 v_new, a = 0.0, max(a, 0.0) if a_des > 0 else 0.0

@@ -95,6 +95,29 @@ class QueueParams:
 
 
 
+def move_off_s(plan: SignalPlan, p: QueueParams, t_s: float, d_m: float,
+               cycles: int = 4) -> float:
+    """When a car standing ``d_m`` behind the stop line at ``t_s`` moves off: the discharge
+    wave reaches it ``wave_start_s + d / wave_mps`` after a green start (measured on SUMO's
+    cars), in the first green (the one in force at ``t_s``, or a later one) whose wave reaches
+    it before that green ends. A green that does not reach it serves the cars ahead of it at
+    saturation flow (after the lost time), so the next green finds it that much closer. A time
+    before ``t_s``: the wave should have reached it already (the car ahead is late)."""
+    n = plan.cycle_index(t_s)
+    d = max(d_m, 0.0)
+    t_w = t_s
+    for _ in range(cycles):
+        _, t_g, t_ge = plan.cycle_times(n)
+        t_w = t_g + p.wave_start_s + d / p.wave_mps
+        if t_w < t_ge and t_s < t_ge:
+            return t_w
+        if t_s < t_ge:
+            served = (t_ge - max(t_s, t_g + p.lost_time_s)) * p.q_sat_vps * p.jam_spacing_m
+            d = max(d - max(served, 0.0), 0.0)
+        n += 1
+    return t_w
+
+
 @dataclass
 class _Approach:
     iid: str
@@ -251,6 +274,10 @@ class ShockwaveQueueEstimator:
             return 0.0
         return min(a.cv_cross / a.det_cross, 1.0)
 
+    def advance_m(self, iid: str) -> float:
+        """How far before the stop bar of ``iid`` its advance loop lies (m)."""
+        return self._advance_m(self._a[iid])
+
     @staticmethod
     def _advance_m(a: _Approach) -> float:
         """How far before the stop bar the approach's advance loop lies."""
@@ -353,7 +380,8 @@ class ShockwaveQueueEstimator:
         a.stopped_since = {k: v for k, v in a.stopped_since.items() if k in a.last_x}
 
     # -- model -------------------------------------------------------------------------------
-    def _lmax(self, a: _Approach, n: int, q0_m: float, observed: bool) -> tuple[float, float]:
+    def _lmax(self, a: _Approach, n: int, q0_m: float, observed: bool,
+              until_s: float | None = None) -> tuple[float, float]:
         """Maximum (stopped) queue of cycle n and the time its last car passes the stop bar.
 
         Horizontal shockwave construction with a measured arrival profile: the tail is
@@ -361,7 +389,11 @@ class ShockwaveQueueEstimator:
         to now and from the cyclic profile beyond), the measured discharge wave
         ``wave_mps (t - t_g - wave_start_s)``; where
         they meet is the maximum queue. A stopped probe farther back than the model's tail
-        raises N0 (the residual was under-counted)."""
+        raises N0 (the residual was under-counted).
+
+        ``until_s``: also the queue of the cars that cross the advance loop no later than
+        ``until_s`` (the cars ahead of a car that crosses it then), by the same construction:
+        they join it until the wave meets its tail (``self._ahead``, like ``self._green``)."""
         p = self.p
         plan = a.plan
         C = int(round(plan.cycle_s))
@@ -386,11 +418,21 @@ class ShockwaveQueueEstimator:
         met = np.nonzero((ts > t_g) & (wave >= tail))[0]
         L = float(tail[met[0]]) if met.size else float(tail[-1])
         L = min(max(L, 0.0), p.approach_m)
-        t_end = t_g + ((p.lost_time_s + (L / p.jam_spacing_m) / p.q_sat_vps) if L > 0.5 else 0.0)
+        t_end = self._clear_s(t_g, L)
         Lg = min(self._green_queue(a, n0, arr, ts, t_g, now, observed and a.cycle == n), L)
-        self._green = (Lg, t_g + ((p.lost_time_s + (Lg / p.jam_spacing_m) / p.q_sat_vps)
-                                  if Lg > 0.5 else 0.0))
+        self._green = (Lg, self._clear_s(t_g, Lg))
+        if until_s is not None:
+            tail_a = (n0 + np.cumsum(np.where(ts <= until_s, arr, 0.0))) * p.jam_spacing_m
+            met_a = np.nonzero((ts > t_g) & (wave >= tail_a))[0]
+            La = min(max(float(tail_a[met_a[0]] if met_a.size else tail_a[-1]), Lg), L)
+            self._ahead = (La, self._clear_s(t_g, La))
         return L, t_end
+
+    def _clear_s(self, t_g: float, L: float) -> float:
+        """When the last car of a queue ``L`` m long at green start ``t_g`` passes the stop bar:
+        after the lost time, at saturation flow."""
+        p = self.p
+        return t_g + ((p.lost_time_s + (L / p.jam_spacing_m) / p.q_sat_vps) if L > 0.5 else 0.0)
 
     def _green_queue(self, a: _Approach, n0: float, arr: np.ndarray, ts: np.ndarray, t_g: float,
                      now: float, observed: bool) -> float:
@@ -437,27 +479,34 @@ class ShockwaveQueueEstimator:
         probe_m = (worst + beyond) * p.jam_spacing_m
         return ph * probe_m + (1.0 - ph) * Lg
 
-    def predict(self, iid: str, n: int, *, kind: str = "green") -> QueueEstimate:
+    def predict(self, iid: str, n: int, *, kind: str = "green",
+                until_s: float | None = None) -> QueueEstimate:
         """Queue of cycle ``n`` of ``iid``: ``kind="green"`` the standing queue at green start
         and the time its last car passes the stop bar (what green windows need); ``"max"`` the
-        cycle's maximum queue and its discharge end. Cycles after the current one propagate the
-        carried-over queue with the arrival profile."""
+        cycle's maximum queue and its discharge end; ``"ahead"`` the queue of the cars that
+        cross the advance loop no later than ``until_s`` (when a car that crosses it then can
+        pass the stop line: the standing queue at green start and the platoon that joins it
+        before the discharge wave reaches its tail; at least the green-start queue). Cycles
+        after the current one propagate the carried-over queue with the arrival profile."""
         a = self._a[iid]
         if a.plan is None or a.cycle is None:
             return QueueEstimate(intersection_id=iid, t_s=a.last_t or 0.0, queue_length_m=0.0,
                                  discharge_end_s=float("nan"), valid=False)
         if n < a.cycle:
             n = a.cycle
-        L, t_end = self._lmax(a, a.cycle, a.q0_m, True)
+        ahead = until_s if kind == "ahead" else None
+        L, t_end = self._lmax(a, a.cycle, a.q0_m, True, ahead if n == a.cycle else None)
         green = self._green
         q0 = a.q0_m
         for m in range(a.cycle + 1, n + 1):
             _, _, t_ge = a.plan.cycle_times(m - 1)
             q0 = max(0.0, t_end - t_ge) * self.p.q_sat_vps * self.p.jam_spacing_m
-            L, t_end = self._lmax(a, m, q0, False)
+            L, t_end = self._lmax(a, m, q0, False, ahead if m == n else None)
             green = self._green
         if kind == "green":
             L, t_end = green
+        elif kind == "ahead":
+            L, t_end = self._ahead if ahead is not None else green
         return QueueEstimate(intersection_id=iid, t_s=a.last_t or 0.0, queue_length_m=L,
                              discharge_end_s=t_end, valid=a.q_lane_vps is not None)
 
