@@ -5,17 +5,20 @@ DIR``): what the car received, what the planner advised and what the car did, ti
 
 Per trip (the eco arm; the normal arm's figures beside it where they apply):
 
-- ``i4_cycle_waits``: greens of I4 during which the car stood (< 1 m/s) within 400 m upstream of
-  I4's stop line and at whose end it was still upstream of it (a green it queued in and missed);
+- ``i4_delay_s``: the I3-I4 link's time over driving it at the progression speed (15.6 m/s);
+  ``i4_cycle_waits``: 1 if that is more than I4's red + 10 s (a green missed on the approach,
+  standing in the queue or crawling to the next one);
 - ``stops`` (0.5 / 3 m/s hysteresis, as ``loop.corridor.count_stops``), ``stops_green``: those
   where the next signal was green when the car came to rest (only cars ahead stop a car at a
   green: a queue discharging or a platoon that joined it), ``stops_unplanned``: those the advice
   in force 10 s before did not plan (its next-signal strategy was not ``stop``);
-- ``standing_speed_up_s``: after the first launch, seconds the car stood (< 1 m/s) more than 8 m short of the next stop
-  line while the instruction built from the advice (``ecoheat_server.advice.plan_instruction``,
+- ``standing_speed_up_s``: after the first launch, seconds the car stood (< 1 m/s) more than
+  8 m short of the next stop line while the instruction built from the advice (``ecoheat_server.advice.plan_instruction``,
   what the screen says today) was "speed up"; ``standing_go_s``: of those, the seconds where the
   advice asked for more than 1 m/s within 2 s (the plan's own move-off, before the screen's
-  10 s look-ahead); ``queue_wait_s``: the seconds the planner flagged the wait (``queue_wait``);
+  10 s look-ahead); ``standing_speed_up_unflagged_s``: of those, the seconds the planner did not
+  flag as a queue wait (what a screen that says "queue ahead: wait" on the flag would still
+  show as "speed up"); ``queue_wait_s``: the seconds standing there with the flag set;
 - ``over_advice_s``: seconds the car was more than 1 m/s faster than the advice in force
   (overshooting it), ``over_advice_speed_up_s``: of those, while the advice was "speed_up".
 
@@ -34,7 +37,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "server"))
 
-I4 = "I4"
+I3, I4 = "I3", "I4"
+PROGRESSION_MPS = 15.6  # the corridor's green band
 STANDING_MPS = 1.0
 BEHIND_M = 8.0
 SLOW_MPS = 5.0
@@ -75,12 +79,13 @@ def trip_losses(path: Path) -> dict:
                 return iid, pos, plan
         return None, None, None
 
-    res = {"stops": 0, "stops_green": 0, "stops_unplanned": 0, "slowdowns_unplanned": 0, "standing_speed_up_s": 0.0,
+    res = {"stops": 0, "stops_green": 0, "stops_unplanned": 0, "slowdowns_unplanned": 0,
+           "standing_speed_up_s": 0.0, "standing_speed_up_unflagged_s": 0.0,
            "standing_go_s": 0.0, "queue_wait_s": 0.0, "over_advice_s": 0.0,
-           "over_advice_speed_up_s": 0.0, "i4_cycle_waits": 0, "trip_s": rows[-1][0]}
+           "over_advice_speed_up_s": 0.0, "i4_cycle_waits": 0, "i4_delay_s": float("nan"),
+           "trip_s": rows[-1][0]}
     armed = False
     slow_armed = False
-    standing_in = []  # times the car stood (< 1 m/s), for the I4 greens
     launched = False
     pv_cache: dict = {}
     hist = []  # (t, next-signal strategy) of the advice in force
@@ -113,14 +118,14 @@ def trip_losses(path: Path) -> dict:
                 res["slowdowns_unplanned"] += 1
         elif v > 8.0:
             slow_armed = True
-        if v < STANDING_MPS:
-            standing_in.append(t)
         if launched and v < STANDING_MPS and pos is not None and pos - x > BEHIND_M:
             pts = [(pv.t0_s + k * pv.dt_s, s) for k, s in enumerate(pv.v_mps)
                    if pv.t0_s + k * pv.dt_s >= t - pv.dt_s]
             ins = plan_instruction(t, v, pts, valid=pd.get("valid", True))
             if ins.kind == "speed_up":
                 res["standing_speed_up_s"] += dt
+                if not pd.get("queue_wait"):
+                    res["standing_speed_up_unflagged_s"] += dt
                 if max(pv.speed_at(t + 0.5 * k) for k in range(5)) > 1.0:
                     res["standing_go_s"] += dt
             if pd.get("queue_wait"):
@@ -130,32 +135,26 @@ def trip_losses(path: Path) -> dict:
             res["over_advice_s"] += dt
             if pd.get("strategy") == "speed_up":
                 res["over_advice_speed_up_s"] += dt
-    if I4 in plans:
-        pos, plan = plans[I4]
-        t0, t1 = rows[0][0], rows[-1][0]
-        n = plan.cycle_index(t0)
-        while True:
-            _, t_g, t_ge = plan.cycle_times(n)
-            n += 1
-            if t_g > t1:
-                break
-            if t_g < t0:
-                continue
-            x_e = _x_at(rows, t_ge)
-            stood = any(t_g <= ts <= t_ge and pos - 400.0 <= _x_at(rows, ts) for ts in standing_in)
-            if pos - 400.0 <= x_e < pos and stood:
-                res["i4_cycle_waits"] += 1
-    for k in ("standing_speed_up_s", "standing_go_s", "queue_wait_s", "over_advice_s",
-              "over_advice_speed_up_s"):
+    if I4 in plans and I3 in plans:
+        # the I3-I4 link's delay over driving it at the progression speed: more than I4's red
+        # (plus the start-up) is a green missed on the approach, standing or crawling
+        t3, t4 = _t_at(rows, plans[I3][0]), _t_at(rows, plans[I4][0])
+        if t3 is not None and t4 is not None:
+            delay = t4 - t3 - (plans[I4][0] - plans[I3][0]) / PROGRESSION_MPS
+            res["i4_delay_s"] = round(delay, 1)
+            res["i4_cycle_waits"] = int(delay > plans[I4][1].red_s + 10.0)
+    for k in ("standing_speed_up_s", "standing_speed_up_unflagged_s", "standing_go_s",
+              "queue_wait_s", "over_advice_s", "over_advice_speed_up_s"):
         res[k] = round(res[k], 1)
     return res
 
 
-def _x_at(rows, t):
+def _t_at(rows, x):
+    """When the car first reaches ``x`` (None: never)."""
     for r in rows:
-        if r[0] >= t:
-            return r[1]
-    return rows[-1][1]
+        if r[1] >= x:
+            return r[0]
+    return None
 
 
 def run(out_dir: Path) -> dict:
@@ -180,8 +179,9 @@ def main() -> int:
         print(json.dumps(per, indent=1))
         return 0
     cols = ("trip_s", "stops", "stops_green", "stops_unplanned", "slowdowns_unplanned",
-            "i4_cycle_waits",
-            "standing_speed_up_s", "standing_go_s", "queue_wait_s", "over_advice_s",
+            "i4_cycle_waits", "i4_delay_s",
+            "standing_speed_up_s", "standing_speed_up_unflagged_s", "standing_go_s",
+            "queue_wait_s", "over_advice_s",
             "over_advice_speed_up_s")
     print("seed arm    " + " ".join(f"{c[:14]:>14}" for c in cols))
     tot: dict = {}

@@ -41,48 +41,6 @@ def _frame(t, plan, pos_m=500.0):
     return v2i_frame(t, [spat(t, plan, intersection_id="A", position_m=pos_m)])
 
 
-def test_a_car_standing_in_a_queue_moves_when_the_discharge_wave_reaches_it():
-    # Red until 20 s; the car stands 47 m short of the line (behind a queue). The wave reaches
-    # it at 20 + 1.2 + 47 / 4.69 = 31.2 s: until then the plan stands (the line moves the
-    # person's reaction sooner), the preview says so, and the screen's instruction is "wait",
-    # not "speed up".
-    from ecoheat_server.advice import plan_instruction
-
-    plan = SignalPlan(cycle_s=100.0, green_s=40.0, yellow_s=4.0, offset_s=20.0)
-    t_move = 20.0 + WAVE_START_S + 47.0 / WAVE_MPS
-    pl = _planner(plan)
-    for t in (0.0, 10.0, 24.0):
-        pv = pl.plan(t, 453.0, 0.0, _frame(t, plan))
-        assert pv.valid and pv.queue_wait
-        assert pv.move_off_s == pytest.approx(t_move, abs=0.05)
-        ts = pv.t0_s + pv.dt_s * np.arange(len(pv.v_mps))
-        v = np.asarray(pv.v_mps)
-        assert np.all(v[ts <= t_move - REACTION_S - 0.5] < 0.05)
-        assert v[ts >= t_move + 2.0][0] > 0.5
-        ins = plan_instruction(t, 0.0, list(zip(ts, v)))
-        assert ins.kind == ("wait" if t_move - REACTION_S - t > 10.0 else "speed_up")
-
-
-def test_a_green_too_short_for_the_wave_carries_the_wait_to_the_next_green():
-    # A 20 s green: the wave would reach a car 100 m back 22.5 s after the green start, after
-    # it has ended. That green serves (20 - 2) s x 1700/h of the cars ahead (62 m), so the
-    # next green (100 s later) finds the car 38 m back: it moves 1.2 + 38 / 4.69 s after it.
-    plan = SignalPlan(cycle_s=100.0, green_s=20.0, yellow_s=4.0, offset_s=20.0)
-    d_next = 100.0 - (20.0 - LOST_S) * Q_SAT_VPS * SPACING_M
-    pv = _planner(plan).plan(0.0, 400.0, 0.0, _frame(0.0, plan))
-    assert pv.queue_wait
-    assert pv.move_off_s == pytest.approx(120.0 + WAVE_START_S + d_next / WAVE_MPS, abs=0.05)
-
-
-@pytest.mark.parametrize("x_m,v_mps", [(497.0, 0.0), (453.0, 4.0), (0.0, 0.0)])
-def test_no_queue_wait_at_the_line_when_moving_or_far_from_the_signal(x_m, v_mps):
-    # First at the line (3 m short), rolling at 4 m/s, or standing 500 m away (the trip's
-    # start): nothing to wait for behind.
-    plan = SignalPlan(cycle_s=100.0, green_s=40.0, yellow_s=4.0, offset_s=20.0)
-    pv = _planner(plan).plan(0.0, x_m, v_mps, _frame(0.0, plan))
-    assert pv.valid and not pv.queue_wait and pv.move_off_s is None
-
-
 class _QueueStub:
     """A 50 m standing queue now and at every green start (no uncertainty)."""
 
@@ -106,6 +64,70 @@ class _QueueStub:
 
     def predict_std_m(self, iid, n, queue_m=None):
         return 0.0
+
+
+def test_a_car_standing_in_a_queue_moves_when_the_discharge_wave_reaches_it():
+    # Red until 20 s; the car stands 47 m short of the line (behind a queue). The wave reaches
+    # it at 20 + 1.2 + 47 / 4.69 = 31.2 s: until then the plan stands (the line moves the
+    # person's reaction sooner), the preview says so, and the screen's instruction is "wait",
+    # not "speed up".
+    from ecoheat_server.advice import plan_instruction
+
+    plan = SignalPlan(cycle_s=100.0, green_s=40.0, yellow_s=4.0, offset_s=20.0)
+    t_move = 20.0 + WAVE_START_S + 47.0 / WAVE_MPS
+    pl = _planner(plan, estimator=_QueueStub(plan))  # a 50 m queue estimated
+    for t in (0.0, 10.0, 24.0):
+        pv = pl.plan(t, 453.0, 0.0, _frame(t, plan))
+        assert pv.valid and pv.queue_wait
+        assert pv.move_off_s == pytest.approx(t_move, abs=0.05)
+        ts = pv.t0_s + pv.dt_s * np.arange(len(pv.v_mps))
+        v = np.asarray(pv.v_mps)
+        assert np.all(v[ts <= t_move - REACTION_S - 0.5] < 0.05)
+        assert v[ts >= t_move + 2.0][0] > 0.5
+        ins = plan_instruction(t, 0.0, list(zip(ts, v)))
+        assert ins.kind == ("wait" if t_move - REACTION_S - t > 10.0 else "speed_up")
+
+
+def test_a_car_the_green_does_not_serve_is_not_held_for_it():
+    # A 20 s green serves (20 - 2) s x 1700/h = 8.5 cars per lane, 62 m of queue: a car 47 m
+    # back passes in it (held until its wave), one 100 m back does not (it waits for the next
+    # green and creeps up meanwhile: no hold on a wave that would strand it at the green's end).
+    plan = SignalPlan(cycle_s=100.0, green_s=20.0, yellow_s=4.0, offset_s=20.0)
+    served_m = (20.0 - LOST_S) * Q_SAT_VPS * SPACING_M
+    assert 47.0 < served_m < 100.0
+    near = _planner(plan, estimator=_QueueStub(plan, 120.0)).plan(0.0, 453.0, 0.0,
+                                                                  _frame(0.0, plan))
+    far = _planner(plan, estimator=_QueueStub(plan, 120.0)).plan(0.0, 400.0, 0.0,
+                                                                 _frame(0.0, plan))
+    assert near.queue_wait and near.move_off_s == pytest.approx(
+        20.0 + WAVE_START_S + 47.0 / WAVE_MPS, abs=0.05)
+    assert not far.queue_wait and far.move_off_s is None
+
+
+@pytest.mark.parametrize("x_m,v_mps", [(497.0, 0.0), (453.0, 4.0), (0.0, 0.0)])
+def test_no_queue_wait_at_the_line_when_moving_or_far_from_the_signal(x_m, v_mps):
+    # First at the line (3 m short), rolling at 4 m/s, or standing 500 m away: nothing to
+    # wait for behind.
+    plan = SignalPlan(cycle_s=100.0, green_s=40.0, yellow_s=4.0, offset_s=20.0)
+    pv = _planner(plan, estimator=_QueueStub(plan)).plan(0.0, x_m, v_mps, _frame(0.0, plan))
+    assert pv.valid and not pv.queue_wait and pv.move_off_s is None
+
+
+def test_a_car_standing_where_no_queue_is_estimated_waits_for_none():
+    # The trip's start, 150 m before the line: no queue estimated (the real estimator, no
+    # data), so the car is not told to wait for a discharge wave; with a queue estimated to
+    # reach it (140 m: within a quarter of its distance), it is, and it may move when the wave
+    # reaches the estimated tail 10 m ahead of it (the car ahead of the gap moves then).
+    plan = SignalPlan(cycle_s=100.0, green_s=60.0, yellow_s=4.0, offset_s=20.0)
+    assert not _planner(plan).plan(0.0, 350.0, 0.0, _frame(0.0, plan)).queue_wait
+    pv = _planner(plan, estimator=_QueueStub(plan, 140.0)).plan(0.0, 350.0, 0.0,
+                                                                _frame(0.0, plan))
+    assert pv.queue_wait and pv.move_off_s == pytest.approx(20.0 + WAVE_START_S
+                                                             + 140.0 / WAVE_MPS, abs=0.05)
+    # a queue estimated at 100 m does not reach a car 150 m back: it closes up first
+    far = _planner(plan, estimator=_QueueStub(plan, 100.0)).plan(0.0, 350.0, 0.0,
+                                                                 _frame(0.0, plan))
+    assert not far.queue_wait
 
 
 def test_the_approach_to_a_queue_does_not_leave_its_tail_before_the_wave_reaches_it():

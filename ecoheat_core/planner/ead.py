@@ -104,6 +104,9 @@ class EadParams:
     queue_standing_mps: float = bounded(1.0, lo=0.1, hi=3.0, doc="slower than this: standing")
     queue_front_m: float = bounded(5.0, lo=1.0, hi=20.0,
                                    doc="standing farther than this from the line: in a queue")
+    queue_reach: float = bounded(0.25, lo=0.0, hi=1.0, doc="the estimated standing queue reaches "
+                                 "the car if it is at least this share short of its distance "
+                                 "(the estimate's error at 25-30 %: about 20 %)")
     # The person at the wheel, as identified: the ADVICE preset of the driver model
     # (``ecoheat_core.vehicle.driver.DriverParams``, its wander fitted by
     # scripts/fit_driver_tracking.py to the paper's tracking table). The planner may not import
@@ -382,16 +385,25 @@ class EadPlanner:
 
     def _queue_wait(self, t: float, x: float, v: float, it: PlannedIntersection,
                     s: Spat) -> float | None:
-        """The car stands in the queue of the next signal (slower than ``queue_standing_mps``,
-        more than ``queue_front_m`` short of its stop line, within the estimator's approach):
-        when the discharge wave reaches it (not before now); else None."""
+        """The car stands in the queue of the next signal: slower than ``queue_standing_mps``,
+        more than ``queue_front_m`` short of its stop line, and the estimated standing queue
+        reaches it (within ``queue_reach`` of its distance; a car standing at the trip's start
+        waits for no queue). If the green in force or the next one serves it
+        (``planner.queue.move_off_s``): when the discharge wave reaches it, or the estimated
+        tail if that is nearer the line (the car ahead of a gap moves then, and so may the car;
+        never before now); else None (farther back it waits for a later green and creeps up
+        in between, as the stop plan has it)."""
         p = self.p
         d = it.position_m - x
         plan = s.plan or it.plan
         if not self.use_queues or plan is None or v >= p.queue_standing_mps \
                 or not p.queue_front_m < d <= self.estimator.p.approach_m:
             return None
-        return max(move_off_s(plan, self.estimator.p, t, d), t)
+        q_m = self.estimator.current_queue_m(it.id)
+        if q_m < d * (1.0 - p.queue_reach):
+            return None
+        t_move = move_off_s(plan, self.estimator.p, t, min(d, q_m))
+        return None if t_move is None else max(t_move, t)
 
     def _decide(self, t: float, x: float, v: float, ahead: list, spat: dict
                 ) -> tuple[list[_Seg], list[IntersectionPlan]]:
@@ -627,7 +639,8 @@ class EadPlanner:
             # ``move_off_s``); the person's reaction sooner
             n = it.plan.cycle_index(w_dep.end_s - p.buffer_s)
             t_wave = move_off_s(it.plan, self.estimator.p, it.plan.cycle_times(n)[0], q_m)
-            t_leave = max(t_ready, min(t_wave - p.launch_reaction_s, t_dep))
+            t_wave = t_dep if t_wave is None else t_wave - p.launch_reaction_s
+            t_leave = max(t_ready, min(t_wave, t_dep))
         else:
             t_leave = max(t_ready, t_dep - q_m / DISCHARGE_SPEED_MPS)
         if v0 > 0.1:

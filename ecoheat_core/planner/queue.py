@@ -95,27 +95,21 @@ class QueueParams:
 
 
 
-def move_off_s(plan: SignalPlan, p: QueueParams, t_s: float, d_m: float,
-               cycles: int = 4) -> float:
+def move_off_s(plan: SignalPlan, p: QueueParams, t_s: float, d_m: float) -> float | None:
     """When a car standing ``d_m`` behind the stop line at ``t_s`` moves off: the discharge
-    wave reaches it ``wave_start_s + d / wave_mps`` after a green start (measured on SUMO's
-    cars), in the first green (the one in force at ``t_s``, or a later one) whose wave reaches
-    it before that green ends. A green that does not reach it serves the cars ahead of it at
-    saturation flow (after the lost time), so the next green finds it that much closer. A time
-    before ``t_s``: the wave should have reached it already (the car ahead is late)."""
+    wave reaches it ``wave_start_s + d / wave_mps`` after the green start (measured on SUMO's
+    cars), in the green in force at ``t_s`` or the next one. None if that green does not serve
+    it: the cars ahead of it (``d / jam_spacing`` per lane) do not all pass the line before the
+    green ends (after the lost time, at saturation flow), so it waits for a later green, where
+    it will have moved up. A time before ``t_s``: the wave should have reached it already."""
     n = plan.cycle_index(t_s)
+    _, t_g, t_ge = plan.cycle_times(n)
+    if t_s >= t_ge:  # yellow: the next green
+        _, t_g, t_ge = plan.cycle_times(n + 1)
     d = max(d_m, 0.0)
-    t_w = t_s
-    for _ in range(cycles):
-        _, t_g, t_ge = plan.cycle_times(n)
-        t_w = t_g + p.wave_start_s + d / p.wave_mps
-        if t_w < t_ge and t_s < t_ge:
-            return t_w
-        if t_s < t_ge:
-            served = (t_ge - max(t_s, t_g + p.lost_time_s)) * p.q_sat_vps * p.jam_spacing_m
-            d = max(d - max(served, 0.0), 0.0)
-        n += 1
-    return t_w
+    if t_g + p.lost_time_s + d / p.jam_spacing_m / p.q_sat_vps > t_ge:
+        return None
+    return t_g + p.wave_start_s + d / p.wave_mps
 
 
 @dataclass
