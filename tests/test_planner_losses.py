@@ -68,13 +68,13 @@ class _QueueStub:
 
 def test_a_car_standing_in_a_queue_moves_when_the_discharge_wave_reaches_it():
     # Red until 20 s; the car stands 47 m short of the line (behind a queue). The wave reaches
-    # it at 20 + 1.2 + 47 / 4.69 = 31.2 s: until then the plan stands (the line moves the
-    # person's reaction sooner), the preview says so, and the screen's instruction is "wait",
-    # not "speed up".
+    # the car in front of it (one 7.3 m spacing nearer) at 20 + 1.2 + 39.7 / 4.69 = 29.7 s: until
+    # then the plan stands (the line moves the person's reaction sooner), the preview says so,
+    # and the screen's instruction is "wait", not "speed up".
     from ecoheat_server.advice import plan_instruction
 
     plan = SignalPlan(cycle_s=100.0, green_s=40.0, yellow_s=4.0, offset_s=20.0)
-    t_move = 20.0 + WAVE_START_S + 47.0 / WAVE_MPS
+    t_move = 20.0 + WAVE_START_S + (47.0 - SPACING_M) / WAVE_MPS
     pl = _planner(plan, estimator=_QueueStub(plan))  # a 50 m queue estimated
     for t in (0.0, 10.0, 24.0):
         pv = pl.plan(t, 453.0, 0.0, _frame(t, plan))
@@ -90,8 +90,9 @@ def test_a_car_standing_in_a_queue_moves_when_the_discharge_wave_reaches_it():
 
 def test_a_car_the_green_does_not_serve_is_not_held_for_it():
     # A 20 s green serves (20 - 2) s x 1700/h = 8.5 cars per lane, 62 m of queue: a car 47 m
-    # back passes in it (held until its wave), one 100 m back does not (it waits for the next
-    # green and creeps up meanwhile: no hold on a wave that would strand it at the green's end).
+    # back passes in it (held until the wave reaches the car in front), one 100 m back does not
+    # (it waits for the next green and creeps up meanwhile: no hold on a wave that would strand
+    # it at the green's end).
     plan = SignalPlan(cycle_s=100.0, green_s=20.0, yellow_s=4.0, offset_s=20.0)
     served_m = (20.0 - LOST_S) * Q_SAT_VPS * SPACING_M
     assert 47.0 < served_m < 100.0
@@ -100,7 +101,7 @@ def test_a_car_the_green_does_not_serve_is_not_held_for_it():
     far = _planner(plan, estimator=_QueueStub(plan, 120.0)).plan(0.0, 400.0, 0.0,
                                                                  _frame(0.0, plan))
     assert near.queue_wait and near.move_off_s == pytest.approx(
-        20.0 + WAVE_START_S + 47.0 / WAVE_MPS, abs=0.05)
+        20.0 + WAVE_START_S + (47.0 - SPACING_M) / WAVE_MPS, abs=0.05)
     assert not far.queue_wait and far.move_off_s is None
 
 
@@ -117,13 +118,13 @@ def test_a_car_standing_where_no_queue_is_estimated_waits_for_none():
     # The trip's start, 150 m before the line: no queue estimated (the real estimator, no
     # data), so the car is not told to wait for a discharge wave; with a queue estimated to
     # reach it (140 m: within a quarter of its distance), it is, and it may move when the wave
-    # reaches the estimated tail 10 m ahead of it (the car ahead of the gap moves then).
+    # reaches the car in front of the estimated tail 10 m ahead of it (the gap's far side).
     plan = SignalPlan(cycle_s=100.0, green_s=60.0, yellow_s=4.0, offset_s=20.0)
     assert not _planner(plan).plan(0.0, 350.0, 0.0, _frame(0.0, plan)).queue_wait
     pv = _planner(plan, estimator=_QueueStub(plan, 140.0)).plan(0.0, 350.0, 0.0,
                                                                 _frame(0.0, plan))
-    assert pv.queue_wait and pv.move_off_s == pytest.approx(20.0 + WAVE_START_S
-                                                             + 140.0 / WAVE_MPS, abs=0.05)
+    assert pv.queue_wait and pv.move_off_s == pytest.approx(
+        20.0 + WAVE_START_S + (140.0 - SPACING_M) / WAVE_MPS, abs=0.05)
     # a queue estimated at 100 m does not reach a car 150 m back: it closes up first
     far = _planner(plan, estimator=_QueueStub(plan, 100.0)).plan(0.0, 350.0, 0.0,
                                                                  _frame(0.0, plan))
@@ -132,9 +133,10 @@ def test_a_car_standing_where_no_queue_is_estimated_waits_for_none():
 
 def test_the_approach_to_a_queue_does_not_leave_its_tail_before_the_wave_reaches_it():
     # Red until 60 s, a 50 m queue at the 600 m line, the car at 12 m/s from 0 m. The wave
-    # reaches the tail (550 m) at 60 + 1.2 + 50 / 4.69 = 71.9 s, so the planned car stays
-    # behind it until the person's reaction before that (it used to leave Q / 5 m/s before the
-    # window, ~8.5 s after the green start: into the standing cars).
+    # reaches the last queued car (one spacing in front of the tail at 550 m) at 60 + 1.2 +
+    # 42.7 / 4.69 = 70.3 s, so the planned car stays behind it until the person's reaction
+    # before that (it used to leave Q / 5 m/s before the window, ~8.5 s after the green start:
+    # into the standing cars).
     plan = SignalPlan(cycle_s=100.0, green_s=30.0, yellow_s=3.0, offset_s=60.0)
     pl = _planner(plan, pos_m=600.0, estimator=_QueueStub(plan))
     pv = pl.plan(0.0, 0.0, 12.0, _frame(0.0, plan, 600.0))
@@ -142,7 +144,7 @@ def test_the_approach_to_a_queue_does_not_leave_its_tail_before_the_wave_reaches
     v = np.asarray(pv.v_mps)
     x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * pv.dt_s)])
     ts = pv.t0_s + pv.dt_s * np.arange(len(v))
-    t_wave = 60.0 + WAVE_START_S + 50.0 / WAVE_MPS
+    t_wave = 60.0 + WAVE_START_S + (50.0 - SPACING_M) / WAVE_MPS
     assert np.all(x[ts <= t_wave - REACTION_S - 0.5] <= 550.0 + 0.5)
     assert x[ts >= t_wave + 5.0][0] > 555.0  # and then it goes
 

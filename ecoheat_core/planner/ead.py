@@ -389,10 +389,10 @@ class EadPlanner:
         more than ``queue_front_m`` short of its stop line, and the estimated standing queue
         reaches it (within ``queue_reach`` of its distance; a car standing at the trip's start
         waits for no queue). If the green in force or the next one serves it
-        (``planner.queue.move_off_s``): when the discharge wave reaches it, or the estimated
-        tail if that is nearer the line (the car ahead of a gap moves then, and so may the car;
-        never before now); else None (farther back it waits for a later green and creeps up
-        in between, as the stop plan has it)."""
+        (``planner.queue.move_off_s``): when the discharge wave reaches the car in front of it
+        (``_car_ahead_m``), or the estimated tail if that is nearer the line (the car ahead of a
+        gap moves then); never before now. Else None (farther back it waits for a later green
+        and creeps up in between, as the stop plan has it)."""
         p = self.p
         d = it.position_m - x
         plan = s.plan or it.plan
@@ -402,8 +402,15 @@ class EadPlanner:
         q_m = self.estimator.current_queue_m(it.id)
         if q_m < d * (1.0 - p.queue_reach):
             return None
-        t_move = move_off_s(plan, self.estimator.p, t, min(d, q_m))
+        t_move = move_off_s(plan, self.estimator.p, t, self._car_ahead_m(min(d, q_m)))
         return None if t_move is None else max(t_move, t)
+
+    def _car_ahead_m(self, d_m: float) -> float:
+        """Where the car in front of one standing ``d_m`` short of the line stands: one jam
+        spacing nearer. The car may go when that one goes (the wave reaches it one spacing,
+        1.6 s, later: on seeds 0-29 the advised car, held by the car ahead only, moved off 1.3 to
+        2.8 s before the wave reached its own position, 4 of 4 times)."""
+        return max(d_m - self.estimator.p.jam_spacing_m, 0.0)
 
     def _decide(self, t: float, x: float, v: float, ahead: list, spat: dict
                 ) -> tuple[list[_Seg], list[IntersectionPlan]]:
@@ -521,15 +528,18 @@ class EadPlanner:
         t_cruise = t0 + time_to_cover(D, v0, v_lim, p.accel_comf_mps2 if v_lim > v0 else p.decel_comf_mps2)
         v_eco = self.v_eco if v_ref is None else v_ref
         t_eco = t0 + time_to_cover(D, v0, v_eco, p.accel_comf_mps2 if v_eco > v0 else p.decel_comf_mps2)
-        # the earliest the person makes: at the hardest rate, and a first-order lag behind the
-        # line's speed change loses lag x dv of distance, lag x dv / v_lim of time
-        t_min = t0 + time_to_cover(D, v0, self.v_lim, self.a_max) \
-            + p.person_lag_s * max(self.v_lim - v0, 0.0) / self.v_lim
+        t_min = t0 + time_to_cover(D, v0, self.v_lim, self.a_max)
         # Slow to the crawl speed only near the signal; farther out keep a floor, so the
         # car does not creep for minutes ahead of a far window (replanning catches up).
         v_floor = p.crawl_mps if D <= p.approach_range_m else max(p.crawl_mps, p.far_floor_frac * self.v_lim)
         t_max = t0 + time_to_cover(D, v0, v_floor,
                                    p.decel_comf_mps2 if v0 > v_floor else p.accel_comf_mps2)
+        # the earliest the person makes: at the hardest rate, and a first-order lag behind the
+        # line's speed change loses lag x dv of distance, lag x dv / v of time at the line's
+        # speed v (never later than the latest arrival)
+        v_end = min(self.v_lim, math.sqrt(max(v0 * v0 + 2.0 * self.a_max * max(D, 0.0), 0.0)))
+        if v_end > v0 and v_end > 0.1:
+            t_min = min(t_min + p.person_lag_s * (v_end - v0) / v_end, max(t_min, t_max))
         return _Reach(d_m=D, t_cruise=t_cruise, t_eco=t_eco, v_ref=v_eco, t_min=t_min,
                       t_max=t_max, v_floor=v_floor)
 
@@ -638,7 +648,8 @@ class EadPlanner:
             # the discharge wave of the departure window's green reaches the tail (measured,
             # ``move_off_s``); the person's reaction sooner
             n = it.plan.cycle_index(w_dep.end_s - p.buffer_s)
-            t_wave = move_off_s(it.plan, self.estimator.p, it.plan.cycle_times(n)[0], q_m)
+            t_wave = move_off_s(it.plan, self.estimator.p, it.plan.cycle_times(n)[0],
+                                self._car_ahead_m(q_m))
             t_wave = t_dep if t_wave is None else t_wave - p.launch_reaction_s
             t_leave = max(t_ready, min(t_wave, t_dep))
         else:

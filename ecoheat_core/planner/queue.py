@@ -416,7 +416,11 @@ class ShockwaveQueueEstimator:
         Lg = min(self._green_queue(a, n0, arr, ts, t_g, now, observed and a.cycle == n), L)
         self._green = (Lg, self._clear_s(t_g, Lg))
         if until_s is not None:
+            # a car counted at the loop joins the tail the measured lag later (loop to tail:
+            # ``stop_lag_s + (adv - L) / approach_mps``, as in the green-start forecast)
+            lag = p.stop_lag_s + max(self._advance_m(a) - Lg, 0.0) / p.approach_mps
             tail_a = (n0 + np.cumsum(np.where(ts <= until_s, arr, 0.0))) * p.jam_spacing_m
+            tail_a = np.interp(ts - lag, ts, tail_a, left=n0 * p.jam_spacing_m)
             met_a = np.nonzero((ts > t_g) & (wave >= tail_a))[0]
             La = min(max(float(tail_a[met_a[0]] if met_a.size else tail_a[-1]), Lg), L)
             self._ahead = (La, self._clear_s(t_g, La))
