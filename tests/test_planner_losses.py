@@ -65,6 +65,9 @@ class _QueueStub:
     def predict_std_m(self, iid, n, queue_m=None):
         return 0.0
 
+    def current_cycle(self, iid):
+        return 0
+
 
 def test_a_car_standing_in_a_queue_moves_when_the_discharge_wave_reaches_it():
     # Red until 20 s; the car stands 47 m short of the line (behind a queue). The wave reaches
@@ -117,18 +120,36 @@ def test_no_queue_wait_at_the_line_when_moving_or_far_from_the_signal(x_m, v_mps
 def test_a_car_standing_where_no_queue_is_estimated_waits_for_none():
     # The trip's start, 150 m before the line: no queue estimated (the real estimator, no
     # data), so the car is not told to wait for a discharge wave; with a queue estimated to
-    # reach it (140 m: within a quarter of its distance), it is, and it may move when the wave
-    # reaches the car in front of the estimated tail 10 m ahead of it (the gap's far side).
+    # reach it (145 m: within a jam spacing of it), it is, and it may move when the wave
+    # reaches the car in front of the estimated tail 5 m ahead of it.
     plan = SignalPlan(cycle_s=100.0, green_s=60.0, yellow_s=4.0, offset_s=20.0)
     assert not _planner(plan).plan(0.0, 350.0, 0.0, _frame(0.0, plan)).queue_wait
-    pv = _planner(plan, estimator=_QueueStub(plan, 140.0)).plan(0.0, 350.0, 0.0,
+    pv = _planner(plan, estimator=_QueueStub(plan, 145.0)).plan(0.0, 350.0, 0.0,
                                                                 _frame(0.0, plan))
     assert pv.queue_wait and pv.move_off_s == pytest.approx(
-        20.0 + WAVE_START_S + (140.0 - SPACING_M) / WAVE_MPS, abs=0.05)
-    # a queue estimated at 100 m does not reach a car 150 m back: it closes up first
+        20.0 + WAVE_START_S + (145.0 - SPACING_M) / WAVE_MPS, abs=0.05)
+    # a queue estimated at 100 m does not reach a car 150 m back: it creeps up to it first
     far = _planner(plan, estimator=_QueueStub(plan, 100.0)).plan(0.0, 350.0, 0.0,
                                                                  _frame(0.0, plan))
     assert not far.queue_wait
+
+
+def test_a_car_held_where_it_stands_while_advised_to_move_is_in_a_queue():
+    # No queue estimated (the estimate missed it), but the car stands 150 m short of the line
+    # while the advice has it moving: after 3 s of that a car ahead holds it, and it waits for
+    # the wave to reach the car in front of it, 7.3 m nearer, at the soonest the estimate's
+    # uncertainty allows: with no probe seen (p = 0) one standard deviation of N = 150 / 7.3
+    # cars is 7.3 sqrt(N + 1) m (docs/eco-driving.md, predict_std_m).
+    plan = SignalPlan(cycle_s=100.0, green_s=60.0, yellow_s=4.0, offset_s=20.0)
+    pl = _planner(plan)
+    pl.plan(-1.0, 340.0, 6.0, _frame(-1.0, plan))
+    waits = [pl.plan(float(t), 350.0, 0.0, _frame(float(t), plan)).queue_wait
+             for t in range(0, 6)]
+    assert waits[:2] == [False, False] and all(waits[3:])
+    pv = pl.plan(6.0, 350.0, 0.0, _frame(6.0, plan))
+    sd = SPACING_M * math.sqrt(150.0 / SPACING_M + 1.0)
+    assert pv.move_off_s == pytest.approx(
+        20.0 + WAVE_START_S + (150.0 - sd - SPACING_M) / WAVE_MPS, abs=0.05)
 
 
 def test_the_approach_to_a_queue_does_not_leave_its_tail_before_the_wave_reaches_it():

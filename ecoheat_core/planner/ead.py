@@ -47,6 +47,7 @@ from ecoheat_core.types import (
     V2IFrame,
 )
 
+STANDING_MPS = 0.3  # below this a car stands (as the driver model's launch reaction has it)
 DISCHARGE_SPEED_MPS = 5.0  # typical speed of a discharging queue, to time leaving its tail
 
 
@@ -104,9 +105,8 @@ class EadParams:
     queue_standing_mps: float = bounded(1.0, lo=0.1, hi=3.0, doc="slower than this: standing")
     queue_front_m: float = bounded(5.0, lo=1.0, hi=20.0,
                                    doc="standing farther than this from the line: in a queue")
-    queue_reach: float = bounded(0.25, lo=0.0, hi=1.0, doc="the estimated standing queue reaches "
-                                 "the car if it is at least this share short of its distance "
-                                 "(the estimate's error at 25-30 %: about 20 %)")
+    queue_blocked_s: float = bounded(3.0, lo=1.0, hi=20.0, doc="standing this long while the "
+                                     "advice had the car moving: a car ahead holds it")
     # The person at the wheel, as identified: the ADVICE preset of the driver model
     # (``ecoheat_core.vehicle.driver.DriverParams``, its wander fitted by
     # scripts/fit_driver_tracking.py to the paper's tracking table). The planner may not import
@@ -221,6 +221,11 @@ class EadPlanner:
         # the glide of the last plan: (intersection id, window end, planned arrival) while it
         # slows down to pass the next stop line, else None (``_pick_window``)
         self._glide: tuple[str, float, float] | None = None
+        # the queue wait (``_queue_wait``): the start of the last plan's preview if it was no
+        # wait, how long the car has stood while advised to move, the signal it waits at
+        self._last_pv: SpeedPreview | None = None
+        self._stuck_s = 0.0
+        self._waiting: str | None = None
 
     @classmethod
     def for_corridor(cls, corridor, intersections: Sequence, *, params: EadParams | None = None,
@@ -369,6 +374,7 @@ class EadPlanner:
         if t_move is None:
             segs, plans = self._decide(t, x, v, ahead, spat)
             v_out = self._synthesize(t, x, v, segs)
+            self._last_pv = SpeedPreview(t0_s=t, dt_s=self.p.dt_s, v_mps=v_out[:4])
         else:
             # standing in the queue: the plan stands until the discharge wave reaches the car
             # (the line moves the person's reaction sooner, so that the foot leaves the brake
@@ -386,23 +392,42 @@ class EadPlanner:
     def _queue_wait(self, t: float, x: float, v: float, it: PlannedIntersection,
                     s: Spat) -> float | None:
         """The car stands in the queue of the next signal: slower than ``queue_standing_mps``,
-        more than ``queue_front_m`` short of its stop line, and the estimated standing queue
-        reaches it (within ``queue_reach`` of its distance; a car standing at the trip's start
-        waits for no queue). If the green in force or the next one serves it
-        (``planner.queue.move_off_s``): when the discharge wave reaches the car in front of it
-        (``_car_ahead_m``), or the estimated tail if that is nearer the line (the car ahead of a
-        gap moves then); never before now. Else None (farther back it waits for a later green
-        and creeps up in between, as the stop plan has it)."""
+        more than ``queue_front_m`` short of its stop line, and either at the estimated queue's
+        tail (within a jam spacing: behind it the stop plan creeps up to it first) or held
+        where it is (``queue_blocked_s`` standing while the advice had it moving, as the car's
+        own state shows), or still waiting from the last plan. If the green in force or the next
+        one serves it (``planner.queue.move_off_s``): when the discharge wave reaches the car
+        in front of it (``_car_ahead_m``; of the estimated tail if that is nearer the line),
+        never before now. Else None (farther back it waits for a later green and creeps up in
+        between, as the stop plan has it). A car standing at the trip's start, with no queue
+        estimated, waits for none."""
         p = self.p
         d = it.position_m - x
         plan = s.plan or it.plan
+        last, self._last_pv = self._last_pv, None
         if not self.use_queues or plan is None or v >= p.queue_standing_mps \
                 or not p.queue_front_m < d <= self.estimator.p.approach_m:
+            self._stuck_s, self._waiting = 0.0, None
             return None
+        # the last advice had the line moving by now (a person's foot leaves the brake once it
+        # does: the driver model's 0.3 m/s), and the car still stands
+        asked = last is not None and last.speed_at(t) > STANDING_MPS
+        self._stuck_s = self._stuck_s + p.dt_s if asked and v < STANDING_MPS else 0.0
         q_m = self.estimator.current_queue_m(it.id)
-        if q_m < d * (1.0 - p.queue_reach):
+        if self._stuck_s >= p.queue_blocked_s or self._waiting == it.id:
+            d_front = d  # held where it stands: the car in front is right there
+        elif q_m >= d - self.estimator.p.jam_spacing_m:
+            d_front = min(d, q_m)
+        else:
+            self._waiting = None
             return None
-        t_move = move_off_s(plan, self.estimator.p, t, self._car_ahead_m(min(d, q_m)))
+        # the soonest it may go: the queue ahead as short as ``queue_sigma`` standard deviations
+        # of the estimate allow (as the windows do; a gap ahead of the car moves earlier, and
+        # going early costs a few seconds of the guard, going late the green)
+        sd = self.estimator.predict_std_m(it.id, self.estimator.current_cycle(it.id) or 0, d_front)
+        d_front = max(d_front - p.queue_sigma * sd, 0.0)
+        t_move = move_off_s(plan, self.estimator.p, t, self._car_ahead_m(d_front))
+        self._waiting = None if t_move is None else it.id
         return None if t_move is None else max(t_move, t)
 
     def _car_ahead_m(self, d_m: float) -> float:
