@@ -70,15 +70,19 @@ class _QueueStub:
 
 
 def test_a_car_standing_in_a_queue_moves_when_the_discharge_wave_reaches_it():
-    # Red until 20 s; the car stands 47 m short of the line (behind a queue). The wave reaches
-    # the car in front of it (one 7.3 m spacing nearer) at 20 + 1.2 + 39.7 / 4.69 = 29.7 s: until
-    # then the plan stands (the line moves the person's reaction sooner), the preview says so,
-    # and the screen's instruction is "wait", not "speed up".
+    # Red until 20 s; the car stands 47 m short of the line, at the estimated queue's tail: the
+    # preview flags the wait at once. The advice has it creep up and it does not move: after
+    # 3 s a car ahead holds it. The wave reaches the car in front of it (one 7.3 m spacing
+    # nearer) at 20 + 1.2 + 39.7 / 4.69 = 29.7 s: until then the plan stands (the line moves
+    # the person's reaction sooner), and the screen's instruction is "wait", not "speed up".
     from ecoheat_server.advice import plan_instruction
 
     plan = SignalPlan(cycle_s=100.0, green_s=40.0, yellow_s=4.0, offset_s=20.0)
     t_move = 20.0 + WAVE_START_S + (47.0 - SPACING_M) / WAVE_MPS
     pl = _planner(plan, estimator=_QueueStub(plan))  # a 50 m queue estimated
+    for t in (-4.0, -3.0, -2.0, -1.0):
+        pv = pl.plan(t, 453.0, 0.0, _frame(t, plan))
+        assert pv.queue_wait and pv.move_off_s == pytest.approx(t_move, abs=0.05)
     for t in (0.0, 10.0, 24.0):
         pv = pl.plan(t, 453.0, 0.0, _frame(t, plan))
         assert pv.valid and pv.queue_wait

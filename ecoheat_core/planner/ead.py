@@ -226,6 +226,7 @@ class EadPlanner:
         self._last_pv: SpeedPreview | None = None
         self._stuck_s = 0.0
         self._waiting: str | None = None
+        self._held = False  # the car is held where it stands (not only at the estimated tail)
 
     @classmethod
     def for_corridor(cls, corridor, intersections: Sequence, *, params: EadParams | None = None,
@@ -371,14 +372,16 @@ class EadPlanner:
         if reason:
             return self._conservative(t, x, v, reason)
         t_move = self._queue_wait(t, x, v, ahead[0], spat[ahead[0].id]) if ahead else None
-        if t_move is None:
+        if t_move is None or not self._held:
             segs, plans = self._decide(t, x, v, ahead, spat)
             v_out = self._synthesize(t, x, v, segs)
             self._last_pv = SpeedPreview(t0_s=t, dt_s=self.p.dt_s, v_mps=v_out[:4])
         else:
-            # standing in the queue: the plan stands until the discharge wave reaches the car
-            # (the line moves the person's reaction sooner, so that the foot leaves the brake
-            # then), and is made from there
+            # held in the queue: the plan stands until the discharge wave reaches the car in
+            # front (the line moves the person's reaction sooner, so that the foot leaves the
+            # brake then), and is made from there. At the estimated tail the stop plan already
+            # stands there until the wave (``_queue_stop``) and may still creep up to it: the
+            # estimate can be long (seed 1, I1: a hold froze the car 15 m short of the tail)
             t_go = max(t_move - self.p.launch_reaction_s, t)
             segs, plans = self._decide(t_go, x, 0.0, ahead, spat)
             hold = _Seg(x_m=x, v_c=0.0, stop=True, t_dep=t_go, fast=False,
@@ -395,7 +398,7 @@ class EadPlanner:
         more than ``queue_front_m`` short of its stop line, and either at the estimated queue's
         tail (within a jam spacing: behind it the stop plan creeps up to it first) or held
         where it is (``queue_blocked_s`` standing while the advice had it moving, as the car's
-        own state shows), or still waiting from the last plan. If the green in force or the next
+        own state shows, or still held from the last plan: ``_held``, and the plan holds it). If the green in force or the next
         one serves it (``planner.queue.move_off_s``): when the discharge wave reaches the car
         in front of it (``_car_ahead_m``; of the estimated tail if that is nearer the line),
         never before now. Else None (farther back it waits for a later green and creeps up in
@@ -407,14 +410,15 @@ class EadPlanner:
         last, self._last_pv = self._last_pv, None
         if not self.use_queues or plan is None or v >= p.queue_standing_mps \
                 or not p.queue_front_m < d <= self.estimator.p.approach_m:
-            self._stuck_s, self._waiting = 0.0, None
+            self._stuck_s, self._waiting, self._held = 0.0, None, False
             return None
         # the last advice had the line moving by now (a person's foot leaves the brake once it
         # does: the driver model's 0.3 m/s), and the car still stands
         asked = last is not None and last.speed_at(t) > STANDING_MPS
         self._stuck_s = self._stuck_s + p.dt_s if asked and v < STANDING_MPS else 0.0
         q_m = self.estimator.current_queue_m(it.id)
-        if self._stuck_s >= p.queue_blocked_s or self._waiting == it.id:
+        self._held = self._stuck_s >= p.queue_blocked_s or self._waiting == it.id
+        if self._held:
             d_front = d  # held where it stands: the car in front is right there
         elif q_m >= d - self.estimator.p.jam_spacing_m:
             d_front = min(d, q_m)
@@ -426,8 +430,12 @@ class EadPlanner:
         # going early costs a few seconds of the guard, going late the green)
         sd = self.estimator.predict_std_m(it.id, self.estimator.current_cycle(it.id) or 0, d_front)
         d_front = max(d_front - p.queue_sigma * sd, 0.0)
-        t_move = move_off_s(plan, self.estimator.p, t, self._car_ahead_m(d_front))
-        self._waiting = None if t_move is None else it.id
+        # held only for a green that serves the car where it stands (else the hold would strand
+        # it at the green's end, cycle after cycle, while the cars ahead move up)
+        served = move_off_s(plan, self.estimator.p, t, d) is not None
+        t_move = move_off_s(plan, self.estimator.p, t, self._car_ahead_m(d_front)) if served \
+            else None
+        self._waiting = None if t_move is None or not self._held else it.id
         return None if t_move is None else max(t_move, t)
 
     def _car_ahead_m(self, d_m: float) -> float:
