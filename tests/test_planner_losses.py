@@ -235,3 +235,24 @@ def test_a_platoon_arriving_at_the_green_start_counts_for_the_cars_behind_it():
     assert before.queue_length_m == pytest.approx(4 * SPACING_M, abs=0.5)
     assert before.discharge_end_s == pytest.approx(200.0 + LOST_S + 4 / Q_SAT_VPS, abs=0.2)
     assert math.isclose(green.discharge_end_s, before.discharge_end_s, abs_tol=0.2)
+
+
+def test_with_the_platoon_counted_the_window_opens_after_the_cars_ahead():
+    # The same approach, a car 1100 m before the line at 15 m/s at 148 s: it crosses the loop
+    # at 148 + 980 / 15 = 213 s, after the platoon, so with the platoon counted its window
+    # opens 2 s after the last of the 10 cars per lane has passed (200 + 2 + 10 / (1700/3600)
+    # + 2 s); with the green-start queue alone, after 4 (no uncertainty allowed for here).
+    starts = {}
+    for count in (False, True):
+        est = ShockwaveQueueEstimator([_It("I1", STOP_M)], QueueParams(lanes=2))
+        for t in range(44, 149):
+            est.update(_loop_frame(float(t), (1, 1) if 50 <= t <= 53 or 98 <= t <= 103
+                                   else (0, 0)))
+        pl = EadPlanner([PlannedIntersection(id="I1", position_m=STOP_M, plan=PLAN)],
+                        speed_limit_mps=V_LIM, trip_end_m=STOP_M + 400.0, estimator=est,
+                        params=EadParams(count_platoon=count, queue_sigma=0.0))
+        pv = pl.plan(148.0, STOP_M - 1100.0, 15.0, _loop_frame(148.0, (0, 0)))
+        assert pv.valid
+        starts[count] = pv.intersections[0].window.start_s
+    assert starts[False] == pytest.approx(200.0 + LOST_S + 4 / Q_SAT_VPS + 2.0, abs=0.3)
+    assert starts[True] == pytest.approx(200.0 + LOST_S + 10 / Q_SAT_VPS + 2.0, abs=0.3)

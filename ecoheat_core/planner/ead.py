@@ -107,6 +107,10 @@ class EadParams:
                                    doc="standing farther than this from the line: in a queue")
     queue_blocked_s: float = bounded(3.0, lo=1.0, hi=20.0, doc="standing this long while the "
                                      "advice had the car moving: a car ahead holds it")
+    # The windows count the cars ahead of the ego (the platoon that joins the queue before the
+    # wave reaches its tail, ``predict(kind="ahead")``); off: the standing queue at green start
+    # only (docs/eco-driving.md, "The planner's known losses": measured both ways)
+    count_platoon: bool = False
     # The person at the wheel, as identified: the ADVICE preset of the driver model
     # (``ecoheat_core.vehicle.driver.DriverParams``, its wander fitted by
     # scripts/fit_driver_tracking.py to the paper's tracking table). The planner may not import
@@ -336,7 +340,8 @@ class EadPlanner:
             Only the cars ahead of the ego delay it: a queue longer than the ego's distance
             to the stop line is cut there (the ego is part of that queue)."""
             if n not in cache:
-                q = est.predict(it.id, n, kind="ahead", until_s=t_loop)
+                q = est.predict(it.id, n, kind="ahead", until_s=t_loop) \
+                    if self.p.count_platoon else est.predict(it.id, n)
                 cache[n] = (q, est.predict_std_m(it.id, n, q.queue_length_m))
             q, sd = cache[n]
             L = min(max(q.queue_length_m + k * sd, 0.0), cap_m)
