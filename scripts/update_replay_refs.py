@@ -6,7 +6,7 @@ then review `git diff tests/replay_refs/expected.json` and commit the new refere
 change that explains them. The test (tests/test_replay_regression.py) replays every reference
 log through the current stack and compares against these files under explicit tolerances.
 
-    .venv/bin/python scripts/update_replay_refs.py
+    .venv/bin/python scripts/update_replay_refs.py [NAME ...]   # default: all of them
 """
 
 import dataclasses
@@ -43,10 +43,19 @@ def record(name: str, params: RunParams, seconds: float) -> dict:
     return {"file": log.name, "e_eq_mj": trip.summary["e_eq_mj"]}
 
 
-def main() -> int:
+def main(names: list[str]) -> int:
+    """Re-record ``names`` (default: every reference); the others and their expected entries
+    are kept as they are (an old reference is also the fixture of an old header's format,
+    tests/test_cli_config.py)."""
     REFS_DIR.mkdir(parents=True, exist_ok=True)
-    expected = {}
+    unknown = set(names) - set(REFERENCES)
+    if unknown:
+        raise SystemExit(f"unknown reference(s) {sorted(unknown)}; known: {', '.join(REFERENCES)}")
+    exp_file = REFS_DIR / "expected.json"
+    expected = json.loads(exp_file.read_text()) if names and exp_file.exists() else {}
     for name, (params, seconds) in REFERENCES.items():
+        if names and name not in names:
+            continue
         try:
             expected[name] = {"params": dataclasses.asdict(params), **record(name, params, seconds)}
         except Exception as exc:  # e.g. a part not in this build
@@ -58,4 +67,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))

@@ -11,10 +11,10 @@ from ecoheat_core.loop.run import replay_ticklog
 from ecoheat_core.loop.ticklog import read_ticklog
 
 SPEED_LIMIT_MPS = 17.88  # 40 mph, the corridor's posted limit (traffic/plymouth.toml)
-# the front's settings but the fastest are the same mechanism (a corridor eco trip with another
-# cruise preference): one is driven here
+# the front's settings are the same mechanism (a corridor eco trip with another cruise
+# preference): the slowest is driven here
 DRIVINGS = tuple(d for d in ed.DRIVINGS if d not in ed.SENSITIVITY
-                 and (d not in ed.FRONT or d == "eco_cruise_17.88"))
+                 and (d not in ed.FRONT or d == "eco_cruise_12.5"))
 
 
 @pytest.fixture(scope="module")
@@ -38,10 +38,11 @@ def test_pair_physics_and_every_trip_replays(one_pair):
         # the whole corridor is driven, and no faster than the limit allows on average
         assert x["distance_m"] == pytest.approx(3540.0, abs=40.0)
         assert x["travel_time_s"] > x["distance_m"] / SPEED_LIMIT_MPS
-    # the cruise preference reaches the planner: at the limit the car cruises faster
-    fast = rows["eco_cruise_17.88"]
-    assert fast["completed"] and fast["v_max_mps"] > rows["eco"]["v_max_mps"]
-    assert fast["e_eq_mj"] != rows["eco"]["e_eq_mj"]
+    # the cruise preference reaches the planner: at 12.5 m/s (28 mph) the car cruises slower
+    # than the default at the limit, and takes longer
+    slow = rows["eco_cruise_12.5"]
+    assert slow["completed"] and slow["v_max_mps"] < rows["eco"]["v_max_mps"]
+    assert slow["travel_time_s"] > rows["eco"]["travel_time_s"]
     for d in ("optimal", "optimal_unconstrained", "optimal_equal_time", "eco_followed",
               "normal_followed"):
         # driven as profiles: the route within 1 %

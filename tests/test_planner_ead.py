@@ -58,8 +58,8 @@ def test_single_signal_slow_down_matches_closed_form():
 def test_cruise_at_the_eco_speed_when_the_green_allows():
     # A long green: the advice cruises at the car's energy-best speed, not at the limit.
     plan = SignalPlan(cycle_s=120.0, green_s=80.0, yellow_s=4.0, offset_s=0.0)
-    p = EadParams()
-    pv = _planner(400.0, plan).plan(10.0, 0.0, V_LIM, _frame(10.0, plan, 400.0))
+    p = EadParams(eco_speed_mps=15.0)  # a cruise preference below the limit
+    pv = _planner(400.0, plan, params=p).plan(10.0, 0.0, V_LIM, _frame(10.0, plan, 400.0))
     assert pv.valid and pv.strategy == "cruise"
     v = np.asarray(pv.v_mps)
     assert v[6:25] == pytest.approx(p.eco_speed_mps, abs=1e-6)
@@ -71,8 +71,8 @@ def test_cruise_faster_when_only_that_makes_the_green():
     # end of the green for a driver who is not exact; cruising (near) the limit makes it with
     # the late margin to the window's end.
     plan = SignalPlan(cycle_s=100.0, green_s=28.0, yellow_s=3.0, offset_s=0.0)
-    p = EadParams()
-    pl = _planner(400.0, plan)
+    p = EadParams(eco_speed_mps=15.0)  # a cruise preference below the limit
+    pl = _planner(400.0, plan, params=p)
     pv = pl.plan(0.0, 0.0, V_LIM, _frame(0.0, plan, 400.0))
     assert pv.valid and pv.strategy in ("cruise", "speed_up")
     t_arr, v, _ = _arrival(pv, 0.0, 400.0)
@@ -278,14 +278,15 @@ def test_it_hurries_for_one_green_and_cruises_at_the_eco_speed_after_it():
     a = SignalPlan(cycle_s=100.0, green_s=95.0, yellow_s=3.0, offset_s=0.0)
     b = SignalPlan(cycle_s=200.0, green_s=92.0, yellow_s=3.0, offset_s=10.0)
     signals = (("A", 500.0, a), ("B", 1800.0, b), ("C", 3000.0, a))
+    eco = EadParams(eco_speed_mps=15.0)  # a cruise preference below the limit
     pl = EadPlanner([PlannedIntersection(id=i, position_m=p, plan=s) for i, p, s in signals],
-                    speed_limit_mps=V_LIM, trip_end_m=3400.0, use_queues=False)
+                    speed_limit_mps=V_LIM, trip_end_m=3400.0, use_queues=False, params=eco)
     pv = pl.plan(0.0, 0.0, 15.0, _two_frame(0.0, signals))
     assert pv.valid and pv.intersections[1].strategy != "stop"
     t_b, v, x = _arrival(pv, 0.0, 1800.0)
     assert t_b <= 103.0
     after = v[(x > 2100.0) & (x < 2900.0)]
-    assert after.size and np.all(np.abs(after - EadParams().eco_speed_mps) < 0.3)
+    assert after.size and np.all(np.abs(after - eco.eco_speed_mps) < 0.3)
 
 
 def test_a_glide_to_the_line_is_not_turned_into_a_speed_up_by_a_sooner_window():

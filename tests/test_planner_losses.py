@@ -250,7 +250,8 @@ def test_with_the_platoon_counted_the_window_opens_after_the_cars_ahead():
                                    else (0, 0)))
         pl = EadPlanner([PlannedIntersection(id="I1", position_m=STOP_M, plan=PLAN)],
                         speed_limit_mps=V_LIM, trip_end_m=STOP_M + 400.0, estimator=est,
-                        params=EadParams(count_platoon=count, queue_sigma=0.0))
+                        params=EadParams(count_platoon=count, queue_sigma=0.0,
+                                         eco_speed_mps=15.0))
         pv = pl.plan(148.0, STOP_M - 1100.0, 15.0, _loop_frame(148.0, (0, 0)))
         assert pv.valid
         starts[count] = pv.intersections[0].window.start_s

@@ -40,7 +40,7 @@ def test_named_grids_hold_the_experiments_settings():
                                       "optimal_equal_time", "eco_followed", "normal_followed", "aa_eco_in_normal",
                                       "aa_normal_in_eco", "normal_wiedemann", "normal_w99",
                                       "normal_krauss", "normal_idm", "eco_cruise_12.5",
-                                      "eco_cruise_16", "eco_cruise_17", "eco_cruise_17.88"}
+                                      "eco_cruise_15", "eco_cruise_16", "eco_cruise_17"}
     c = load_grid("combined")
     assert c.axes["seed"] == list(range(10)) and c.single("ambient_c") == -8.0
     assert {(s["driving"], s["heating"]) for s in c.settings()} == {
@@ -175,24 +175,25 @@ def test_eco_driving_front_places_each_setting_against_the_human_and_checks_the_
     """The energy-time front from hand-made rows: per setting the saving over the same seeds'
     human trips and the trip time over theirs; a setting is accepted only within 3 % of the
     human's mean time, and the slowest considered within 12 %."""
-    g = ed.grid(runs=2).with_axes(driving=["normal", "eco", "eco_cruise_12.5", "eco_cruise_17.88"])
+    g = ed.grid(runs=2).with_axes(driving=["normal", "eco", "eco_cruise_12.5", "eco_cruise_17"])
     rows = []
     for seed in (0, 1):
         rows += [_ed_row(seed, "normal", 10.0, time_s=300.0),
                  _ed_row(seed, "eco", 9.0 - seed, time_s=312.0),          # +4 %: too slow
                  _ed_row(seed, "eco_cruise_12.5", 8.0, time_s=330.0),     # +10 %
-                 _ed_row(seed, "eco_cruise_17.88", 9.5, time_s=306.0)]    # +2 %
+                 _ed_row(seed, "eco_cruise_17", 9.5, time_s=306.0)]       # +2 %
     r = ed.aggregate(g, rows, {})
     pts = {p["setting"]: p for p in r["front"]}
-    assert [p["eco_cruise_mps"] for p in r["front"]] == [12.5, 15.0, 17.88]  # slowest first
+    # slowest first; the default cruises at the corridor's limit
+    assert [p["eco_cruise_mps"] for p in r["front"]] == [12.5, 17.0, 17.88]
     assert pts["eco"]["default"] and not pts["eco_cruise_12.5"]["default"]
     assert pts["eco"]["saving_pct_mean"] == pytest.approx((10.0 + 20.0) / 2)
     assert pts["eco_cruise_12.5"]["saving_pct_mean"] == pytest.approx(20.0)
-    assert pts["eco_cruise_17.88"]["time_over_human_pct"] == pytest.approx(2.0)
+    assert pts["eco_cruise_17"]["time_over_human_pct"] == pytest.approx(2.0)
     assert pts["eco"]["trip_time_diff_s_mean"] == pytest.approx(12.0)
     assert r["front_human"]["trip_time_s_mean"] == pytest.approx(300.0)
     t = r["front_targets"]
-    assert t["settings_within_time"] == ["eco_cruise_17.88"]
+    assert t["settings_within_time"] == ["eco_cruise_17"]
     assert not t["default_within_time"] and t["default_time_over_human_pct"] == pytest.approx(4.0)
     assert t["slowest_setting_within_12pct"] == "eco_cruise_12.5"
     assert t["slowest_saving_pct"] == pytest.approx(20.0) and t["slowest_saving_ge_18pct"]

@@ -332,7 +332,7 @@ def _front(by: list[dict], *, share_equal_time: float = math.nan) -> dict:
     the default's (with ``share_equal_time``, the eco arm's share of the drivable optimum at the
     human's arrival time) and the slowest accepted setting's figures against issue 30's
     targets."""
-    v_default = float(EadParams().eco_speed_mps)
+    v_default = min(float(EadParams().eco_speed_mps), float(load_corridor().speed_limit_mps))
     pts = [_front_point(by, "eco", v_default, True)]
     pts += [_front_point(by, d, float(FRONT_DRIVING[d][1]["eco_cruise_mps"]), False) for d in FRONT]
     pts = sorted((p for p in pts if p is not None), key=lambda p: p["eco_cruise_mps"])

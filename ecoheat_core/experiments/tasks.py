@@ -50,7 +50,7 @@ VARIANT_DRIVING = {"normal_wiedemann": ("normal", {"human_model": "wiedemann"}),
 # the energy-time front: the eco arm at other cruise-speed preferences of the planner
 # (``RunParams.eco_cruise_mps``, m/s; the default's own trips are the eco arm's), each beside
 # the same seed's normal trip
-FRONT_CRUISE_MPS = (12.5, 16.0, 17.0, 17.88)
+FRONT_CRUISE_MPS = (12.5, 15.0, 16.0, 17.0)  # the default cruises at the limit (17.88 m/s)
 FRONT_DRIVING = {f"eco_cruise_{v:g}": ("eco", {"eco_cruise_mps": v}) for v in FRONT_CRUISE_MPS}
 VARIANT_DRIVING.update(FRONT_DRIVING)
 # the A/A check: each arm's brain, recorded, driven in the other arm (needs the recorded arm's

@@ -75,8 +75,14 @@ class EadParams:
     # The car's steady-speed energy (the plant at 20 C with the advice-following driver, J/m of
     # SOC-corrected E_eq, scripts/identify_planner_energy.py): 1127 at 2 m/s, 792 at 4, 699 at
     # 6, 652 at 10, 641 at 12, 676 at 15, 761 at the 17.9 m/s limit; standing 1295 W.
-    # The advice cruises at 15 m/s, the corridor's progression speed (docs/eco-driving.md).
-    eco_speed_mps: float = bounded(15.0, lo=3.0, hi=40.0, doc="cruise speed the advice aims for")
+    # The cruise-speed preference, capped at the road's limit: the one setting by which the
+    # planner trades trip time for energy (the energy-time front, docs/eco-driving.md). The
+    # default cruises at the limit: a driver accepts a trip no more than 3 % over the human's
+    # (issue 30), and on the corridor's 30 seeds every slower cruise took longer than that
+    # (15 m/s, the signals' progression speed and the default before: +10.3 %; 17 m/s: +5.2 %;
+    # the limit: +4.0 %, 2026-12-25).
+    eco_speed_mps: float = bounded(40.0, lo=3.0, hi=40.0,
+                                   doc="cruise speed the advice aims for (capped at the limit)")
     late_margin_s: float = bounded(5.0, lo=0.0, hi=20.0,
                                    doc="an arrival chosen late keeps this to the window's end")
     queue_sigma: float = bounded(1.0, lo=0.0, hi=3.0,
