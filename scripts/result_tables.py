@@ -2,7 +2,9 @@
 or ``DIR/result.json`` of ``--out DIR``):
 
 - ``eco-driving`` (docs/eco-driving.md): the headline figures, the baseline's sensitivity rows,
-  the RDE indicators per arm, the A/A check and the per-seed table;
+  the RDE indicators per arm, the energy-time front and its targets, where the energy goes (per
+  trip kind, and per seed the eco trip against the optimum at the human's time), the A/A check
+  and the per-seed table;
 - ``eco-heating`` (docs/eco-heating.md): per trip set and temperature group, each eco mode's
   pairs at parity and savings; the failed conditions counted.
 
@@ -82,6 +84,9 @@ def eco_driving(r: dict) -> None:
           f"{f(x['va_pos95_bound'])} | {f(x['rpa_mps2'], 3)} / {f(x['rpa_bound'], 3)} | "
           f"{f(x['stops_per_km'], 2)} | {f(x['braking_per_km'], 2)} | "
           f"{f(100 * x['over_limit_share'])} % | {f(x['mpg_e'])} |")
+    front_table(r)
+    breakdown_table(r)
+    breakdown_per_seed(r)
     print()
     print("| seed | saving % | time normal / eco (s) | stops normal / eco | drivable DP % | A/A eco in normal / human in eco (%) |")
     print("|---|---|---|---|---|---|")
@@ -92,6 +97,80 @@ def eco_driving(r: dict) -> None:
               f"{f(p['eco_time_s'], 0)} | {p['normal_stops']} / {p['eco_stops']} | "
               f"{f(p.get('optimal_saving_pct'))} | {f(a.get('aa_eco_in_normal_diff_pct'), 2)} / "
               f"{f(a.get('aa_normal_in_eco_diff_pct'), 2)} |")
+
+
+def front_table(r: dict) -> None:
+    """The energy-time front: per cruise setting, saving and trip time against the human's."""
+    if not r.get("front"):
+        return
+    print()
+    print(f"| cruise preference | saving, mean [CI] | worst pair | trip time (s) | over the "
+          f"human's {f(r['front_human']['trip_time_s_mean'], 0)} s: per pair [CI] | ratio of means | stops |")
+    print("|---|---|---|---|---|---|---|")
+    for p in r["front"]:
+        c, d = p["saving_pct_ci95"], p["trip_time_diff_s_ci95"]
+        name = f"{f(p['eco_cruise_mps'], 2)} m/s ({f(p['eco_cruise_mps'] * 2.23694, 0)} mph)" + \
+            (" **default**" if p["default"] else "")
+        print(f"| {name} | {f(p['saving_pct_mean'])} % [{f(c[0])}, {f(c[1])}] | "
+              f"{f(p['worst_pair_saving_pct'])} % | {f(p['trip_time_s_mean'], 0)} | "
+              f"{f(p['trip_time_diff_s_mean'], 1)} s [{f(d[0], 1)}, {f(d[1], 1)}] | "
+              f"{pct(p['time_over_human_pct'], 1)} | {f(p['stops_mean'], 2)} |")
+    print()
+    print("| target (issue 30) | met |\n|---|---|")
+    for k, v in r["front_targets"].items():
+        print(f"| {k} | {f(v, 2) if isinstance(v, float) else v} |")
+
+
+BREAKDOWN_ROWS = (("e_eq_moving_mj", "E_eq while moving (MJ)"),
+                  ("e_eq_standing_at_line_mj", "E_eq standing at a stop line (MJ)"),
+                  ("e_eq_standing_in_queue_mj", "E_eq standing in a queue (MJ)"),
+                  ("standing_at_line_s", "standing at a stop line (s)"),
+                  ("standing_in_queue_s", "standing in a queue (s)"),
+                  ("wheel_aero_mj", "aerodynamic work at the wheel (MJ)"),
+                  ("wheel_rolling_mj", "rolling work at the wheel (MJ)"),
+                  ("wheel_braked_mj", "kinetic energy braked away (MJ)"),
+                  ("accel_work_mj", "speeding-up work (MJ)"),
+                  ("tracking_excess_accel_mj", "the person's tracking: speeding-up work beyond the line (MJ)"))
+
+
+def breakdown_table(r: dict) -> None:
+    """Where the energy goes: each part's mean per trip kind."""
+    m = (r.get("energy_breakdown") or {}).get("mean") or {}
+    if not m:
+        return
+    kinds = list(m)
+    print()
+    print("| part, mean per trip | " + " | ".join(kinds) + " |")
+    print("|---|" + "---|" * len(kinds))
+    for k, name in BREAKDOWN_ROWS:
+        print(f"| {name} | " + " | ".join(f(m[d][k], 3 if k.endswith("_mj") else 1)
+                                          for d in kinds) + " |")
+
+
+def breakdown_per_seed(r: dict, against: str = "optimal_equal_time") -> None:
+    """Per seed, the eco trip against the optimum at the human's time: the savings, and the eco
+    trip's parts less the optimum's (positive: the eco trip spends more there)."""
+    per = (r.get("energy_breakdown") or {}).get("per_seed") or []
+    key = f"eco_minus_{against}"
+    if not any(key in p for p in per):
+        return
+    sav = {p["seed"]: p for p in r["per_seed"]}
+    print()
+    print(f"| seed | eco saving % | {against} saving % | eco - optimum: E_eq moving / standing "
+          f"(MJ) | standing (s) | aero / rolling / braked (MJ) | speeding up / tracking (MJ) |")
+    print("|---|---|---|---|---|---|---|")
+    for p in per:
+        d = p.get(key)
+        if d is None:
+            continue
+        q = sav.get(p["seed"], {})
+        print(f"| {p['seed']} | {f(q.get('saving_pct'))} | {f(q.get(f'{against}_saving_pct'))} | "
+              f"{f(d['e_eq_moving_mj'], 3)} / "
+              f"{f(d['e_eq_standing_at_line_mj'] + d['e_eq_standing_in_queue_mj'], 3)} | "
+              f"{f(d['standing_at_line_s'] + d['standing_in_queue_s'], 0)} | "
+              f"{f(d['wheel_aero_mj'], 3)} / {f(d['wheel_rolling_mj'], 3)} / "
+              f"{f(d['wheel_braked_mj'], 3)} | {f(d['accel_work_mj'], 3)} / "
+              f"{f(d['tracking_excess_accel_mj'], 3)} |")
 
 
 def eco_heating(r: dict) -> None:
