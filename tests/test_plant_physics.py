@@ -76,15 +76,15 @@ def test_engine_off_at_standstill_when_warm_and_forced_on_when_coolant_low():
     warm = Prius(ambient_c=-8.0, coolant0_c=80.0, params=P)
     row = _hold(warm, 20.0, hvac=heat)
     assert not row["engine_on"]
-    # below the heat-on threshold with heat asked for: forced on, and at a standstill loaded like
-    # any running engine (the minimum running load on the operating line, i.e. at idle speed),
-    # the surplus charging the battery
+    # below the heat-on threshold with heat asked for: forced on, and at a standstill loaded with
+    # the heat-idle load (supervisor.heat_idle_power_w, on the operating line, i.e. at idle
+    # speed), the surplus charging the battery
     big = load_vehicle_params(overrides={"powertrain": {"battery_capacity_wh": 1310.0}})  # room to charge
     cold = Prius(ambient_c=5.0, coolant0_c=P.supervisor.heat_on_coolant_c - 1.0, soc0=0.58, params=big)
     row = _hold(cold, 5.0, hvac=heat)
     assert row["engine_on"] and row["heat_forced"]
     assert row["engine_speed_rpm"] == pytest.approx(P.powertrain.engine_idle_speed_rpm)
-    assert row["engine_power_w"] == pytest.approx(P.supervisor.engine_min_run_power_w)
+    assert row["engine_power_w"] == pytest.approx(P.supervisor.heat_idle_power_w)
     soc0 = cold.soc
     # it runs until the coolant has recovered, then stops
     t = 0.0
@@ -116,6 +116,63 @@ def test_forced_on_for_heat_with_a_full_battery_the_engine_idles_unloaded():
     c0 = car.coolant_c
     _hold(car, 120.0, hvac=HvacCommand(t_s=5.0, tsp_c=23.0, w_bl_pct=40.0))
     assert car.sup.engine_on and car.coolant_c < c0
+
+
+def _forced_standstill_row(params, ambient_c=5.0):
+    car = Prius(ambient_c=ambient_c, coolant0_c=params.supervisor.heat_on_coolant_c - 1.0,
+                soc0=0.58, params=params)
+    return _hold(car, 5.0, hvac=HvacCommand(t_s=0, tsp_c=23.0, w_bl_pct=40.0))
+
+
+def _driving_engine_powers(params):
+    """Brake power of every engine-on step of a gentle, steady drive (warm coolant: no heat
+    forcing, the SOC at its target: no charge request) above the EV speed limit, where the road
+    load (~5-6 kW at 20 m/s at the ring; the engine's share varies) is below the 7 kW driving
+    minimum, which then binds."""
+    car = Prius(ambient_c=10.0, coolant0_c=85.0, soc0=params.supervisor.soc_target, params=params)
+    for _ in range(200):
+        car.step(0.1, 1.0, OFF)  # to 20 m/s
+    rows = [car.step(0.1, 0.0, OFF) for _ in range(200)]
+    return [r["engine_power_w"] for r in rows if r["engine_on"]]
+
+
+def test_heat_idle_load_is_split_from_the_driving_minimum():
+    """Sweeping the standstill forced-for-heat load leaves the driving minimum alone, and the
+    other way round. At 0 kW the forced engine idles unloaded: its fuel is its friction over the
+    indicated efficiency (the Willans closed form at idle speed), and the battery gets nothing
+    (the MG1 generator sees zero torque)."""
+    big = {"powertrain": {"battery_capacity_wh": 1310.0}}
+    pt = P.powertrain
+    for load in (0.0, 2000.0, 7000.0):
+        v = load_vehicle_params(overrides={**big, "supervisor": {"heat_idle_power_w": load}})
+        row = _forced_standstill_row(v)
+        assert row["engine_on"] and row["heat_forced"]
+        assert row["engine_power_w"] == pytest.approx(load)
+        w = comp.engine_speed_for_power_radps(load, pt)
+        p_fric = comp.engine_friction_torque_nm(w, v.supervisor.heat_on_coolant_c - 1.0, pt) * w
+        # fuel power = (brake + friction) / indicated efficiency (the coolant a little warmer
+        # after 5 s: its friction a little lower, hence the tolerance)
+        fuel_w = (load + p_fric) / pt.engine_indicated_efficiency
+        assert row["fuel_rate_gps"] == pytest.approx(fuel_w / pt.fuel_lhv_j_per_kg * 1e3, rel=0.02)
+        if load == 0.0:
+            assert row["p_batt_w"] > 0.0  # the auxiliaries drawn, nothing charged
+        # the driving minimum binds exactly as on the default plant
+        assert _driving_engine_powers(v) == pytest.approx(_driving_engine_powers(
+            load_vehicle_params(overrides=big)))
+    v = load_vehicle_params(overrides={**big, "supervisor": {"engine_min_run_power_w": 12000.0}})
+    assert _forced_standstill_row(v)["engine_power_w"] == pytest.approx(P.supervisor.heat_idle_power_w)
+    assert _driving_engine_powers(v) == pytest.approx([12000.0] * len(_driving_engine_powers(v)))
+    assert min(_driving_engine_powers(load_vehicle_params(overrides=big))) == pytest.approx(
+        P.supervisor.engine_min_run_power_w)  # (where the default's binds)
+
+
+@pytest.mark.parametrize("section,key,value", [
+    ("supervisor", "heat_idle_power_w", -1.0), ("supervisor", "heat_idle_power_w", 25e3),
+    ("supervisor", "heat_off_coolant_c", 120.0), ("thermal", "coolant_heat_capacity_j_per_k", 1e3)])
+def test_supervisory_setting_outside_its_physical_range_is_refused_naming_the_key(section, key, value):
+    from ecoheat_core.params import ParamError
+    with pytest.raises(ParamError, match=key):
+        load_vehicle_params(overrides={section: {key: value}})
 
 
 def test_planetary_kinematics_and_regeneration():

@@ -84,6 +84,9 @@ class SupervisorParams:
     engine_off_power_w: float = bounded(lo=0, hi=100e3)
     engine_min_on_time_s: float = bounded(lo=0, hi=120)
     engine_min_run_power_w: float = bounded(lo=0, hi=50e3)
+    # the brake load of the engine forced on for heat at a standstill (the surplus charges the
+    # battery): split from the driving minimum above so that sweeping one leaves the other alone
+    heat_idle_power_w: float = bounded(lo=0, hi=20e3)
     ev_max_speed_mps: float = bounded(lo=0, hi=60)
     soc_target: float = bounded(lo=0.1, hi=0.9)
     soc_min: float = bounded(lo=0.05, hi=0.9)

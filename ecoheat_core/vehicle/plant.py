@@ -220,7 +220,7 @@ class Prius:
             # forced on for heat at a standstill: loaded like any running engine, the surplus
             # charging the battery (the paper's -11 C pair: "during the engine idling period,
             # as expected, the battery is also being charged"), idling once the SOC is high
-            p_e = sp.engine_min_run_power_w if self.soc < sp.soc_max else 0.0
+            p_e = sp.heat_idle_power_w if self.soc < sp.soc_max else 0.0
         elif p_ring_req_w > 0.0:
             p_e = max(p_req, sp.engine_min_run_power_w)
             if self.soc >= sp.soc_max:
