@@ -8,7 +8,8 @@ The chain, from the plan to the driver:
 - the EAD planner plans up to ``PLANNER_HORIZON_S`` ahead (the trip's end on the corridor), at
   least ``PLANNER_MIN_HORIZON_S``; a recorded profile is previewed ``PROFILE_PREVIEW_S`` ahead;
   a fallback holds the speed for ``FALLBACK_PREVIEW_S``;
-- the heating MPC uses the first ``MPC_HORIZON_N`` steps of the preview;
+- the heating MPC uses the first ``MPC_HORIZON_N`` steps of the preview; its heat-banking layer
+  (``eco-bank``) the next ``BANK_LOOKAHEAD_S`` for the next long stop;
 - the websocket frame carries at most ``FRAME_PREVIEW_MAX_S`` of it;
 - the driver's instruction reads the next ``INSTRUCTION_LOOKAHEAD_S``.
 """
@@ -36,6 +37,15 @@ FALLBACK_PREVIEW_S = 40.0
 # The paper's prediction horizon N_p = 30 steps of its 1 s sampling time
 # (heating.mpc.MpcSettings.horizon_n, a tunable with this default).
 MPC_HORIZON_N = 30
+
+# The heat-banking MPC's coarse layer (heating.bank, the ``eco-bank`` mode): it looks this far
+# ahead in the preview for the next long stop (within the planner's and a profile's reach, so a
+# stop 40-90 s ahead, beyond MPC_HORIZON_N, is seen; issue 31), counts a stop as long from
+# BANK_MIN_STOP_S (the stops where constant heating idles the engine for heat: >= 20 s, the
+# oracle's in docs/eco-heating.md), and pre-heats the cabin during the BANK_LEAD_S before it.
+BANK_LOOKAHEAD_S = 180.0
+BANK_MIN_STOP_S = 20.0
+BANK_LEAD_S = 60.0
 
 # ---------------------------------------------------------------- what the driver sees
 # The websocket frame's preview (ecoheat_server.frame): the tablet shows 35 s; a planner's plan

@@ -97,7 +97,8 @@ def _pair(group, saving, ok, idle_c, idle_e):
     trip = lambda idle: {"heat_idle_fuel_g": idle, "fallback_count": 0}  # noqa: E731
     return {"set": "city-family", "trip": "t", "ambient_c": -8.0, "group": group,
             "constant": trip(idle_c), "eco": trip(idle_e), "eco-predictive": trip(idle_e),
-            **{f"{k}{x}": v for k in ("", "predictive_") for x, v in (
+            "eco-bank": trip(idle_e), "free_heat_ceiling_pct": 4.0,
+            **{f"{k}{x}": v for k in ("", "predictive_", "bank_") for x, v in (
                 ("saving_pct", saving), ("e_dahe_change_pct", -1.0), ("parity_ok", ok),
                 ("parity_failed", par["failed"]), ("parity", par))}}
 
@@ -116,6 +117,25 @@ def test_means_are_over_pairs_at_parity_only():
     assert st["not_at_parity"][0]["failed"] == ["heat: E_DAHE -9.0 % (limit +-3 %)"]
     assert r["targets"]["saving_city_family_le_m5_pct"]["value"] == pytest.approx(2.0)
     assert r["targets"]["heat_idle_fuel_avoided_pct"]["met"] is True
+    # the free-heat ceiling beside each mode, over the same pairs, and the share of it
+    b = r["per_mode"]["eco-bank"]
+    assert b["free_heat_ceiling_pct_mean_at_parity"] == pytest.approx(4.0)
+    assert b["share_of_ceiling_at_parity"] == pytest.approx(1.5 / 4.0)
+    assert b["city_family_le_m5"]["n_at_parity"] == 1
+
+
+def test_free_heat_ceiling_energy_limits():
+    """The ceiling is at most the idle's fuel energy over E_eq (the charge credit only lowers
+    it), zero with no idling, and zero where the charge's E_eq credit equals the fuel (all of
+    it came back at the marginal rate)."""
+    c = {"e_eq_mj": 10.0, "heat_idle_fuel_g": 10.0, "heat_idle_charge_j": 0.0, "eta_batt": 0.43}
+    fuel_pct = 10e-3 * 43e6 / 10e6 * 100.0
+    assert eh.free_heat_ceiling_pct(c) == pytest.approx(fuel_pct)
+    c2 = {**c, "heat_idle_charge_j": 0.1e6}
+    assert 0.0 < eh.free_heat_ceiling_pct(c2) < fuel_pct
+    assert eh.free_heat_ceiling_pct({**c, "heat_idle_charge_j": 10e-3 * 43e6 * 0.43}) == \
+        pytest.approx(0.0, abs=1e-12)
+    assert eh.free_heat_ceiling_pct({**c, "heat_idle_fuel_g": 0.0}) == 0.0
 
 
 @pytest.mark.slow

@@ -50,12 +50,14 @@ from ecoheat_core.heating.comfort import (
 from ecoheat_core.heating.constant import ConstantHeating
 from ecoheat_core.heating.coolant_model import CoolantModel, load_coolant_model
 from ecoheat_core.heating.models import HvacModels
+from ecoheat_core.heating.bank import BankingMPC
 from ecoheat_core.heating.mpc import EcoHeatingMPC, reference_solve
 from ecoheat_core.heating.registry import HEATING_MODES
 from ecoheat_core.identify.calibrate import (
     fit_coolant_model_from_sim,
     hvac_models_or_stopgap,
 )
+from ecoheat_core.energy import LHV_J_PER_KG
 from ecoheat_core.loop.run import profile_params, simulate_profile
 from ecoheat_core.params import ParamError
 
@@ -81,7 +83,8 @@ STANDSTILL_MPS = 0.3  # "at standstill" for heat-forced idle fuel (the trip mete
 # every selectable heating mode gets its trip in each pair (heating.registry); the savings are
 # the paper's comparisons (eco and eco-predictive against constant)
 MODES = HEATING_MODES
-ECO_MODES = {"eco": "", "eco-predictive": "predictive_"}  # mode -> key prefix of its figures
+ECO_MODES = {"eco": "", "eco-predictive": "predictive_", "eco-bank": "bank_"}  # mode -> key
+# prefix of its figures
 COST_FLOOR = 1e-3  # bench: cost-gap floor in the QP's normalized units ((P / 1 kW)^2 summed)
 TARGETS = {"saving_city_family_le_m5_pct": 4.7, "heat_idle_fuel_avoided_pct": 80.0}
 
@@ -134,9 +137,12 @@ def model_notes(beta: BetaTable | None = None) -> dict:
 def make_controller(mode: str, models: HvacModels, beta: BetaTable, cm: CoolantModel):
     if mode == "constant":
         return ConstantHeating()
+    if mode == "eco-bank":
+        return BankingMPC(models=models, beta=beta, coolant_model=cm)
     mpc_mode = {"eco": "paper", "eco-predictive": "predictive"}.get(mode)
     if mpc_mode is None:
-        raise ValueError(f"make_controller: {mode!r} is not an MPC mode (eco | eco-predictive)")
+        raise ValueError(f"make_controller: {mode!r} is not an MPC mode "
+                         f"({' | '.join(ECO_MODES)})")
     return EcoHeatingMPC(mode=mpc_mode, models=models, beta=beta, coolant_model=cm)
 
 
@@ -257,6 +263,10 @@ def trip_metrics(run, *, comfort_from_s: float | None) -> dict:
     out["heat_forced_fuel_g"] = float(truth["heat_forced_fuel_g"])
     out["heat_idle_s"] = float(np.count_nonzero(still) * dt)
     out["heat_idle_fuel_g"] = float(np.sum(tr["fuel_rate_gps"][still]) * dt)
+    # the bus energy the heat-forced idling put into the battery (p_batt_w < 0: charging), J;
+    # with the fuel it is what the free-heat ceiling removes (free_heat_ceiling_pct)
+    out["heat_idle_charge_j"] = float(-np.sum(tr["p_batt_w"][still]) * dt)
+    out["eta_batt"] = float(s.get("eta_batt", math.nan))
     led = run.truth.ledger
     th = run.source.plant.p.thermal
     c0 = float(run.source.initial_state()["coolant_c"])
@@ -393,6 +403,7 @@ def _pair(s: dict, set_: str, label: str, recs: dict) -> dict:
     for mode in MODES:
         pair[mode] = recs[mode]["metrics"]
     c = pair["constant"]
+    pair["free_heat_ceiling_pct"] = free_heat_ceiling_pct(c)
     for mode, key in ECO_MODES.items():
         m = pair[mode]
         pair[f"{key}saving_pct"] = -_pct(m["e_eq_mj"], c["e_eq_mj"])
@@ -406,6 +417,18 @@ def _pair(s: dict, set_: str, label: str, recs: dict) -> dict:
         pair[f"{key}parity_failed"] = par["failed"]
         pair[f"{key}parity"] = par
     return pair
+
+
+def free_heat_ceiling_pct(c: dict, lhv_j_per_kg: float = LHV_J_PER_KG) -> float | None:
+    """The free-heat ceiling of a constant-heating trip, % of its E_eq: what the trip would save
+    if the engine forced on for heat at a standstill cost nothing, with the same HVAC commands
+    and the same heat delivered. That running costs its fuel less the E_eq credit of the charge
+    it put into the battery (at the trip's marginal rate: E_eq's own battery term)."""
+    eta = c.get("eta_batt")
+    if not (c.get("e_eq_mj") and eta and math.isfinite(eta)):
+        return None
+    cost_j = c["heat_idle_fuel_g"] * 1e-3 * lhv_j_per_kg - c.get("heat_idle_charge_j", 0.0) / eta
+    return cost_j / (c["e_eq_mj"] * 1e6) * 100.0
 
 
 PAIR_AXES = ("trip", "trip_seed", "profile", "cold_start", "extend_stop_s", "ambient_c", "seed",
@@ -477,6 +500,8 @@ def _mode_stats(pairs: list[dict], mode: str) -> dict:
     at = [p for p in pairs if p[f"{key}parity_ok"]]
     bound = sum(p["constant"]["heat_idle_fuel_g"] for p in at)
     left = sum(p[mode]["heat_idle_fuel_g"] for p in at)
+    sav = _mean([p[f"{key}saving_pct"] for p in at])
+    ceil = _mean([p.get("free_heat_ceiling_pct") for p in at])
     return {
         "n": len(pairs), "n_at_parity": len(at), "n_not_at_parity": len(pairs) - len(at),
         "saving_pct_mean_at_parity": _mean([p[f"{key}saving_pct"] for p in at]),
@@ -486,6 +511,10 @@ def _mode_stats(pairs: list[dict], mode: str) -> dict:
         "e_dahe_change_pct_mean_all_pairs": _mean([p[f"{key}e_dahe_change_pct"] for p in pairs]),
         "heat_idle_fuel_constant_g_at_parity": bound,
         "heat_idle_fuel_avoided_pct_at_parity": (bound - left) / bound * 100.0 if bound > 0 else None,
+        # the free-heat ceiling over the same pairs (the bound beside the MPC) and its share
+        "free_heat_ceiling_pct_mean_at_parity": ceil,
+        "share_of_ceiling_at_parity": sav / ceil if sav is not None and ceil else None,
+        "free_heat_ceiling_pct_mean_all_pairs": _mean([p.get("free_heat_ceiling_pct") for p in pairs]),
     }
 
 
@@ -539,6 +568,15 @@ def summarize(pairs: list[dict], *, notes: dict, config: dict, failed: list | No
         "saving_pct_mean_all_pairs": by_mode["eco"]["all"]["saving_pct_mean_all_pairs"],
         "predictive_saving_pct_mean_all_pairs":
             by_mode["eco-predictive"]["all"]["saving_pct_mean_all_pairs"],
+        "bank_saving_pct_mean": by_mode["eco-bank"]["all"]["saving_pct_mean_at_parity"],
+        "per_mode": {m: {k: by_mode[m]["all"][k] for k in (
+            "n_at_parity", "n", "saving_pct_mean_at_parity", "heat_idle_fuel_avoided_pct_at_parity",
+            "free_heat_ceiling_pct_mean_at_parity", "share_of_ceiling_at_parity")}
+            | {"city_family_le_m5": {k: by_mode[m]["sets"].get("city-family", {}).get(
+                "groups", {}).get("le_m5", {}).get(k) for k in (
+                "n_at_parity", "n", "saving_pct_mean_at_parity",
+                "heat_idle_fuel_avoided_pct_at_parity", "free_heat_ceiling_pct_mean_at_parity",
+                "share_of_ceiling_at_parity")}} for m in ECO_MODES},
         "n_pairs": len(pairs),
         "n_not_at_parity": {m: by_mode[m]["all"]["n_not_at_parity"] for m in ECO_MODES},
         "groups": {g: {"label": GROUP_LABELS[g], "n": sum(p["group"] == g for p in pairs),
@@ -572,7 +610,7 @@ def bench(*, ambient_c: float = -8.0, reference_every: int = 40, seed: int = 0,
     (t, v), _ = eco_heating_profile(*base)
     models, beta, cm, _ = resolve_models()
     out = {}
-    for mode in ("eco", "eco-predictive"):
+    for mode in ECO_MODES:
         ctl = make_controller(mode, models, beta, cm)
         snaps = []
 
@@ -605,7 +643,8 @@ def bench(*, ambient_c: float = -8.0, reference_every: int = 40, seed: int = 0,
             out["cost_gap_pct"] = float(np.mean(gaps))
             out["cost_gap_pct_max"] = float(np.max(gaps))
             out["n_reference"] = len(refs)
-    out["targets_ms"] = {"solve_ms_p99": 0.5, "predictive_solve_ms_p99": 1.0}
+    out["targets_ms"] = {"solve_ms_p99": 0.5, "predictive_solve_ms_p99": 1.0,
+                         "bank_solve_ms_p99": 2.0}
     out["profile_source"] = src
     out["ambient_c"] = ambient_c
     return out

@@ -49,10 +49,12 @@ def _constant(beta=None):
 def _mpc(mode: str) -> Callable[..., object]:
     def factory(beta=None):
         # lazy: the MPC loads OSQP and SciPy (about 0.8 s); the CLI, the codec, the API and the
-        # tick log read the modes' names without it
-        from ecoheat_core.heating.mpc import EcoHeatingMPC
+        # tick log read the modes' names without it (heating.bank holds both MPC classes)
+        from ecoheat_core.heating import bank
 
-        return EcoHeatingMPC(mode=mode, beta=beta)
+        if mode == "bank":
+            return bank.BankingMPC(beta=beta)
+        return bank.EcoHeatingMPC(mode=mode, beta=beta)
 
     return factory
 
@@ -64,6 +66,9 @@ STRATEGIES: dict[str, HeatingStrategy] = {s.name: s for s in (
                     description="the paper's eco-heating MPC (heat demand weighted by beta(v) over a 30 s preview)"),
     HeatingStrategy(name="eco-predictive", can_code=2, factory=_mpc("predictive"),
                     description="the MPC with predicted coolant and cabin temperatures (beyond the paper)"),
+    HeatingStrategy(name="eco-bank", can_code=4, factory=_mpc("bank"),
+                    description="the predictive MPC banking heat before the planner's next long stop "
+                                "and holding the heat request there (issue 31)"),
     HeatingStrategy(name="fallback", can_code=3, selectable=False,
                     description="the baseline command a controller degrades to on a fault (valid=false, "
                                 "with a reason); not selectable"),

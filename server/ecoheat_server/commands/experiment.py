@@ -23,7 +23,7 @@ from ecoheat_server.errors import CliError
 # into axis overrides, and their EXPERIMENT spec is what `ecoheat sweep` on the grid uses.
 EXPERIMENTS = {
     "eco-driving": ("ecoheat_core.experiments.eco_driving", "normal vs eco-driving corridor trips (paper: 14.5 %)"),
-    "eco-heating": ("ecoheat_core.experiments.eco_heating", "constant vs eco vs eco-predictive heating pairs, -11..+7 C (paper: 4.7 %)"),
+    "eco-heating": ("ecoheat_core.experiments.eco_heating", "constant vs eco vs eco-predictive vs eco-bank heating pairs, -11..+7 C (paper: 4.7 %)"),
     "combined": ("ecoheat_core.experiments.combined", "normal + constant vs eco-driving + eco-heating (paper: > 19 %)"),
     "queue-error": ("ecoheat_core.experiments.queue_error", "queue estimator error vs SUMO truth at 10/25/50/100 % penetration"),
 }
@@ -148,6 +148,10 @@ def _aa_lines(aa: dict | None) -> list[str]:
             f"({'within' if aa['within_1pct'] else 'NOT within'} 1 %)"]
 
 
+def _fmt(x) -> str:
+    return "n/a" if x is None else f"{x:+.2f}"
+
+
 def _summary_lines(name: str, r: dict) -> list[str]:
     if name == "eco-driving":
         return [f"eco-driving over {len([x for x in r['runs'] if x['driving'] == 'eco'])} seeded trip pairs "
@@ -159,11 +163,15 @@ def _summary_lines(name: str, r: dict) -> list[str]:
             + _aa_lines(r.get("aa_check")) \
             + _paper_protocol_lines(r.get("paper_protocol"))
     if name == "eco-heating":
-        lines = [f"eco-heating over {len(r['pairs'])} pairs (constant vs eco vs eco-predictive), eco-trajectory with a stop extended:"]
+        lines = [f"eco-heating over {len(r['pairs'])} pairs (constant vs eco vs eco-predictive vs eco-bank), eco-trajectory with a stop extended:"]
         for p in r["pairs"]:
             lines.append(f"  {p['ambient_c']:+5.1f} C [{p['group']:>8}]: eco {p['saving_pct']:+5.2f} % (E_DAHE {p['e_dahe_change_pct']:+5.1f} %), "
                          f"predictive {p['predictive_saving_pct']:+5.2f} % (E_DAHE {p['predictive_e_dahe_change_pct']:+5.1f} %)")
         lines.append(f"  mean saving: eco {r['saving_pct_mean']:.2f} %, predictive {r['predictive_saving_pct_mean']:.2f} % (paper: 4.7 %)")
+        for m, f in (r.get("per_mode") or {}).items():
+            lines.append(f"  {m}: {f['n_at_parity']} of {f['n']} at parity, saving at parity {_fmt(f['saving_pct_mean_at_parity'])} %, "
+                         f"idle fuel avoided {_fmt(f['heat_idle_fuel_avoided_pct_at_parity'])} %, free-heat ceiling "
+                         f"{_fmt(f['free_heat_ceiling_pct_mean_at_parity'])} % (share {_fmt(f['share_of_ceiling_at_parity'])})")
         if "heat_idle_fuel_avoided_pct" in r:
             lines.append(f"  heat-forced idle fuel avoided: {r['heat_idle_fuel_avoided_pct']}")
         return lines
