@@ -32,6 +32,7 @@ import dataclasses as dc
 import math
 import os
 import tempfile
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Sequence
 
@@ -64,13 +65,17 @@ from ecoheat_core.params import ParamError
 # the eco-heating profile (a stop extended) is a trip definition the sweep's tasks share
 from ecoheat_core.profiles import (
     THIRD_STOP_EXTRA_S,
+    city_family,
     eco_heating_profile,
+    find_stops,
     profile_by_name_or_path,
 )
 from ecoheat_core.sweep.grid import DEFAULTS, load_grid
 from ecoheat_core.sweep.run import run_experiment
 from ecoheat_core.sweep.tasks import record_of
 from ecoheat_core.sweep.trips import run_keyed
+from ecoheat_core.types import HvacCommand
+from ecoheat_core.vehicle.params import load_vehicle_params, load_vehicle_variant
 
 # 11 pairs spanning the paper's -11..+7 C (the paper had 8 pairs / 16 tests): a single profile
 AMBIENTS_C = (-11.0, -9.0, -8.0, -6.0, -4.0, -2.0, 0.0, 2.0, 4.0, 6.0, 7.0)
@@ -675,3 +680,156 @@ def write_figures(result: dict, out_dir) -> list[Path]:
 
 
 EXPERIMENT = _Experiment("eco-heating", aggregate=aggregate, write_figures=write_figures)
+
+
+# ---------------------------------------------------------------------- the bound (issue 31)
+# Each unsourced supervisory/thermal choice of the plant moved alone (params/<variant>.toml, the
+# default plant's values elsewhere): the standstill forced-for-heat load, the heat-forced run's
+# release, the coolant's effective heat capacity. The default first.
+BOUND_SETTINGS = (
+    ("default", None, "heat_idle_power_w 7 kW, heat_off_coolant_c 65 C, coolant 50 kJ/K"),
+    ("heat_idle_2kw", "heat_idle_2kw", "heat_idle_power_w 2 kW"),
+    ("heat_idle_0kw", "heat_idle_0kw", "heat_idle_power_w 0 kW (the forced engine idles unloaded)"),
+    ("heat_release_70c", "heat_release_70c", "heat_off_coolant_c 70 C"),
+    ("heat_release_75c", "heat_release_75c", "heat_off_coolant_c 75 C"),
+    ("coolant_70kj", "coolant_70kj", "coolant_heat_capacity_j_per_k 70 kJ/K"),
+    ("coolant_90kj", "coolant_90kj", "coolant_heat_capacity_j_per_k 90 kJ/K"),
+)
+BOUND_AMBIENTS_C = (-8.0, -11.0)
+BOUND_MODES = ("eco-predictive", "eco-bank")
+# the oracle's schedules (pre-heat s, hold's cabin margin above the floor K); the best at parity
+# counts, constant heating itself (saving 0) always among them
+ORACLE_SCHEDULES = ((0.0, 0.3), (0.0, 1.0), (60.0, 0.3), (60.0, 1.0))
+ORACLE_MIN_STOP_S = 20.0
+
+
+class StopOracle:
+    """An HVAC schedule with perfect knowledge of the trip's stops and of the plant's true
+    engine-on threshold (evaluation only; no controller has either): the same two levers as
+    ``eco-bank``, without its prediction error. For ``pre_s`` before each stop of at least
+    ``ORACLE_MIN_STOP_S`` it raises the heat request (24 C, 40 %); at the stop, once the
+    coolant is within 1 K of the plant's ``heat_on_coolant_c`` and while the cabin air is above
+    the floor + ``hold_margin_c``, it holds the request off (setpoint 0.2 K below the cabin air, blower 10 %);
+    elsewhere constant heating (23 C, 40 %)."""
+
+    name = "oracle"
+
+    def __init__(self, stops, *, pre_s: float, heat_on_c: float, floor_c: float,
+                 hold_margin_c: float = 1.0) -> None:
+        self.stops = [(a, b) for a, b in stops if b - a >= ORACLE_MIN_STOP_S]
+        self.pre_s, self.heat_on_c, self.floor_c = pre_s, heat_on_c, floor_c
+        self.hold_margin_c = hold_margin_c
+
+    def command(self, state, preview=None):
+        t = state.t_s
+        for a, b in self.stops:
+            if a - 3.0 <= t < b and state.speed_mps < 0.5:
+                if state.coolant_c <= self.heat_on_c + 1.0 and state.cabin_c > self.floor_c + self.hold_margin_c:
+                    return HvacCommand(t_s=t, tsp_c=max(18.1, state.cabin_c - 0.2),
+                                       w_bl_pct=10.0, mode="constant")
+                break
+            if a - self.pre_s <= t < a:
+                return HvacCommand(t_s=t, tsp_c=24.0, w_bl_pct=40.0, mode="constant")
+        return HvacCommand(t_s=t, tsp_c=23.0, w_bl_pct=40.0, mode="constant")
+
+
+def _bound_pair(task) -> dict:
+    """One pair of the bound table: constant heating, the oracle's schedules and the MPC modes
+    on one plant setting, trip and ambient (one process: a worker's task)."""
+    setting, variant, trip, amb = task
+    vp = load_vehicle_variant(variant) if variant else load_vehicle_params()
+    prof = city_family(trip)
+    t, v = np.asarray(prof.t_s, float), np.asarray(prof.v_mps, float)
+    stops = [(t[i], t[j]) for i, j in find_stops(t, v)]
+
+    def metrics(heating):
+        return trip_metrics(simulate_profile(t, v, ambient_c=amb, heating=heating, params=vp).run,
+                            comfort_from_s=100.0)
+
+    c = metrics("constant")
+    out = {"setting": setting, "trip": f"city-family-{trip}", "ambient_c": amb,
+           "constant_idle_fuel_g": c["heat_idle_fuel_g"], "constant_e_eq_mj": c["e_eq_mj"],
+           "free_heat_ceiling_pct": free_heat_ceiling_pct(c)}
+
+    def judged(e):
+        par = parity(e, c)
+        return {"saving_pct": -_pct(e["e_eq_mj"], c["e_eq_mj"]), "parity_ok": par["parity_ok"],
+                "failed": par["failed"], "idle_fuel_g": e["heat_idle_fuel_g"],
+                "e_dahe_change_pct": _pct(e["e_dahe_mj"], c["e_dahe_mj"])}
+
+    floor = default_params().floor_c
+    heat_on = vp.supervisor.heat_on_coolant_c
+    oracle = [dict(judged(metrics(StopOracle(stops, pre_s=pre, heat_on_c=heat_on, floor_c=floor,
+                                             hold_margin_c=hm))), pre_s=pre, hold_margin_c=hm)
+              for pre, hm in ORACLE_SCHEDULES]
+    ok = [o for o in oracle if o["parity_ok"] and o["saving_pct"] > 0.0]
+    # the oracle may always choose constant heating itself (saving 0, at parity)
+    best = max(ok, key=lambda o: o["saving_pct"]) if ok else {
+        "saving_pct": 0.0, "parity_ok": True, "failed": [], "idle_fuel_g": c["heat_idle_fuel_g"],
+        "pre_s": None, "hold_margin_c": None, "e_dahe_change_pct": 0.0}
+    out["oracle"] = best
+    out["oracle_schedules"] = oracle
+    for mode in BOUND_MODES:
+        out[mode] = judged(metrics(mode))
+    return out
+
+
+def _bound_stats(pairs: list[dict]) -> dict:
+    """One setting over its pairs: the ceiling, the oracle, each MPC mode at parity (a pair off
+    parity counts 0 toward its share of the oracle: the oracle never does worse than constant
+    heating), the heat-forced idle fuel avoided (1 - sum mode / sum constant over the pairs at
+    parity)."""
+    def avoided(rows, key):
+        at = [(p, p[key]) for p in rows if p[key]["parity_ok"]]
+        base = sum(p["constant_idle_fuel_g"] for p, _ in at)
+        return (1.0 - sum(r["idle_fuel_g"] for _, r in at) / base) * 100.0 if base > 0 else None
+
+    oracle_sum = sum(p["oracle"]["saving_pct"] for p in pairs)
+    out = {"n": len(pairs),
+           "free_heat_ceiling_pct_mean": _mean([p["free_heat_ceiling_pct"] for p in pairs]),
+           "constant_idle_fuel_g_mean": _mean([p["constant_idle_fuel_g"] for p in pairs]),
+           "oracle": {"saving_pct_mean": oracle_sum / len(pairs) if pairs else None,
+                      "n_saving": sum(p["oracle"]["saving_pct"] > 0 for p in pairs),
+                      "idle_fuel_avoided_pct": avoided(pairs, "oracle")}}
+    for mode in BOUND_MODES:
+        at = [p for p in pairs if p[mode]["parity_ok"]]
+        counted = sum(p[mode]["saving_pct"] for p in at)
+        out[mode] = {"n_at_parity": len(at),
+                     "saving_pct_mean_at_parity": _mean([p[mode]["saving_pct"] for p in at]),
+                     "saving_pct_mean_all_pairs": _mean([p[mode]["saving_pct"] for p in pairs]),
+                     "share_of_oracle": counted / oracle_sum if oracle_sum > 0 else None,
+                     "idle_fuel_avoided_pct": avoided(pairs, mode)}
+    return out
+
+
+def bound(*, settings=BOUND_SETTINGS, trips: Sequence[int] = tuple(range(CITY_FAMILY_TRIPS)),
+          ambients: Sequence[float] = BOUND_AMBIENTS_C, workers: int = 1,
+          progress: bool = False) -> dict:
+    """The bound table (issue 31): per plant setting, on the city family at ``ambients``, the
+    free-heat ceiling, the oracle's saving at parity and the MPC modes' (``BOUND_MODES``), with
+    the heat-forced idle fuel each avoids. E_eq at the default plant's identified rate and start
+    SOC on every setting (a variant's own rate is not identified; the pairs of one setting share
+    it, so the comparison within a setting is exact). The controllers keep the default plant's
+    identified models (not re-identified per variant)."""
+    tasks = [(name, variant, i, float(a)) for name, variant, _ in settings for i in trips
+             for a in ambients]
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            rows = list(ex.map(_bound_pair, tasks))
+    else:
+        rows = []
+        for k, task in enumerate(tasks):
+            rows.append(_bound_pair(task))
+            if progress:
+                print(f"bound {k + 1}/{len(tasks)} {task[0]} city-family-{task[2]} {task[3]:+g} C",
+                      flush=True)
+    table = {}
+    for name, variant, label in settings:
+        pairs = [r for r in rows if r["setting"] == name]
+        table[name] = {"variant": variant, "setting": label, **_bound_stats(pairs),
+                       "by_ambient": {f"{a:+g}": _bound_stats([p for p in pairs if p["ambient_c"] == a])
+                                      for a in ambients}}
+    return {"bound": table, "pairs": rows,
+            "config": {"trips": [f"city-family-{i}" for i in trips], "ambients_c": list(ambients),
+                       "oracle_schedules": [list(x) for x in ORACLE_SCHEDULES],
+                       "modes": list(BOUND_MODES)}}

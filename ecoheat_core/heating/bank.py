@@ -59,7 +59,9 @@ class BankSettings:
     preheat_w_bl_pct: float = 40.0
     preheat_cabin_max_c: float = 25.0  # no pre-heat above this cabin air (the QP's soft top)
     hold_coolant_margin_c: float = 1.0  # hold once the coolant is this close to T_on
-    hold_cabin_margin_c: float = 1.0  # ... while the cabin stays this far above the floor
+    # ... while the cabin stays this far above the floor: the QP's own floor margin
+    # (MpcSettings.floor_margin_c, for the cabin model's error)
+    hold_cabin_margin_c: float = 0.5
     hold_below_cabin_k: float = 0.3  # the held setpoint, below the cabin air
     # the engine forced on for heat at a standstill (7 kW at 1,000 rpm on the default plant):
     # (7 + 1.5 kW friction) / 0.45 indicated / 43 MJ/kg; replaced by the measured rate once seen

@@ -64,6 +64,14 @@ def command(
         help="eco-heating: drive this profile (" + common.PROFILE_HELP + ") instead of the "
              "corridor eco-trajectory (its third stop is extended all the same); beta is then "
              "calibrated to E_DAHE parity on that profile first")] = None,
+    bound: Annotated[bool, typer.Option(
+        "--bound", help="eco-heating: the bound table instead (issue 31; docs/eco-heating.md): "
+                        "per plant setting (params/<variant>.toml), on the city family at -8 "
+                        "and -11 C, the free-heat ceiling, the oracle's and the MPC modes' "
+                        "saving at parity")] = False,
+    workers: Annotated[int | None, typer.Option(
+        "--workers", min=1, show_default=False,
+        help="eco-heating: worker processes (default 2; --bound: 1)")] = None,
     no_progress: Annotated[bool, typer.Option(
         "--no-progress", help="no progress bar on stderr (as --quiet)")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help=common.QUIET_HELP)] = False,
@@ -95,7 +103,16 @@ def _call(name: str, args) -> dict:
         return mod.run_seeds(seed=args.seed, runs=args.runs, progress=progress)
     # with --out, every trip writes its tick log under OUT/ticks/ (each replays with `ecoheat replay`)
     kw = {"seed": args.seed, "progress": progress, "out_dir": args.out}
+    if name != "eco-heating" and (args.bound or args.workers is not None):
+        raise CliError("--bound and --workers apply to eco-heating only")
+    if name == "eco-heating" and args.bound:
+        if args.profile or start["cold_start"] or start["soak_min"] is not None or args.runs:
+            raise CliError("--bound takes none of --profile, --cold-start, --soak-min, --runs "
+                           "(its trips are the city family at -8 and -11 C)")
+        return mod.bound(workers=args.workers or 1, progress=progress)
     if name == "eco-heating":
+        if args.workers is not None:
+            kw["workers"] = args.workers
         if args.runs is not None:
             raise CliError("eco-heating takes no --runs (its pairs are the ambient temperatures)")
         if start["soak_min"] is not None:
@@ -162,6 +179,18 @@ def _summary_lines(name: str, r: dict) -> list[str]:
                 f"  optimal (DP) saving {r['optimal_saving_pct']:.1f} %; planner reaches {r['share_of_optimal']:.2f} of it"] \
             + _aa_lines(r.get("aa_check")) \
             + _paper_protocol_lines(r.get("paper_protocol"))
+    if name == "eco-heating" and "bound" in r:
+        lines = [f"eco-heating bound ({', '.join(r['config']['trips'][:1])}.. at "
+                 f"{r['config']['ambients_c']} C): ceiling / oracle / MPC modes at parity"]
+        for k, row in r["bound"].items():
+            modes = ", ".join(f"{m} {_fmt(row[m]['saving_pct_mean_at_parity'])} % "
+                              f"({row[m]['n_at_parity']} of {row['n']}, share {_fmt(row[m]['share_of_oracle'])}, "
+                              f"idle avoided {_fmt(row[m]['idle_fuel_avoided_pct'])} %)"
+                              for m in r["config"]["modes"])
+            lines.append(f"  {k}: ceiling {_fmt(row['free_heat_ceiling_pct_mean'])} %, oracle "
+                         f"{_fmt(row['oracle']['saving_pct_mean'])} % (idle avoided "
+                         f"{_fmt(row['oracle']['idle_fuel_avoided_pct'])} %); {modes}")
+        return lines
     if name == "eco-heating":
         lines = [f"eco-heating over {len(r['pairs'])} pairs (constant vs eco vs eco-predictive vs eco-bank), eco-trajectory with a stop extended:"]
         for p in r["pairs"]:
@@ -214,7 +243,8 @@ def run(args) -> int:
             args.out.mkdir(parents=True, exist_ok=True)
             (args.out / "result.json").write_text(result_json(result))
             mod = importlib.import_module(EXPERIMENTS[args.name][0])
-            figures = mod.write_figures(result, args.out) if hasattr(mod, "write_figures") else []
+            figures = (mod.write_figures(result, args.out)
+                       if hasattr(mod, "write_figures") and "bound" not in result else [])
         except OSError as exc:
             raise CliError(f"cannot write to {args.out}: {exc}") from None
     if args.json:
