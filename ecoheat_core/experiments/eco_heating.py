@@ -696,6 +696,9 @@ BOUND_SETTINGS = (
     ("coolant_90kj", "coolant_90kj", "coolant_heat_capacity_j_per_k 90 kJ/K"),
 )
 BOUND_AMBIENTS_C = (-8.0, -11.0)
+# city family 0-4 (the bound's 7 settings x 10 pairs x 7 trips = 490 trips: ~20 min of one core;
+# the suite's city family has 10)
+BOUND_TRIPS = tuple(range(5))
 BOUND_MODES = ("eco-predictive", "eco-bank")
 # the oracle's schedules (pre-heat s, hold's cabin margin above the floor K); the best at parity
 # counts, constant heating itself (saving 0) always among them
@@ -802,7 +805,7 @@ def _bound_stats(pairs: list[dict]) -> dict:
     return out
 
 
-def bound(*, settings=BOUND_SETTINGS, trips: Sequence[int] = tuple(range(CITY_FAMILY_TRIPS)),
+def bound(*, settings=BOUND_SETTINGS, trips: Sequence[int] = BOUND_TRIPS,
           ambients: Sequence[float] = BOUND_AMBIENTS_C, workers: int = 1,
           progress: bool = False) -> dict:
     """The bound table (issue 31): per plant setting, on the city family at ``ambients``, the
