@@ -637,6 +637,11 @@ def bench(*, ambient_c: float = -8.0, reference_every: int = 40, seed: int = 0,
         out[f"{key}solve_cpu_ms_p50"] = float(np.median(cpu))
         out[f"{key}solve_cpu_ms_p99"] = float(np.percentile(cpu, 99))
         out[f"{key}iterations_mean"] = float(np.mean(it))
+        if getattr(ctl, "layer_cpu_ms_log", None):  # eco-bank's coarse layer, after the solve
+            lay = np.asarray(ctl.layer_cpu_ms_log)
+            out[f"{key}layer_cpu_ms_p99"] = float(np.percentile(lay, 99))
+            out[f"{key}solve_plus_layer_cpu_ms_p99"] = float(np.percentile(cpu, 99)
+                                                            + np.percentile(lay, 99))
         out[f"{key}n_solves"] = int(len(ms))
         out[f"{key}fallback_count"] = int(ctl.fallback_count)
         if refs:
@@ -696,13 +701,13 @@ BOUND_SETTINGS = (
     ("coolant_90kj", "coolant_90kj", "coolant_heat_capacity_j_per_k 90 kJ/K"),
 )
 BOUND_AMBIENTS_C = (-8.0, -11.0)
-# city family 0-4 (the bound's 7 settings x 10 pairs x 7 trips = 490 trips: ~20 min of one core;
-# the suite's city family has 10)
-BOUND_TRIPS = tuple(range(5))
+# city family 0-2 (the bound's 7 settings x 6 pairs x 5 trips = 210 trips: ~8 min of one idle
+# core; the suite's city family has 10)
+BOUND_TRIPS = tuple(range(3))
 BOUND_MODES = ("eco-predictive", "eco-bank")
 # the oracle's schedules (pre-heat s, hold's cabin margin above the floor K); the best at parity
 # counts, constant heating itself (saving 0) always among them
-ORACLE_SCHEDULES = ((0.0, 0.3), (0.0, 1.0), (60.0, 0.3), (60.0, 1.0))
+ORACLE_SCHEDULES = ((0.0, 0.3), (60.0, 0.3))
 ORACLE_MIN_STOP_S = 20.0
 
 

@@ -33,6 +33,7 @@ only the car's signals and the identified models (never the plant).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -81,7 +82,7 @@ class BankingMPC(EcoHeatingMPC):
         self.predicted_idle_g = 0.0
         self.bank_count = 0  # ticks banked
         self.hold_count = 0  # ticks held
-        self.layer_ms_log: list[float] = []
+        self.layer_cpu_ms_log: list[float] = []  # the layer's thread-CPU time per tick (bench)
 
     def reset(self) -> None:
         super().reset()
@@ -159,6 +160,15 @@ class BankingMPC(EcoHeatingMPC):
         self.bank_state = ""
         if not cmd.valid or self.fallback:
             return cmd
+        c0 = time.thread_time()
+        try:
+            return self._layer(state, preview, cmd)
+        finally:
+            self.layer_cpu_ms_log.append((time.thread_time() - c0) * 1e3)
+
+    def _layer(self, state: VehicleState, preview: SpeedPreview | None,
+               cmd: HvacCommand) -> HvacCommand:
+        """The coarse layer over the QP's command (module docstring)."""
         self._observe(state)
         cmd = replace(cmd, mode="eco-bank")
         b, cm = self.bank, self.coolant_model
