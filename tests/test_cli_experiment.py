@@ -14,6 +14,11 @@ def test_bad_experiment_arguments_exit_2(tmp_path, capsys):
     assert main(["experiment", "eco-driving", "--runs", "0"]) == 2
     assert main(["experiment", "combined", "--profile", "city"]) == 2
     assert "eco-heating only" in capsys.readouterr().err
+    # the bound table: eco-heating only, on its own trips
+    assert main(["experiment", "eco-driving", "--bound"]) == 2
+    assert "eco-heating only" in capsys.readouterr().err
+    assert main(["experiment", "eco-heating", "--bound", "--profile", "city"]) == 2
+    assert main(["experiment", "eco-heating", "--bound", "--cold-start"]) == 2
 
 
 def test_a_grid_naming_an_unknown_experiment_exits_2(tmp_path, capsys):
