@@ -146,3 +146,27 @@ def test_whole_trip_at_parity_and_less_forced_idle_than_constant():
     assert parity(e, c)["parity_ok"]
     assert e["heat_idle_fuel_g"] < c["heat_idle_fuel_g"]
     assert ctl.fallback_count == 0 and ctl.hold_count > 0 and ctl.bank_count > 0
+
+
+def test_heat_given_ahead_is_held_back_later_predictive_mode_unchanged():
+    """eco-bank books its overrides into the QP's heat debt (the trip-level E_DAHE parity): a
+    surplus (heat given ahead by the pre-heat) makes the QP plan less heat than the baseline's
+    over its horizon; the predictive mode ignores a surplus as before (only a deficit is
+    repaid)."""
+    from ecoheat_core.heating.mpc import EcoHeatingMPC
+
+    st = vehicle_state(10.0, speed_mps=12.0, coolant_c=80.0, cabin_c=21.0, ambient_c=-8.0)
+    pv = _preview(10.0, [(200, 12.0)])  # no stop: the layer leaves the QP alone
+    plans = {}
+    for name, ctl in (("bank", BankingMPC()), ("predictive", EcoHeatingMPC(mode="predictive"))):
+        ctl._energy_debt_j = -300e3  # 300 kJ given ahead
+        assert ctl.command(st, pv).valid
+        plans[name] = float(np.sum(ctl.plan_p_w)) / (ctl.n * ctl.p_dahp_targ_w)
+    assert plans["bank"] < 0.9 * plans["predictive"]
+    assert plans["predictive"] == pytest.approx(1.0, abs=0.05)
+    # and the bank override itself books its extra heat as a surplus
+    ctl = BankingMPC()
+    t_on = ctl.coolant_model.engine_on_threshold_c
+    st2 = vehicle_state(10.0, speed_mps=12.0, coolant_c=t_on + 1.5, cabin_c=19.5, ambient_c=-8.0)
+    ctl.command(st2, _preview(10.0, [(30, 12.0), (120, 0.0), (30, 12.0)]))
+    assert ctl.bank_state == "bank" and ctl._energy_debt_j < 0.0

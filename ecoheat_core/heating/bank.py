@@ -40,7 +40,8 @@ import numpy as np
 
 from ecoheat_core.checks import finite
 from ecoheat_core.energy import AFR_STOICH
-from ecoheat_core.heating.mpc import EcoHeatingMPC
+from ecoheat_core.energy import CP_AIR_J_PER_KGK
+from ecoheat_core.heating.mpc import EcoHeatingMPC, MpcSettings
 from ecoheat_core.preview import BANK_LEAD_S, BANK_LOOKAHEAD_S, BANK_MIN_STOP_S
 from ecoheat_core.types import HvacCommand, SpeedPreview, VehicleState
 
@@ -75,6 +76,9 @@ class BankingMPC(EcoHeatingMPC):
 
     def __init__(self, *, bank: BankSettings | None = None, **kw) -> None:
         kw["mode"] = "predictive"
+        if kw.get("settings") is None:
+            # the heat the layer gives ahead (pre-heat) is held back later, as a debt is repaid
+            kw["settings"] = MpcSettings(repay_surplus=True)
         super().__init__(**kw)
         self.name = "eco-bank"
         self.bank = bank or BankSettings()
@@ -182,16 +186,28 @@ class BankingMPC(EcoHeatingMPC):
         if moving and t_a - b.lead_s <= state.t_s < t_a and state.cabin_c < b.preheat_cabin_max_c:
             self.bank_state = "bank"
             self.bank_count += 1
-            return replace(cmd, tsp_c=max(cmd.tsp_c, b.preheat_tsp_c),
-                           w_bl_pct=max(cmd.w_bl_pct, b.preheat_w_bl_pct))
+            return self._override(state, cmd, max(cmd.tsp_c, b.preheat_tsp_c),
+                                  max(cmd.w_bl_pct, b.preheat_w_bl_pct))
         near_on = state.coolant_c <= cm.engine_on_threshold_c + b.hold_coolant_margin_c
         if (not moving and near_on and state.coolant_c >= cm.engine_on_threshold_c - 3.0
                 and state.cabin_c > floor + b.hold_cabin_margin_c):
             self.bank_state = "hold"
             self.hold_count += 1
             tsp = max(self.s.tsp_min_c, state.cabin_c - b.hold_below_cabin_k)
-            return replace(cmd, tsp_c=tsp, w_bl_pct=self.s.w_bl_min_pct)
+            return self._override(state, cmd, tsp, self.s.w_bl_min_pct)
         return cmd
+
+    def _override(self, state: VehicleState, cmd: HvacCommand, tsp_c: float,
+                  w_bl_pct: float) -> HvacCommand:
+        """The layer's command instead of the QP's; the heat debt (the QP's trip-level parity)
+        corrected by the difference, by the identified models, so that heat given ahead is
+        held back later and heat held back at a stop is repaid."""
+        tcl, tamb = float(state.coolant_c), float(state.ambient_c)
+        m = self.models.blower.flow_kgps(w_bl_pct)
+        p_cmd = CP_AIR_J_PER_KGK * (self.models.tain.t_ain_c(tsp_c, tcl) - tamb) * m
+        if finite(p_cmd, self.p_dahp_pred_w):
+            self._energy_debt_j += (self.p_dahp_pred_w - p_cmd) * self.s.dt_s
+        return replace(cmd, tsp_c=tsp_c, w_bl_pct=w_bl_pct)
 
     def diagnostics(self) -> dict:
         d = super().diagnostics()

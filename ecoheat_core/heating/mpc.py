@@ -112,6 +112,7 @@ class MpcSettings:
     predictive_use_beta: bool = False
     repay_energy_debt: bool = True  # predictive: owe the cabin the heat held back (E_DAHE parity)
     debt_repay_share: float = 1.0  # at most this share of the horizon's baseline heat per plan
+    repay_surplus: bool = False  # also hold back heat delivered ahead of the baseline (eco-bank)
     # solver
     eps: float = 1e-5  # paper mode (60 variables): tight, for the 1 % reference agreement
     eps_predictive: float = 1e-4  # predictive mode (210 variables): cheaper; states are soft
@@ -693,8 +694,10 @@ class EcoHeatingMPC:
         debt = 0.0
         p_targ = self.p_targ_w(tcl0, tamb)
         if s.repay_energy_debt:
-            debt = min(max(self._energy_debt_j, 0.0) / (s.p_scale_w * dt),
-                       s.debt_repay_share * n * p_targ / s.p_scale_w)
+            cap = s.debt_repay_share * n * p_targ / s.p_scale_w
+            # a surplus (heat given ahead: eco-bank's pre-heat) is held back as a debt is repaid
+            floor = -cap if s.repay_surplus else 0.0
+            debt = min(max(self._energy_debt_j / (s.p_scale_w * dt), floor), cap)
         self.energy_debt_mj = self._energy_debt_j * 1e-6
         q[self.ie] = -2.0 * s.w_energy_parity * (float(np.sum(tgt)) + debt)
         return guess, d_lo, d_hi
