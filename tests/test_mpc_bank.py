@@ -170,3 +170,12 @@ def test_heat_given_ahead_is_held_back_later_predictive_mode_unchanged():
     st2 = vehicle_state(10.0, speed_mps=12.0, coolant_c=t_on + 1.5, cabin_c=19.5, ambient_c=-8.0)
     ctl.command(st2, _preview(10.0, [(30, 12.0), (120, 0.0), (30, 12.0)]))
     assert ctl.bank_state == "bank" and ctl._energy_debt_j < 0.0
+
+
+def test_a_cold_engine_is_left_to_the_qp():
+    """Below the engine-on threshold by more than cold_below_on_k (a cold start's warm-up) the
+    engine runs for heat whatever the HVAC does: the layer neither banks nor holds."""
+    ctl = BankingMPC()
+    st = vehicle_state(10.0, speed_mps=12.0, coolant_c=30.0, cabin_c=12.0, ambient_c=-8.0)
+    cmd = ctl.command(st, _preview(10.0, [(30, 12.0), (120, 0.0), (30, 12.0)]))
+    assert cmd.valid and ctl.bank_state == "" and ctl._energy_debt_j >= 0.0

@@ -65,6 +65,7 @@ class BankSettings:
     # (MpcSettings.floor_margin_c, for the cabin model's error)
     hold_cabin_margin_c: float = 0.5
     hold_below_cabin_k: float = 0.3  # the held setpoint, below the cabin air
+    cold_below_on_k: float = 3.0  # the layer stands aside below T_on - this (a cold engine)
     # the engine forced on for heat at a standstill (7 kW at 1,000 rpm on the default plant):
     # (7 + 1.5 kW friction) / 0.45 indicated / 43 MJ/kg; replaced by the measured rate once seen
     idle_fuel_prior_gps: float = 0.44
@@ -183,14 +184,20 @@ class BankingMPC(EcoHeatingMPC):
         t_a = stop[0]
         floor = self.cabin_floor_c()
         moving = state.speed_mps >= STANDSTILL_MPS
+        # a cold engine (coolant well below the engine-on threshold: a cold start's warm-up)
+        # runs for heat whatever the HVAC does: neither lever applies. Banking there made the
+        # QP hold the surplus back against its hard cabin floor, and OSQP reached its
+        # iteration cap (108 fallbacks on the suite's cold starts at -8 C)
+        warm = state.coolant_c >= cm.engine_on_threshold_c - b.cold_below_on_k
+        if not warm:
+            return cmd
         if moving and t_a - b.lead_s <= state.t_s < t_a and state.cabin_c < b.preheat_cabin_max_c:
             self.bank_state = "bank"
             self.bank_count += 1
             return self._override(state, cmd, max(cmd.tsp_c, b.preheat_tsp_c),
                                   max(cmd.w_bl_pct, b.preheat_w_bl_pct))
         near_on = state.coolant_c <= cm.engine_on_threshold_c + b.hold_coolant_margin_c
-        if (not moving and near_on and state.coolant_c >= cm.engine_on_threshold_c - 3.0
-                and state.cabin_c > floor + b.hold_cabin_margin_c):
+        if not moving and near_on and state.cabin_c > floor + b.hold_cabin_margin_c:
             self.bank_state = "hold"
             self.hold_count += 1
             tsp = max(self.s.tsp_min_c, state.cabin_c - b.hold_below_cabin_k)
