@@ -380,7 +380,9 @@ def test_eco_heating_grid_is_the_suite_and_the_flags_override_it():
     assert [c for c in g.axes["cases"]] == eh.suite_cases()
     assert [t.key for t in eh.grid().tasks()] == [t.key for t in g.tasks()]
     tasks = g.tasks()
-    assert len(tasks) == 26 * 6 * 3 + 10  # and the 10 eco corridor trips of the trajectories
+    # four heating modes (constant, eco, eco-predictive, eco-bank), and the 10 eco corridor trips
+    # of the trajectories
+    assert len(tasks) == 26 * 6 * 4 + 10
     seen: set = set()
     for t in tasks:  # every chain in order (dask submits in this order)
         assert t.depends_on is None or t.depends_on in seen
@@ -399,7 +401,7 @@ def test_eco_heating_grid_is_the_suite_and_the_flags_override_it():
     # --seed 3: corridor seeds 3..12, the driver's seed 3; --cold-start: the cold-start set
     g3 = eh.grid(seed=3, sets=("cold-start",), ambients=(-8.0,))
     assert {s["seed"] for s in g3.settings()} == {3}
-    assert all(s["cold_start"] for s in g3.settings()) and len(g3.tasks()) == 5 * 3
+    assert all(s["cold_start"] for s in g3.settings()) and len(g3.tasks()) == 5 * 4
     assert sorted(s["trip_seed"] for s in eh.suite_cases(("corridor",), seed=3)) == \
         list(range(3, 13))
     assert eh.trip_of({"trip": "eco-trajectory", "trip_seed": 4}) == \
