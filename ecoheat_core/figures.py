@@ -496,7 +496,9 @@ COMBINED_BARS = (("saving_pct", "eco + eco heating\nvs normal + constant", "tab:
                  ("eco_driving_saving_pct", "eco-driving alone\n(constant heating)", "#7f7f7f"),
                  ("eco_heating_saving_pct", "eco heating alone\n(on the eco trip)", "#17becf"),
                  ("predictive_eco_heating_saving_pct", "eco-predictive alone\n(on the eco trip)",
-                  "#ff7f0e"))
+                  "#ff7f0e"),
+                 ("bank_saving_pct", "eco + eco-bank\nvs normal + constant", "tab:green"),
+                 ("bank_eco_heating_saving_pct", "eco-bank alone\n(on the eco trip)", "#98df8a"))
 
 
 def combined_savings(result: dict, out_dir) -> list[Path]:
@@ -504,7 +506,7 @@ def combined_savings(result: dict, out_dir) -> list[Path]:
     paper's target beside."""
     rows = result.get("runs") or []
     stats = [mean_ci([r.get(k) for r in rows]) for k, _, _ in COMBINED_BARS]
-    fig, ax = new_figure(1, 1, figsize=(9, 4.8))
+    fig, ax = new_figure(1, 1, figsize=(11, 4.8))
     a = ax[0, 0]
     x = np.arange(len(COMBINED_BARS))
     bars_with_ci(a, x, stats, color=[c for _, _, c in COMBINED_BARS])

@@ -161,7 +161,9 @@ def test_combined_with_injected_trips(tmp_path):
         assert r["trip_time_s"][case] == row[case]["duration_s"] > 100.0
         assert row[case]["kinetic_credit_mj"] == 0.0
     # heating parity by mean delivered power (the trips differ in length), failures named
-    for key in ("", "predictive_"):
+    for key in ("", "predictive_", "bank_"):
         assert row[f"{key}parity"]["heat_basis"] == "mean delivered power"
         assert row[f"{key}parity_ok"] == (row[f"{key}parity_failed"] == [])
-    assert set(r["at_parity"]) == {"eco", "eco-predictive"}
+    assert set(r["at_parity"]) == {"eco", "eco-predictive", "eco-bank"}
+    assert row["bank_saving_pct"] == pytest.approx(
+        (e["normal_constant"] - e["eco_bank"]) / e["normal_constant"] * 100, abs=1e-4)

@@ -44,7 +44,8 @@ def test_named_grids_hold_the_experiments_settings():
     c = load_grid("combined")
     assert c.axes["seed"] == list(range(10)) and c.single("ambient_c") == -8.0
     assert {(s["driving"], s["heating"]) for s in c.settings()} == {
-        ("normal", "constant"), ("eco", "constant"), ("eco", "eco"), ("eco", "eco-predictive")}
+        ("normal", "constant"), ("eco", "constant"), ("eco", "eco"), ("eco", "eco-predictive"),
+        ("eco", "eco-bank")}
 
 
 def test_eco_driving_flags_become_axis_overrides_and_the_dp_waits_for_its_eco_trip():

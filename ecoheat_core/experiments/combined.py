@@ -1,9 +1,9 @@
 """Combined experiment: normal driving + constant heating vs eco-driving + eco-heating, in closed
 loop through the shared loop.
 
-Each run is one seed: four trips through the product's loop on the SUMO corridor with the same
+Each run is one seed: five trips through the product's loop on the SUMO corridor with the same
 traffic (same seed): normal + constant, eco + constant, eco + eco (the paper's MPC), eco +
-eco-predictive. On the eco trips the heating MPC runs on the eco planner's own preview (its
+eco-predictive, eco + eco-bank. On the eco trips the heating MPC runs on the eco planner's own preview (its
 speed plan and its green windows: ``IntersectionPlan.window``, from which the predictive MPC
 takes the stop's expected length). Savings on the SOC-corrected fuel energy E_eq at the plant's
 identified battery rate, with the kinetic energy at the corridor's end credited
@@ -39,10 +39,12 @@ from ecoheat_core.sweep.tasks import record_of
 
 AMBIENT_C = -8.0  # the issue's combined case: all seeds at -8 C
 CASES = {"normal_constant": ("normal", "constant"), "eco_constant": ("eco", "constant"),
-         "eco_eco": ("eco", "eco"), "eco_predictive": ("eco", "eco-predictive")}
+         "eco_eco": ("eco", "eco"), "eco_predictive": ("eco", "eco-predictive"),
+         "eco_bank": ("eco", "eco-bank")}
 KEPT = ("e_eq_mj", "fuel_g", "e_dahe_mj", "heat_forced_engine_on_s", "cabin_c_mean", "distance_m",
         "duration_s")
-HEATING_OF = {"eco_eco": "", "eco_predictive": "predictive_"}  # case -> key prefix
+# case -> key prefix of its figures (the paper's MPC's are unprefixed: saving_pct, ...)
+HEATING_OF = {"eco_eco": "", "eco_predictive": "predictive_", "eco_bank": "bank_"}
 
 
 def _case_figures(run, comfort_from_s: float | None) -> dict:
@@ -126,7 +128,7 @@ def run(*, runs: int = 10, seed: int = 0, progress: bool = False, trips: dict | 
 
 
 def _case_row(seed: int, ambient_c: float, e: dict) -> dict:
-    """One seed's row from its four cases' figures: the savings and heating parity."""
+    """One seed's row from its cases' figures: the savings and heating parity."""
     def pct(a, b, per_km=False):
         ea, eb = e[a]["e_eq_mj"], e[b]["e_eq_mj"]
         if per_km:
@@ -134,13 +136,11 @@ def _case_row(seed: int, ambient_c: float, e: dict) -> dict:
         return (eb - ea) / eb * 100.0
 
     row = {"seed": seed, "ambient_c": ambient_c, **e,
-           "saving_pct": pct("eco_eco", "normal_constant"),
            "saving_per_km_pct": pct("eco_eco", "normal_constant", per_km=True),
-           "predictive_saving_pct": pct("eco_predictive", "normal_constant"),
-           "eco_driving_saving_pct": pct("eco_constant", "normal_constant"),
-           "eco_heating_saving_pct": pct("eco_eco", "eco_constant"),
-           "predictive_eco_heating_saving_pct": pct("eco_predictive", "eco_constant")}
+           "eco_driving_saving_pct": pct("eco_constant", "normal_constant")}
     for case, key in HEATING_OF.items():
+        row[f"{key}saving_pct"] = pct(case, "normal_constant")
+        row[f"{key}eco_heating_saving_pct"] = pct(case, "eco_constant")
         par = parity(e[case], e["eco_constant"], unequal_length=True)
         row[f"{key}parity_ok"] = par["parity_ok"]
         row[f"{key}parity_failed"] = par["failed"]
@@ -193,22 +193,21 @@ def aggregate(grid, rows: list[dict], meta: dict) -> dict:
         s = pair_statistics([r[saving] for r in sel])
         return {"n_at_parity": len(sel), "n_not_at_parity": len(rows) - len(sel),
                 "saving_pct_mean": s["mean"], "ci95": s["ci95"],
-                "eco_heating_saving_pct_mean": mean(
-                    "eco_heating_saving_pct" if key == "" else "predictive_eco_heating_saving_pct",
-                    sel)}
+                "eco_heating_saving_pct_mean": mean(f"{key}eco_heating_saving_pct", sel)}
+
+    modes = {CASES[case][1]: key for case, key in HEATING_OF.items()}  # mode -> key prefix
 
     return {"runs": rows, "failed": failed, "saving_pct": st["mean"], "saving_pct_std": st["std"],
             "saving_pct_ci95": st["ci95"], "saving_per_km_pct_mean": st_km["mean"],
             "saving_per_km_pct_ci95": st_km["ci95"],
-            "predictive_saving_pct": mean("predictive_saving_pct"),
             "eco_driving_saving_pct": mean("eco_driving_saving_pct"),
-            "eco_heating_saving_pct": mean("eco_heating_saving_pct"),
-            "predictive_eco_heating_saving_pct": mean("predictive_eco_heating_saving_pct"),
-            "at_parity": {"eco": at_parity("", "saving_pct"),
-                          "eco-predictive": at_parity("predictive_", "predictive_saving_pct")},
+            **{f"{k}saving_pct": mean(f"{k}saving_pct") for k in HEATING_OF.values() if k},
+            **{f"{k}eco_heating_saving_pct": mean(f"{k}eco_heating_saving_pct")
+               for k in HEATING_OF.values()},
+            "at_parity": {m: at_parity(k, f"{k}saving_pct") for m, k in modes.items()},
             "not_at_parity": {m: [{"seed": r["seed"], "failed": r[f"{k}parity_failed"]}
                                   for r in rows if not r[f"{k}parity_ok"]]
-                              for m, k in (("eco", ""), ("eco-predictive", "predictive_"))},
+                              for m, k in modes.items()},
             "trip_time_s": {c: mean_of_case(c, "duration_s") for c in CASES},
             "e_eq_raw_mj_mean": {c: mean_of_case(c, "e_eq_raw_mj") for c in CASES},
             "target_pct": 19.0,
