@@ -19,6 +19,11 @@ def test_bad_experiment_arguments_exit_2(tmp_path, capsys):
     assert "eco-heating only" in capsys.readouterr().err
     assert main(["experiment", "eco-heating", "--bound", "--profile", "city"]) == 2
     assert main(["experiment", "eco-heating", "--bound", "--cold-start"]) == 2
+    # --workers: a count of processes, for the experiments that run a grid
+    assert main(["experiment", "eco-driving", "--workers", "0"]) == 2
+    assert "--workers 0 must be >= 1" in capsys.readouterr().err
+    assert main(["experiment", "queue-error", "--workers", "2"]) == 2
+    assert "eco-driving, combined and eco-heating" in capsys.readouterr().err
 
 
 def test_a_grid_naming_an_unknown_experiment_exits_2(tmp_path, capsys):

@@ -70,8 +70,9 @@ def command(
                         "and -11 C, the free-heat ceiling, the oracle's and the MPC modes' "
                         "saving at parity")] = False,
     workers: Annotated[int | None, typer.Option(
-        "--workers", min=1, show_default=False,
-        help="eco-heating: worker processes (default 2; --bound: 1)")] = None,
+        "--workers", metavar="N", show_default=False,
+        help="eco-driving, combined, eco-heating: worker processes [default: one per core; "
+             "--bound: 1]")] = None,
     no_progress: Annotated[bool, typer.Option(
         "--no-progress", help="no progress bar on stderr (as --quiet)")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help=common.QUIET_HELP)] = False,
@@ -93,6 +94,11 @@ def _call(name: str, args) -> dict:
         if name not in ("eco-driving", "combined"):
             raise CliError(f"--penetration applies to eco-driving and combined, not {name}")
     start = common.start_conditions(args.cold_start, args.soak_min)
+    if args.workers is not None:
+        if args.workers < 1:
+            raise CliError(f"--workers {args.workers} must be >= 1")
+        if name == "queue-error":
+            raise CliError("--workers applies to eco-driving, combined and eco-heating")
     if name == "queue-error":
         if start["cold_start"] or start["soak_min"] is not None:
             raise CliError("--cold-start/--soak-min do not apply to queue-error (no plant)")
@@ -103,16 +109,16 @@ def _call(name: str, args) -> dict:
         return mod.run_seeds(seed=args.seed, runs=args.runs, progress=progress)
     # with --out, every trip writes its tick log under OUT/ticks/ (each replays with `ecoheat replay`)
     kw = {"seed": args.seed, "progress": progress, "out_dir": args.out}
-    if name != "eco-heating" and (args.bound or args.workers is not None):
-        raise CliError("--bound and --workers apply to eco-heating only")
+    if args.workers is not None:
+        kw["workers"] = args.workers
+    if name != "eco-heating" and args.bound:
+        raise CliError("--bound applies to eco-heating only")
     if name == "eco-heating" and args.bound:
         if args.profile or start["cold_start"] or start["soak_min"] is not None or args.runs:
             raise CliError("--bound takes none of --profile, --cold-start, --soak-min, --runs "
                            "(its trips are the city family at -8 and -11 C)")
         return mod.bound(workers=args.workers or 1, progress=progress)
     if name == "eco-heating":
-        if args.workers is not None:
-            kw["workers"] = args.workers
         if args.runs is not None:
             raise CliError("eco-heating takes no --runs (its pairs are the ambient temperatures)")
         if start["soak_min"] is not None:
