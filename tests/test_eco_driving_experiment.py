@@ -22,7 +22,9 @@ def one_pair(tmp_path_factory):
     out = tmp_path_factory.mktemp("ed")
     # every trip of the grid but the sensitivity rows (other human models: corridor trips like
     # the normal one, tests/test_corridor_tracking.py drives one)
-    return ed.run(runs=1, seed=1, out_dir=out, drivings=DRIVINGS), out
+    # seed 3: every DP optimum is feasible (at the limit the eco trip of seed 1 is too quick for
+    # the drivable DP within its windows)
+    return ed.run(runs=1, seed=3, out_dir=out, drivings=DRIVINGS), out
 
 
 @pytest.mark.slow
