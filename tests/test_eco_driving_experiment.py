@@ -151,7 +151,7 @@ def test_the_same_json_through_sweep_as_through_experiment(one_pair, tmp_path, c
     import re
 
     text = (Path(load_grid("eco-driving", TRIPS).path).read_text()
-            .replace("seed = { start = 0, stop = 30 }", "seed = [1]"))
+            .replace("seed = { start = 0, stop = 30 }", "seed = [3]"))  # the fixture's seed
     text = re.sub(r"driving = \[[^\]]*\]", "driving = " + json.dumps(list(DRIVINGS)), text)
     grid = tmp_path / "ed.toml"
     grid.write_text(text)
