@@ -263,7 +263,7 @@ def test_combined_on_profiles_is_the_same_through_experiment_and_sweep(tmp_path,
     # a rerun resumes: nothing to run, the same result
     again = run_sweep(load_grid(grid), tmp_path / "sw", workers=1, figures=False,
                       experiment=combined.EXPERIMENT)
-    assert again.ran == 0 and again.skipped == 4
+    assert again.ran == 0 and again.skipped == len(combined.CASES)
     assert _strip(again.result) == _strip(json.loads((tmp_path / "sw" / "result.json").read_text()))
 
 
@@ -275,7 +275,7 @@ def test_combined_on_profiles_dask_gives_the_local_result(tmp_path):
     a = run_sweep(g, tmp_path / "local", workers=2, figures=False, experiment=combined.EXPERIMENT)
     b = run_sweep(g, tmp_path / "dask", executor="dask", workers=2, figures=False,
                   experiment=combined.EXPERIMENT)
-    assert a.failed == b.failed == 0 and a.ran == b.ran == 8
+    assert a.failed == b.failed == 0 and a.ran == b.ran == 2 * len(combined.CASES)
 
     def no_logs(r):
         return _strip({**r, "runs": [{k: ({**v, "tick_log": None} if isinstance(v, dict) else v)
@@ -297,7 +297,7 @@ def test_a_failed_case_fails_its_seed_and_a_rerun_retries_it(tmp_path):
     # the profile is fixed in place; the rerun retries the failed task only
     write_profile(bad, *np.loadtxt(paths["normal"], delimiter=",", skiprows=1).T)
     r = run_sweep(g, out, workers=1, figures=False, experiment=combined.EXPERIMENT)
-    assert r.ran == 1 and r.skipped == 3 and r.failed == 0
+    assert r.ran == 1 and r.skipped == len(combined.CASES) - 1 and r.failed == 0
     assert r.result["failed"] == [] and math.isfinite(r.result["saving_pct"])
 
 
